@@ -44,7 +44,7 @@ class Bridge:
             np.isfinite(self.damping_ratio) and 0 <= self.damping_ratio < 1,
             f"bridge.damping_ratio must be in [0, 1), got {self.damping_ratio}",
         )
-        check(1 <= self.n_modes <= 200, f"bridge.n_modes must be in 1..200, got {self.n_modes}")
+        check(1 <= self.n_modes <= 5000, f"bridge.n_modes must be in 1..5000, got {self.n_modes}")
         given = (self.first_frequency_hz is not None) + (self.flexural_rigidity_n_m2 is not None)
         check(given == 1, "bridge: give exactly one of first_frequency_hz and flexural_rigidity_n_m2")
         for name in ("first_frequency_hz", "flexural_rigidity_n_m2"):
