@@ -1,5 +1,7 @@
 """The crossing simulator against closed forms and independent integrations."""
 
+import itertools
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -220,7 +222,7 @@ def test_moving_oscillator_matches_independent_integration(damping_ns_m, paper_b
     knot_times = np.arange(0, t[-1] + 1e-12, 0.1 / v)
     state = np.zeros(2 + 2 * n)
     ref_w, ref_m = [], []
-    for a, b in zip(knot_times[:-1], knot_times[1:], strict=True):
+    for a, b in itertools.pairwise(knot_times):
         inside = t[(t >= a - 1e-12) & (t < b - 1e-12)]
         sol = solve_ivp(
             rhs, (a, b), state, method="DOP853", rtol=1e-10, atol=1e-13, t_eval=inside, dense_output=False
