@@ -1,0 +1,105 @@
+"""The ``bfd`` command line (names fixed by the interface contract)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+
+class InputError(Exception):
+    """Bad input: printed as one line on stderr, exit status 2."""
+
+
+def _read_json(path: str) -> Any:
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(
+            f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
+        ) from None
+
+
+def simulate(path: str) -> dict[str, Any]:
+    """``bfd simulate FILE.json``: the full time-domain simulation, one JSON object."""
+    import numpy as np
+
+    from app.inputs import SimulateIn, first_error, vehicle_from_json
+    from app.physics.beam import BridgeError
+    from app.physics.crossing import Crossing, CrossingError, ProfileRoad, simulate_crossing
+    from app.physics.profiles import ProfileError
+    from app.physics.vehicle import VehicleError
+
+    try:
+        request = SimulateIn.model_validate(_read_json(path))
+    except ValidationError as exc:
+        raise InputError(first_error(exc)) from None
+    try:
+        vehicle = vehicle_from_json(request.vehicle)
+        bridge = request.bridge.to_physics()
+        if request.damping_kns_m is None:
+            dampings_ns_m = np.array([vehicle.passive_damping_ns_m])
+        else:
+            dampings_ns_m = np.asarray(request.damping_kns_m) * 1e3
+        if request.profile is None:
+            crossing_kw: dict[str, Any] = {"start_x_m": 0.0}
+            road = None
+        else:
+            knots = request.profile.to_knots(request.tyre_filter_m)
+            crossing_kw = {"start_x_m": knots.x0_m}
+            road = ProfileRoad.from_arrays(knots.x0_m, knots.dx_m, knots.elevation_m)
+        if request.dt_max_s is not None:
+            crossing_kw["dt_max_s"] = request.dt_max_s
+        crossing = Crossing(request.speed_kmh, **crossing_kw)
+        result = simulate_crossing(vehicle, bridge, crossing, road, dampings_ns_m)
+    except (VehicleError, BridgeError, CrossingError, ProfileError) as exc:
+        raise InputError(str(exc)) from None
+    rms_force = result.rms_dynamic_contact_force_n[:, :, 0]
+    rms_ride = result.rms_ride_acceleration_m_s2[:, 0]
+    return {
+        "m0_nm": result.m0_nm,
+        "speed_kmh": request.speed_kmh,
+        "vehicle": vehicle.name,
+        "time_step_s": result.grid.dt_s,
+        "results": [
+            {
+                "damping_kns_m": float(c / 1e3),
+                "daf": float(result.daf[i, 0]),
+                "max_midspan_deflection_m": float(result.max_deflection_m[i, 0]),
+                "rms_dynamic_contact_force_n": dict(
+                    zip(vehicle.contact_names, map(float, rms_force[i]), strict=True)
+                ),
+                "rms_ride_acceleration_m_s2": float(rms_ride[i]),
+            }
+            for i, c in enumerate(result.damping_ns_m)
+        ],
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="bfd", description="Bridge-Friendly Damping")
+    commands = parser.add_subparsers(dest="command", required=True)
+    sim = commands.add_parser("simulate", help="full time-domain simulation of one crossing")
+    sim.add_argument("file", help="JSON input: bridge, vehicle, speed_kmh, damping_kns_m, profile")
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "simulate":
+            json.dump(simulate(args.file), sys.stdout)
+            sys.stdout.write("\n")
+    except InputError as exc:
+        print(f"bfd {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

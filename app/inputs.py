@@ -1,0 +1,153 @@
+"""The contract's shared JSON shapes (Bridge, Vehicle, Profile) as pydantic models, and their
+conversion to the physics package's objects.  Used by the command line and, later, the API."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from app.physics.beam import Bridge
+from app.physics.presets import PRESETS, build_vehicle
+from app.physics.profiles import KNOT_SPACING_M, RoadProfile, prepare_profile
+from app.physics.vehicle import VehicleModel
+
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class BridgeIn(BaseModel):
+    """A simply supported beam bridge (physics notes §2)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field("bridge", max_length=200)
+    span_m: float = Field(gt=0, le=200, allow_inf_nan=False, examples=[10.0])
+    first_frequency_hz: float | None = Field(None, gt=0, le=1000, allow_inf_nan=False, examples=[10.0])
+    flexural_rigidity_n_m2: float | None = Field(None, gt=0, allow_inf_nan=False)
+    mass_per_length_kg_m: float = Field(gt=0, le=1e6, allow_inf_nan=False, examples=[17125.0])
+    damping_ratio: float = Field(0.015, ge=0, lt=1, allow_inf_nan=False)
+    n_modes: int = Field(6, ge=1, le=100)
+
+    @model_validator(mode="after")
+    def _one_stiffness(self) -> BridgeIn:
+        if (self.first_frequency_hz is None) == (self.flexural_rigidity_n_m2 is None):
+            raise ValueError("give exactly one of first_frequency_hz and flexural_rigidity_n_m2")
+        return self
+
+    def to_physics(self) -> Bridge:
+        return Bridge(
+            span_m=self.span_m,
+            mass_per_length_kg_m=self.mass_per_length_kg_m,
+            damping_ratio=self.damping_ratio,
+            n_modes=self.n_modes,
+            first_frequency_hz=self.first_frequency_hz,
+            flexural_rigidity_n_m2=self.flexural_rigidity_n_m2,
+        )
+
+
+class VehicleIn(BaseModel):
+    """A preset with any of its parameters overridden (SI units, names as the preset defines)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    preset: str = Field(examples=["sprung-mass"])
+    parameters: dict[str, FiniteFloat] = Field(default_factory=dict)
+
+    @field_validator("preset")
+    @classmethod
+    def _known(cls, value: str) -> str:
+        if value not in PRESETS:
+            raise ValueError(f"unknown preset {value!r}; known: {', '.join(PRESETS)}")
+        return value
+
+    def to_physics(self) -> VehicleModel:
+        return build_vehicle(self.preset, self.parameters)
+
+
+def vehicle_from_json(value: str | VehicleIn) -> VehicleModel:
+    return build_vehicle(value) if isinstance(value, str) else value.to_physics()
+
+
+class ProfileIn(BaseModel):
+    """Road elevation (up positive) at ``x0_m + k*dx_m``; any spacing, resampled to 0.1 m knots."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    x0_m: float = Field(allow_inf_nan=False, examples=[-50.0])
+    dx_m: float = Field(gt=0, le=10, allow_inf_nan=False, examples=[0.1])
+    elevation_m: list[FiniteFloat] = Field(min_length=2, max_length=2_000_000)
+
+    @field_validator("elevation_m")
+    @classmethod
+    def _plausible(cls, values: list[float]) -> list[float]:
+        worst = max(values, key=abs)
+        if abs(worst) > 1.0:
+            raise ValueError(f"elevations must be within +/- 1 m of the reference, got {worst}")
+        return values
+
+    def to_knots(self, filter_base_m: float | None = None) -> RoadProfile:
+        raw = RoadProfile(self.x0_m, self.dx_m, np.asarray(self.elevation_m))
+        return prepare_profile(raw, dx_m=KNOT_SPACING_M, filter_base_m=filter_base_m)
+
+
+class SimulateIn(BaseModel):
+    """The input of ``bfd simulate``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    bridge: BridgeIn
+    vehicle: str | VehicleIn
+    speed_kmh: float = Field(gt=0, le=300, allow_inf_nan=False)
+    damping_kns_m: list[Annotated[float, Field(ge=0, le=1000, allow_inf_nan=False)]] | None = Field(
+        None, min_length=1, max_length=100
+    )
+    profile: ProfileIn | None = None
+    tyre_filter_m: float | None = Field(
+        None,
+        gt=0,
+        le=2,
+        allow_inf_nan=False,
+        description="moving-average base applied to the profile; none by default",
+    )
+    dt_max_s: float | None = Field(None, gt=0, le=0.01, allow_inf_nan=False)
+
+    @field_validator("vehicle")
+    @classmethod
+    def _known_preset(cls, value: str | VehicleIn) -> str | VehicleIn:
+        if isinstance(value, str) and value not in PRESETS:
+            raise ValueError(f"unknown preset {value!r}; known: {', '.join(PRESETS)}")
+        return value
+
+    @model_validator(mode="after")
+    def _profile_covers_the_deck(self) -> SimulateIn:
+        p = self.profile
+        if p is not None:
+            if p.x0_m > 0:
+                raise ValueError(
+                    f"profile.x0_m must be <= 0 (the vehicle starts on the approach), got {p.x0_m}"
+                )
+            end = p.x0_m + p.dx_m * (len(p.elevation_m) - 1)
+            if end < self.bridge.span_m - 1e-9:
+                raise ValueError(
+                    f"profile ends at x = {end:.3f} m; it must cover the deck to x = span_m = {self.bridge.span_m} m"
+                )
+        return self
+
+
+def first_error(exc: ValidationError) -> str:
+    """One line naming the field of the first validation error and the reason."""
+    err = exc.errors()[0]
+    loc = ".".join(str(part) for part in err["loc"] if not str(part).startswith("function-after"))
+    message = err["msg"].removeprefix("Value error, ")
+    value = err.get("input")
+    shown = "" if isinstance(value, dict | list) or err["type"] == "missing" else f" (got {_short(value)})"
+    return f"{loc or 'input'}: {message}{shown}"
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    if isinstance(value, float) and not math.isfinite(value):
+        text = str(value)
+    return text if len(text) <= 60 else text[:57] + "..."
