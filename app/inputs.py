@@ -131,7 +131,7 @@ class SimulateIn(BaseModel):
             end = p.x0_m + p.dx_m * (len(p.elevation_m) - 1)
             if end < self.bridge.span_m - 1e-9:
                 raise ValueError(
-                    f"profile ends at x = {end:.3f} m; it must cover the deck to x = span_m = {self.bridge.span_m} m"
+                    f"profile ends at x = {end:.3f} m; it must cover the deck to x = {self.bridge.span_m} m"
                 )
         return self
 
