@@ -9,7 +9,8 @@ from scipy.integrate import solve_ivp
 from app.physics.beam import Bridge, influence_moment, max_static_midspan_moment_nm, static_midspan_moment_nm
 from app.physics.crossing import Crossing, CrossingError, ProfileRoad, simulate_crossing
 from app.physics.presets import build_vehicle
-from app.physics.ramps import ramp_coefficients, unit_ramp_responses
+from app.physics.profiles import RoadProfile, unit_ramp_coefficients
+from app.physics.ramps import unit_ramp_responses
 from app.physics.vehicle import GRAVITY_M_S2
 
 
@@ -314,7 +315,7 @@ def test_superposition_of_unit_ramps_is_exact(truck, paper_bridge, speed_kmh):
     dampings = [5e3, 17e3, 45e3]
     full = simulate_crossing(truck, paper_bridge, crossing, road, dampings, detail=False)
     smooth = simulate_crossing(truck, paper_bridge, crossing, ProfileRoad.smooth(x0), dampings, detail=False)
-    s = ramp_coefficients(road.elevation_m[:, 0])
+    s = unit_ramp_coefficients(RoadProfile(road.x0_m, road.dx_m, road.elevation_m[:, 0]))
     ramps = unit_ramp_responses(truck, paper_bridge, crossing, len(s), dampings)
     predicted = smooth.midspan_moment_nm[..., 0] + ramps.midspan_moment_nm @ s
     got = full.midspan_moment_nm[..., 0]

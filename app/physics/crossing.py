@@ -388,21 +388,21 @@ def run_approach(
     grid: TimeGrid,
     road: RoadInput,
     base: tuple[np.ndarray, np.ndarray, np.ndarray],
-    *,
-    detail: bool,
-) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    sink: dict[str, np.ndarray],
+) -> np.ndarray:
     """Integrate the vehicle alone over steps 0..grid.n_entry, exactly (``base_transition``).
 
-    Returns the vehicle state ``(y, y')`` at ``n_entry``, (D, 2nv, R), and, when ``detail``, the
-    contact forces (n_entry+1, D, nc, R) and the ride acceleration (n_entry+1, D, R) at every step.
+    Returns the vehicle state ``(y, y')`` at ``n_entry``, (D, 2nv, R); writes the contact forces and
+    ride acceleration of every step into ``sink["force"]`` and ``sink["ride"]`` when they are there
+    (time axis first, as in ``run_deck``).
     """
     veh = system.vehicle
     nv, n, n_d = veh.n_dof, system.n, system.damping_ns_m.shape[0]
     n_cols = road.static_weight.shape[0]
     state = np.zeros((n_d, 2 * nv, n_cols))
-    out: dict[str, list[np.ndarray]] = {"force": [], "ride": []}
+    detail = "force" in sink
     if detail:
-        _approach_outputs(system, grid, road, np.arange(1), state[None], out)
+        _approach_outputs(system, grid, road, np.arange(1), state[None], sink)
     Ad, Ga, Gb = base
     rows = np.r_[0:nv, n : n + nv]  # the vehicle's (y, y') in the coupled state: A0 is block-diagonal
     Ad = Ad[:, rows][:, :, rows]
@@ -410,17 +410,17 @@ def run_approach(
     kc, cc = veh.contact_stiffness_n_m, system.contact_damping
     G_r = -((Ga - Gb)[:, rows, :nv] @ minv_At) * kc  # (D, 2nv, nc)
     G_r1 = -(Gb[:, rows, :nv] @ minv_At) * kc
-    G_rate = -(Ga[:, rows, :nv] @ minv_At) * cc[:, None, :]
+    # one product per chunk: the maps of r_n, r_{n+1} and (for contact dampers) dr/dt side by side
+    G = np.concatenate(
+        [G_r, G_r1] + ([-(Ga[:, rows, :nv] @ minv_At) * cc[:, None, :]] if cc.any() else []), -1
+    )
     offsets = veh.contact_offset_m
     chunk = _chunk_steps(n_d, 2 * nv, n_cols)
     for start in range(0, grid.n_entry, chunk):
         steps = np.arange(start, min(start + chunk, grid.n_entry) + 1)
         r, _ = road.at(grid.front_x_m[steps][:, None] - offsets)  # (c+1, nc, R)
-        W = (
-            np.einsum("dik,ckr->cdir", G_r, r[:-1])
-            + np.einsum("dik,ckr->cdir", G_r1, r[1:])
-            + np.einsum("dik,ckr->cdir", G_rate, _road_rate(r, grid.dt_s))
-        )
+        inputs = [r[:-1], r[1:]] + ([_road_rate(r, grid.dt_s)] if cc.any() else [])
+        W = G @ np.concatenate(inputs, axis=1)[:, None]
         hist = np.empty((len(steps), n_d, 2 * nv, n_cols))
         hist[0] = state
         for k in range(len(steps) - 1):
@@ -428,8 +428,8 @@ def run_approach(
             hist[k + 1] += W[k]
         state = hist[-1]
         if detail:
-            _approach_outputs(system, grid, road, steps[1:], hist[1:], out)
-    return state, {k: np.concatenate(v) for k, v in out.items() if v}
+            _approach_outputs(system, grid, road, steps[1:], hist[1:], sink)
+    return state
 
 
 def _approach_outputs(
@@ -438,21 +438,21 @@ def _approach_outputs(
     road: RoadInput,
     steps: np.ndarray,
     hist: np.ndarray,
-    out: dict[str, list[np.ndarray]],
+    out: dict[str, np.ndarray],
 ) -> None:
     veh = system.vehicle
     nv = veh.n_dof
     A, kc, cc = veh.contact_rows, veh.contact_stiffness_n_m, system.contact_damping
     r, slope = road.at(grid.front_x_m[steps][:, None] - veh.contact_offset_m)
     y, yd = hist[:, :, :nv], hist[:, :, nv:]
-    dynamic = kc[None, None, :, None] * (np.einsum("ki,cdir->cdkr", A, y) + r[:, None]) + cc[
-        None, :, :, None
-    ] * (np.einsum("ki,cdir->cdkr", A, yd) + system.speed_m_s * slope[:, None])
+    dynamic = kc[None, None, :, None] * (A @ y + r[:, None]) + cc[None, :, :, None] * (
+        A @ yd + system.speed_m_s * slope[:, None]
+    )
     K = veh.stiffness
     C = veh.suspension_damping(system.damping_ns_m)
-    acc = np.linalg.inv(veh.mass) @ (-(K @ y) - C[None] @ yd - np.einsum("ki,cdkr->cdir", A, dynamic))
-    out["force"].append(road.static_weight * veh.static_contact_force_n[None, None, :, None] + dynamic)
-    out["ride"].append(np.einsum("i,cdir->cdr", veh.ride_row, acc))
+    acc = np.linalg.inv(veh.mass) @ (-(K @ y) - C[None] @ yd - A.T @ dynamic)
+    out["force"][steps] = road.static_weight * veh.static_contact_force_n[None, None, :, None] + dynamic
+    out["ride"][steps] = veh.ride_row @ acc
 
 
 def run_deck(
@@ -461,14 +461,14 @@ def run_deck(
     road: RoadInput,
     base: tuple[np.ndarray, np.ndarray, np.ndarray],
     vehicle_state: np.ndarray,
+    sink: dict[str, np.ndarray],
     *,
-    detail: bool,
     moment_form: str = "mode-acceleration",
-) -> dict[str, np.ndarray]:
+) -> None:
     """Integrate the coupled system from ``grid.n_entry`` to the end (``deck_transition``), from the
-    vehicle state (D, 2nv, R) with the beam at rest.  Returns histories at steps n_entry+1..n_steps:
-    ``moment`` and ``deflection`` (N_d, D, R), and with ``detail`` ``force`` (N_d, D, nc, R) and
-    ``ride`` (N_d, D, R).
+    vehicle state (D, 2nv, R) with the beam at rest.  Writes the histories at steps n_entry+1..n_steps
+    into the arrays of ``sink`` (time axis first): ``moment`` and ``deflection`` (N+1, D, R), and when
+    present ``force`` (N+1, D, nc, R) and ``ride`` (N+1, D, R).
     """
     veh = system.vehicle
     nv, n = system.nv, system.n
@@ -478,37 +478,36 @@ def run_deck(
     state[:, :nv] = vehicle_state[:, :nv]
     state[:, n : n + nv] = vehicle_state[:, nv:]
     chunk = _chunk_steps(n_d, 2 * n, n_cols)
-    out: dict[str, list[np.ndarray]] = {"moment": [], "deflection": [], "force": [], "ride": []}
     for start in range(grid.n_entry, grid.n_steps, chunk):
         steps = np.arange(start, min(start + chunk, grid.n_steps) + 1)
         x = grid.front_x_m[steps][:, None] - veh.contact_offset_m  # (c+1, nc)
         T, E, F, H, parts = deck_transition(system, base, x)
         r, slope = road.at(x)
         B = parts["B"]
-        f = np.einsum("cik,k,ckr->cir", B, kc, r)[:, None] + parts["b"][:, None, :, None] * road.static_weight
-        rate_force = np.einsum("cik,dk,ckr->cdir", 0.5 * (B[:-1] + B[1:]), cc, _road_rate(r, grid.dt_s))
-        W = E @ f[:-1] + F @ f[1:] + H @ rate_force
+        f = ((B * kc) @ r)[:, None] + parts["b"][:, None, :, None] * road.static_weight
+        W = E @ f[:-1] + F @ f[1:]
+        if cc.any():  # contact dampers see dr/dt, constant over each step
+            B_mid_cc = 0.5 * (B[:-1] + B[1:])[:, None] * cc[None, :, None, :]  # (c, D, n, nc)
+            W += H @ (B_mid_cc @ _road_rate(r, grid.dt_s)[:, None])
         hist = np.empty((len(steps), n_d, 2 * n, n_cols))
         hist[0] = state
         for k in range(len(steps) - 1):
             np.matmul(T[k], hist[k], out=hist[k + 1])
             hist[k + 1] += W[k]
         state = hist[-1]
-        _deck_outputs(system, x[1:], r[1:], slope[1:], hist[1:], parts, road, detail, moment_form, out)
-    return {k: np.concatenate(v) for k, v in out.items() if v}
+        _deck_outputs(system, steps[1:], x[1:], r[1:], slope[1:], hist[1:], road, moment_form, sink)
 
 
 def _deck_outputs(
     system: CoupledSystem,
+    steps: np.ndarray,
     x: np.ndarray,
     r: np.ndarray,
     slope: np.ndarray,
     hist: np.ndarray,
-    parts: dict[str, np.ndarray],
     road: RoadInput,
-    detail: bool,
     moment_form: str,
-    out: dict[str, list[np.ndarray]],
+    out: dict[str, np.ndarray],
 ) -> None:
     veh, br = system.vehicle, system.bridge
     nv, n = system.nv, system.n
@@ -516,35 +515,30 @@ def _deck_outputs(
     z, zd = hist[:, :, :n], hist[:, :, n:]
     q, qd = z[:, :, nv:], zd[:, :, nv:]
     phi, dphi = br.mode_shapes(x), br.mode_slopes(x)
-    deck_disp = np.einsum("ckj,cdjr->cdkr", phi, q)
-    deck_vel = np.einsum("ckj,cdjr->cdkr", phi, qd) + system.speed_m_s * np.einsum("ckj,cdjr->cdkr", dphi, q)
-    dynamic = kc[None, None, :, None] * (
-        np.einsum("ki,cdir->cdkr", A, z[:, :, :nv]) - deck_disp + r[:, None]
-    ) + cc[None, :, :, None] * (
-        np.einsum("ki,cdir->cdkr", A, zd[:, :, :nv]) - deck_vel + system.speed_m_s * slope[:, None]
+    deck_disp = phi[:, None] @ q
+    deck_vel = phi[:, None] @ qd + system.speed_m_s * (dphi[:, None] @ q)
+    dynamic = kc[None, None, :, None] * (A @ z[:, :, :nv] - deck_disp + r[:, None]) + cc[None, :, :, None] * (
+        A @ zd[:, :, :nv] - deck_vel + system.speed_m_s * slope[:, None]
     )
     force = road.static_weight * veh.static_contact_force_n[None, None, :, None] + dynamic
     # accelerations from the equations of motion, the contact forces written out in full
-    K0, C0 = system.base_matrices()
     mb = br.modal_mass_kg
-    veh_acc = np.linalg.inv(veh.mass) @ (
-        -(veh.stiffness @ z[:, :, :nv])
-        - veh.suspension_damping(system.damping_ns_m)[None] @ zd[:, :, :nv]
-        - np.einsum("ki,cdkr->cdir", A, dynamic)
-    )
     omega, zeta = br.omega_rad_s[None, None, :, None], br.damping_ratio
-    qdd = np.einsum("ckj,cdkr->cdjr", phi, force) / mb - 2.0 * zeta * omega * qd - omega**2 * q
+    qdd = (np.swapaxes(phi, 1, 2)[:, None] @ force) / mb - 2.0 * zeta * omega * qd - omega**2 * q
     mid = 0.5 * br.span_m
     inertia = qdd if moment_form == "paper" else qdd + 2.0 * zeta * omega * qd
-    moment = np.einsum("ck,cdkr->cdr", influence_moment(br.span_m, mid, x), force) - np.einsum(
-        "j,cdjr->cdr", br.moment_coefficients(mid), inertia
-    )
-    del K0, C0, parts
-    out["moment"].append(moment)
-    out["deflection"].append(np.einsum("j,cdjr->cdr", np.sin(br.mode_numbers * np.pi / 2), q))
-    if detail:
-        out["force"].append(force)
-        out["ride"].append(np.einsum("i,cdir->cdr", veh.ride_row, veh_acc))
+    influence = influence_moment(br.span_m, mid, x)[:, None, None, :]  # (c, 1, 1, nc)
+    moment = (influence @ force)[:, :, 0] - br.moment_coefficients(mid) @ inertia
+    out["moment"][steps] = moment
+    out["deflection"][steps] = np.sin(br.mode_numbers * np.pi / 2) @ q
+    if "force" in out:
+        veh_acc = np.linalg.inv(veh.mass) @ (
+            -(veh.stiffness @ z[:, :, :nv])
+            - veh.suspension_damping(system.damping_ns_m)[None] @ zd[:, :, :nv]
+            - A.T @ dynamic
+        )
+        out["force"][steps] = force
+        out["ride"][steps] = veh.ride_row @ veh_acc
 
 
 def simulate_crossing(
@@ -576,17 +570,18 @@ def simulate_crossing(
     grid = time_grid(vehicle, bridge, crossing)
     system = CoupledSystem(vehicle, bridge, crossing.speed_m_s, dampings)
     base = base_transition(system, grid.dt_s)
-    state, approach = run_approach(system, grid, road, base, detail=detail)
-    deck = run_deck(system, grid, road, base, state, detail=detail, moment_form=crossing.moment_form)
-    n_d, n_cols = dampings.shape[0], road.static_weight.shape[0]
-    n_approach = grid.n_entry + 1
-    zeros = np.zeros((n_approach, n_d, n_cols))
-    moment = np.concatenate([zeros, deck["moment"]]).transpose(1, 0, 2)
-    deflection = np.concatenate([zeros, deck["deflection"]]).transpose(1, 0, 2)
-    force = ride = None
+    n_t, n_d, n_cols = grid.n_steps + 1, dampings.shape[0], road.static_weight.shape[0]
+    # the beam is unloaded on the approach: its moment and deflection stay exactly zero there
+    sink = {"moment": np.zeros((n_t, n_d, n_cols)), "deflection": np.zeros((n_t, n_d, n_cols))}
     if detail:
-        force = np.concatenate([approach["force"], deck["force"]]).transpose(1, 0, 2, 3)
-        ride = np.concatenate([approach["ride"], deck["ride"]]).transpose(1, 0, 2)
+        sink["force"] = np.empty((n_t, n_d, vehicle.n_contacts, n_cols))
+        sink["ride"] = np.empty((n_t, n_d, n_cols))
+    state = run_approach(system, grid, road, base, sink)
+    run_deck(system, grid, road, base, state, sink, moment_form=crossing.moment_form)
+    moment = sink["moment"].transpose(1, 0, 2)
+    deflection = sink["deflection"].transpose(1, 0, 2)
+    force = sink["force"].transpose(1, 0, 2, 3) if detail else None
+    ride = sink["ride"].transpose(1, 0, 2) if detail else None
     m0 = max_static_midspan_moment_nm(bridge.span_m, vehicle.static_contact_force_n, vehicle.contact_offset_m)
     return CrossingResult(
         grid=grid,

@@ -15,9 +15,8 @@ import numpy as np
 
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, CrossingResult, simulate_crossing
+from app.physics.profiles import H_UNIT_M
 from app.physics.vehicle import VehicleModel
-
-H_UNIT_M = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,11 +44,6 @@ class UnitRampRoad:
         on_end = (np.abs(u) <= 1e-6) | (np.abs(u - 1.0) <= 1e-6)
         slope = -(self.h_unit_m / self.dx_m) * (inside + 0.5 * on_end)
         return elevation, slope
-
-
-def ramp_coefficients(elevation_m: np.ndarray, h_unit_m: float = H_UNIT_M) -> np.ndarray:
-    """``s_k = (r_k - r_{k+1}) / h_unit`` of eq. (16)-(17), along axis 0."""
-    return -np.diff(np.asarray(elevation_m, dtype=float), axis=0) / h_unit_m
 
 
 def unit_ramp_responses(
