@@ -72,6 +72,8 @@ def main():
     row("one full crossing, 1 damping, class-B profile", crossing_on_profile(), 15, "<= 50 ms")
     row("600 unit ramps, 1 damping", ramps(), 3, "<= 1 s")
     row("600 unit ramps, 9 dampings", ramps(dampings=NINE), 2, "")
+    one_by_one = [ramps(dampings=c) for c in NINE]
+    row("600 unit ramps, 9 dampings one after another", lambda: [f() for f in one_by_one], 1, "")
     print()
     print("scaling (one full crossing unless stated):")
     print(f"| {'case':<58} | {'ms':>9} | {'peak MiB':>8} | {'':<8} |")
