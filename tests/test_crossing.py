@@ -170,19 +170,24 @@ def oscillator_ode(vehicle_params, bridge, speed_m_s, x0, profile):
     xk, ek = profile
     slope = np.diff(ek) / np.diff(xk)
 
-    def road(x):
+    def segment_slope(i):
+        return slope[i] if 0 <= i < len(slope) else 0.0
+
+    def road(x, report=False):
         r = np.interp(x, xk, ek) - ek[0]
         i = np.searchsorted(xk, x, side="right") - 1
-        s = slope[i] if 0 <= i < len(slope) else 0.0
-        return r, s
+        if report and abs(x - xk[min(max(i, 0), len(xk) - 1)]) < 1e-9:
+            # on a knot the damper force jumps; both sides of the comparison report the mean there
+            return r, 0.5 * (segment_slope(i - 1) + segment_slope(i))
+        return r, segment_slope(i)
 
-    def forces(t, s):
+    def forces(t, s, report=False):
         y, yd, q, qd = s[0], s[1], s[2 : 2 + n], s[2 + n :]
         x = x0 + speed_m_s * t
         on = 0.0 <= x <= L
         ph = np.sin(j * np.pi * x / L) if on else np.zeros(n)
         dph = j * np.pi / L * np.cos(j * np.pi * x / L) if on else np.zeros(n)
-        r, rs = road(x)
+        r, rs = road(x, report)
         rel = y - ph @ q + r  # compression change, down positive, elevation up positive
         reld = yd - ph @ qd - speed_m_s * dph @ q + speed_m_s * rs
         F = m * GRAVITY_M_S2 + k * rel + c * reld
@@ -195,8 +200,8 @@ def oscillator_ode(vehicle_params, bridge, speed_m_s, x0, profile):
         return np.concatenate([[yd, ydd], qd, qdd])
 
     def moment(t, s):
-        F, ph, y, yd, q, qd, x = forces(t, s)
-        qdd = rhs(t, s)[2 + n :]
+        F, ph, y, yd, q, qd, x = forces(t, s, report=True)
+        qdd = 2 * F * ph / (mu * L) - 2 * zeta * w * qd - w**2 * q
         return (
             F * influence_moment(L, L / 2, x)
             - (mu * (L / (j * np.pi)) ** 2 * (qdd + 2 * zeta * w * qd) * np.sin(j * np.pi / 2)).sum()
@@ -236,8 +241,8 @@ def test_moving_oscillator_matches_independent_integration(damping_ns_m, paper_b
     count = len(m_ref)
     got_m = res.midspan_moment_nm[0, :count, 0]
     got_w = res.midspan_deflection_m[0, :count, 0]
-    assert np.abs(got_w - w_ref).max() <= 1e-3 * np.abs(w_ref).max()
-    assert np.abs(got_m - m_ref).max() <= 1e-3 * np.abs(m_ref).max()
+    assert np.abs(got_w - w_ref).max() <= 1e-5 * np.abs(w_ref).max()
+    assert np.abs(got_m - m_ref).max() <= 1e-5 * np.abs(m_ref).max()
 
 
 # --- convergence, modes, batching -------------------------------------------------------------
