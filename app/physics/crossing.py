@@ -276,7 +276,7 @@ def base_transition(system: CoupledSystem, dt_s: float) -> tuple[np.ndarray, np.
     row, and ``x_{n+1} = Ad x_n + (Ga - Gb) u_n + Gb u_{n+1}`` exactly; a ``u`` constant over the
     step (zero-order hold) adds ``Ga u``.  Returns ``Ad`` (D, 2n, 2n), ``Ga``, ``Gb`` (D, 2n, n).
     """
-    n, nv = system.n, system.nv
+    n = system.n
     minv = np.linalg.inv(system.mass())
     K0, C0 = system.base_matrices()
     n_d = C0.shape[0]
@@ -288,7 +288,6 @@ def base_transition(system: CoupledSystem, dt_s: float) -> tuple[np.ndarray, np.
     Z[:, n : 2 * n, 2 * n : 3 * n] = np.eye(n) * dt_s
     Z[:, 2 * n : 3 * n, 3 * n :] = np.eye(n)
     E = expm(Z)
-    del nv
     return E[:, : 2 * n, : 2 * n], E[:, : 2 * n, 2 * n : 3 * n], E[:, : 2 * n, 3 * n :]
 
 

@@ -315,9 +315,7 @@ def assemble(spec: VehicleSpec) -> VehicleModel:
             raise VehicleError(f"{c.name}: unknown axle or body {c.on!r}")
     contact_damping_fixed = np.array([0.0 if c.name == controlled else c.damping_ns_m for c in contacts])
     contact_damping_unit = np.array([1.0 if c.name == controlled else 0.0 for c in contacts])
-    for c in contacts:
-        if c.name == controlled:
-            passive = c.damping_ns_m
+    passive = next((c.damping_ns_m for c in contacts if c.name == controlled), passive)
 
     if spec.ride_point is None:
         ride_row = bounce[spec.bodies[0].name]
