@@ -232,7 +232,8 @@ class CoupledSystem:
         return K0, C0
 
     def matrices(self, contact_x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """K, C (c, D, n, n), the road-force map B (c, n, nc) and the static-load vector b (c, n).
+        """The deck-contact terms ``K - K0``, ``C - C0`` (c, D, n, n), the road-force map B (c, n, nc)
+        and the static-load vector b (c, n).
 
         ``contact_x_m`` is (c, nc): contact positions at c instants (see module docstring).
         """
@@ -240,10 +241,9 @@ class CoupledSystem:
         A, kc, cc = veh.contact_rows, veh.contact_stiffness_n_m, self.contact_damping
         phi = self.bridge.mode_shapes(contact_x_m)  # (c, nc, nb)
         dphi = self.bridge.mode_slopes(contact_x_m)
-        K0, C0 = self.base_matrices()
         c_steps = contact_x_m.shape[0]
-        K = np.broadcast_to(K0, (c_steps, cc.shape[0], self.n, self.n)).copy()
-        C = np.broadcast_to(C0, K.shape).copy()
+        K = np.zeros((c_steps, cc.shape[0], self.n, self.n))
+        C = np.zeros_like(K)
         kphi = kc[:, None] * phi  # (c, nc, nb)
         cphi = np.einsum("dk,ckj->cdkj", cc, phi)
         cdphi = np.einsum("dk,ckj->cdkj", cc, dphi)
@@ -295,7 +295,7 @@ def deck_transition(
     system: CoupledSystem,
     base: tuple[np.ndarray, np.ndarray, np.ndarray],
     contact_x_m: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One-step maps ``k -> k+1`` over the instants 0..c of ``contact_x_m`` (c+1, nc).
 
     The coupled system is the uncoupled one plus the contact terms of the contacts on the deck:
@@ -309,14 +309,14 @@ def deck_transition(
     coupling is interpolated, so there is no phase drift of the higher beam modes (Newmark's
     average-acceleration rule needed a step 8 times smaller for the same DAF accuracy).
     Returns ``T`` (c, D, 2n, 2n), the force maps ``E``, ``F`` (c, D, 2n, n) for ``f_k`` and ``f_{k+1}``,
-    ``H`` (c, D, 2n, n) for a forcing constant over the step, and the per-instant matrices.
+    ``H`` (c, D, 2n, n) for a forcing constant over the step, and the per-instant road-force map B
+    (c+1, n, nc) and static-load vector b (c+1, n) of ``CoupledSystem.matrices``.
     """
     n = system.n
     Ad, Ga, Gb = base
     minv = np.linalg.inv(system.mass())
-    K, C, B, b = system.matrices(contact_x_m)
-    K0, C0 = system.base_matrices()
-    J = minv @ np.concatenate([K - K0, C - C0], axis=-1)  # (c+1, D, n, 2n)
+    dK, dC, B, b = system.matrices(contact_x_m)
+    J = minv @ np.concatenate([dK, dC], axis=-1)  # (c+1, D, n, 2n)
     Gab = Ga - Gb
     # (I + Gb J)^-1 X = X - Gb (I + J Gb)^-1 J X (Woodbury): an n x n inverse instead of 2n x 2n
     Jn = J[1:]
@@ -326,8 +326,7 @@ def deck_transition(
     T = X_T - Gb @ (Y @ (Jn @ X_T))
     maps = X_f - Gb @ (Y @ (Jn @ X_f))
     E, F, H = maps[..., :n], maps[..., n : 2 * n], maps[..., 2 * n :]
-    parts = {"K": K, "C": C, "B": B, "b": b, "minv": minv}
-    return T, E, F, H, parts
+    return T, E, F, H, B, b
 
 
 @dataclass(frozen=True, eq=False)
@@ -480,10 +479,9 @@ def run_deck(
     for start in range(grid.n_entry, grid.n_steps, chunk):
         steps = np.arange(start, min(start + chunk, grid.n_steps) + 1)
         x = grid.front_x_m[steps][:, None] - veh.contact_offset_m  # (c+1, nc)
-        T, E, F, H, parts = deck_transition(system, base, x)
+        T, E, F, H, B, b = deck_transition(system, base, x)
         r, slope = road.at(x)
-        B = parts["B"]
-        f = ((B * kc) @ r)[:, None] + parts["b"][:, None, :, None] * road.static_weight
+        f = ((B * kc) @ r)[:, None] + b[:, None, :, None] * road.static_weight
         W = E @ f[:-1] + F @ f[1:]
         if cc.any():  # contact dampers see dr/dt, constant over each step
             B_mid_cc = 0.5 * (B[:-1] + B[1:])[:, None] * cc[None, :, None, :]  # (c, D, n, nc)
