@@ -28,10 +28,11 @@ Integration.  While every contact is still on the rigid approach the beam is unl
 vehicle is linear time-invariant with a piecewise-linear road input (the profile is linear between
 0.1 m knots and the time step is a whole fraction of the time between knots), so that phase is
 integrated EXACTLY with the first-order-hold discretisation (matrix exponential of an augmented
-matrix, see ``approach_transition``).  From then on the system is time-varying and is integrated by
-Newmark's average-acceleration rule, written as a one-step linear map of ``(z, z')`` so that the
-inner loop is one batched matrix product per time step, for all damping values and all road
-columns at once (see ``deck_transition``).
+matrix, see ``base_transition``).  From then on the system is time-varying and is integrated by
+exponential time differencing around the uncoupled system, implicit in the contact coupling,
+written as a one-step linear map of ``(z, z')`` so that the inner loop is one batched matrix
+product per time step, for all damping values and all road columns at once (see
+``deck_transition``).
 
 Moment.  The midspan moment uses the mode-acceleration form (10)-(12'):
 ``M(L/2) = sum_i F_i G(L/2, x_i) - sum_j mu (L/(j pi))^2 (q_j'' + 2 zeta omega_j q_j') sin(j pi/2)``;
@@ -391,8 +392,9 @@ def run_approach(
     """Integrate the vehicle alone over steps 0..grid.n_entry, exactly (``base_transition``).
 
     Returns the vehicle state ``(y, y')`` at ``n_entry``, (D, 2nv, R); writes the contact forces and
-    ride acceleration of every step into ``sink["force"]`` and ``sink["ride"]`` when they are there
-    (time axis first, as in ``run_deck``).
+    ride acceleration of every step into ``sink["force"]`` and ``sink["ride"]``, and the state itself
+    into ``sink["state"]`` (n_entry+1, D, 2nv, R), when they are there (time axis first, as in
+    ``run_deck``).
     """
     veh = system.vehicle
     nv, n, n_d = veh.n_dof, system.n, system.damping_ns_m.shape[0]
@@ -401,6 +403,8 @@ def run_approach(
     detail = "force" in sink
     if detail:
         _approach_outputs(system, grid, road, np.arange(1), state[None], sink)
+    if "state" in sink:
+        sink["state"][0] = state
     Ad, Ga, Gb = base
     rows = np.r_[0:nv, n : n + nv]  # the vehicle's (y, y') in the coupled state: A0 is block-diagonal
     Ad = Ad[:, rows][:, :, rows]
@@ -427,6 +431,8 @@ def run_approach(
         state = hist[-1]
         if detail:
             _approach_outputs(system, grid, road, steps[1:], hist[1:], sink)
+        if "state" in sink:
+            sink["state"][steps[1:]] = hist[1:]
     return state
 
 

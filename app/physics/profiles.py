@@ -496,6 +496,33 @@ def prepare_profile(
     return resample(profile, dx_m)
 
 
+def with_pothole(profile: RoadProfile, x_m: float, length_m: float, depth_m: float) -> RoadProfile:
+    """The profile with a pothole: a cosine-shaped dip ``depth_m`` deep over ``[x_m, x_m + length_m]``.
+
+    Parameters
+    ----------
+    profile : RoadProfile
+    x_m, length_m : float
+        Start and length of the pothole, m (length > 0).
+    depth_m : float
+        Depth, m (> 0 is a dip).
+    """
+    length = _positive(length_m, "length_m")
+    x = profile.x_m
+    inside = (x >= x_m) & (x <= x_m + length)
+    dip = np.where(inside, 0.5 * (1.0 - np.cos(2.0 * np.pi * (x - x_m) / length)), 0.0)
+    return RoadProfile(profile.x0_m, profile.dx_m, profile.elevation_m - _finite(depth_m, "depth_m") * dip)
+
+
+def with_step(profile: RoadProfile, x_m: float, height_m: float) -> RoadProfile:
+    """The profile with a step of ``height_m`` (> 0 up) at ``x_m``, e.g. a deck joint: every sample at
+    or after ``x_m`` is raised, so on the knots the step is a ramp over one spacing."""
+    x = profile.x_m
+    return RoadProfile(
+        profile.x0_m, profile.dx_m, profile.elevation_m + _finite(height_m, "height_m") * (x >= x_m - 1e-9)
+    )
+
+
 def unit_ramp_coefficients(profile: RoadProfile, h_unit_m: float = H_UNIT_M) -> FloatArray:
     """Ramp scale factors ``s_k = (r_k - r_{k+1}) / h_unit``, k = 0..K-2 (paper eq. (16)-(17)).
 

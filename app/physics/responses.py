@@ -1,0 +1,435 @@
+"""Unit-ramp response sets: what the DAE method precomputes per bridge, vehicle and grid (notes §4).
+
+For one speed and damping the midspan moment is linear in the road (see :mod:`app.physics.crossing`):
+
+    M(t) = M_f(t) + sum_k s_k dM_unit(k, t)                                        (18)
+
+over the ramps k = 0..K-1 at the knots ``x_k = -approach + 0.1 k`` up to the deck's end.  A response
+set stores, for a grid of speeds and dampings, what (18) needs, in a form that is exact by linearity
+and time invariance (up to the integrator's error) and far smaller than K full histories:
+
+* Entry states.  While every contact is on the rigid approach the vehicle is time-invariant, so the
+  vehicle state at deck entry (step ``n_e``) due to ramp k is the state ``n_e - k S`` steps after it
+  was reached of the response to the ramp at the first knot (S = time steps per knot): ONE
+  vehicle-only run gives the entry state ``e_k`` of every approach ramp.  A ramp that the last contact
+  has fully passed by entry leaves a uniform fall ``h`` of the road ahead, which moves the vehicle
+  rigidly by ``h u`` (``K_v u = 0``, ``A u = 1``) with no force, so its entry state is counted
+  relative to that translation and the road after it is flat.
+* Deck phase.  ``dM_unit(k) = Psi e_k + D_k``: ``Psi`` (rows, 2nv) is the deck-phase response to a
+  unit vehicle state at entry on a flat road without static loads, and ``D_k`` the deck-phase
+  response to ramp k with the vehicle at rest at entry, non-zero only for the "direct" ramps that
+  some contact still has ahead at entry (from one vehicle length before the deck to its end).
+  For the paper's truck that is 203 direct columns instead of 600 ramps, and no run over the
+  approach per ramp.
+* Rows.  The max of (18) is taken over the deck-phase steps.  Steps where the static moment is at
+  least ``window_fraction`` of M0 are kept at every time step (the max has always been inside in
+  our checks: see tests/test_dae.py); outside that window only the steps at knots are kept, so a
+  query can tell when a peak outside the window might have been missed.
+* Grid.  Speeds are uniform nodes, interpolated with cubic Lagrange weights at fixed positions of
+  the rows.  The error comes from the phase ``omega d / v`` of oscillations excited a distance d
+  earlier, which is why nodes uniform in slowness ``1/v`` looked natural; but the amplitudes grow
+  with speed (and peak where axle spacings match the bridge's period), so the measured error at a
+  fixed slowness step is 40 times larger at 118 km/h than at 61 km/h, and uniform speed nodes
+  (1 km/h by default) do better for the same count (benchmarks/README.md).  Dampings are
+  Chebyshev-Lobatto nodes in ``theta = c/(c + c_ref)``: the controllable damper is a rank-one term
+  of C, so (exactly for the time-invariant parts of the problem) responses are Moebius functions of
+  c, smooth in theta; 7 nodes there do better than 13 in c itself.
+
+All moments are stored divided by M0, so that (18) over the rows directly gives DAE.  Every array of a
+speed node (a "block") is computed independently, so blocks can be computed by different workers.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from app.physics.beam import Bridge, max_static_midspan_moment_nm, static_midspan_moment_nm
+from app.physics.crossing import (
+    KNOT_SPACING_M,
+    CoupledSystem,
+    Crossing,
+    TimeGrid,
+    base_transition,
+    run_approach,
+    run_deck,
+    time_grid,
+)
+from app.physics.profiles import H_UNIT_M
+from app.physics.ramps import UnitRampRoad
+from app.physics.vehicle import VehicleModel
+
+# Speeds and dampings a response set may span: the physics is valid outside, but a set is a product
+# promise ("tested to these accuracies"), so its grid is kept to what has been measured.
+SPEED_LIMITS_KMH = (5.0, 200.0)
+DAMPING_LIMITS_KNS_M = (0.5, 200.0)
+
+
+class ResponseError(ValueError):
+    """An invalid response-set grid or a query it cannot answer; the message names the field."""
+
+
+@dataclass(frozen=True)
+class ResponseGrid:
+    """What a response set covers, and how finely: the choices, not the computed numbers.
+
+    The defaults are the issue's range (60-120 km/h, 5-45 kNs/m, 50 m approach) at the resolution
+    measured in benchmarks/README.md to meet its accuracy targets.
+    """
+
+    speed_min_kmh: float = 60.0
+    speed_max_kmh: float = 120.0
+    n_speeds: int = 61
+    damping_min_kns_m: float = 5.0
+    damping_max_kns_m: float = 45.0
+    n_dampings: int = 7
+    damping_scale_kns_m: float = 10.0
+    approach_m: float = 50.0
+    dt_max_s: float = 1e-3
+    window_fraction: float = 0.3
+    moment_form: Literal["mode-acceleration", "paper"] = "mode-acceleration"
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, message: str) -> None:
+            if not ok:
+                raise ResponseError(message)
+
+        lo, hi = SPEED_LIMITS_KMH
+        for name in ("speed_min_kmh", "speed_max_kmh"):
+            value = getattr(self, name)
+            need(math.isfinite(value) and lo <= value <= hi, f"{name} must be in [{lo}, {hi}], got {value}")
+        need(
+            self.speed_min_kmh < self.speed_max_kmh,
+            f"speed_min_kmh must be < speed_max_kmh, got {self.speed_min_kmh} and {self.speed_max_kmh}",
+        )
+        lo, hi = DAMPING_LIMITS_KNS_M
+        for name in ("damping_min_kns_m", "damping_max_kns_m"):
+            value = getattr(self, name)
+            need(math.isfinite(value) and lo <= value <= hi, f"{name} must be in [{lo}, {hi}], got {value}")
+        need(
+            self.damping_min_kns_m < self.damping_max_kns_m,
+            "damping_min_kns_m must be < damping_max_kns_m, "
+            f"got {self.damping_min_kns_m} and {self.damping_max_kns_m}",
+        )
+        need(2 <= self.n_speeds <= 400, f"n_speeds must be in 2..400, got {self.n_speeds}")
+        need(2 <= self.n_dampings <= 64, f"n_dampings must be in 2..64, got {self.n_dampings}")
+        need(
+            math.isfinite(self.damping_scale_kns_m) and self.damping_scale_kns_m > 0,
+            f"damping_scale_kns_m must be > 0, got {self.damping_scale_kns_m}",
+        )
+        need(
+            math.isfinite(self.approach_m) and 0 <= self.approach_m <= 1000,
+            f"approach_m must be in [0, 1000], got {self.approach_m}",
+        )
+        need(
+            abs(self.approach_m / KNOT_SPACING_M - round(self.approach_m / KNOT_SPACING_M)) < 1e-9,
+            f"approach_m must be a multiple of the {KNOT_SPACING_M} m knot spacing, got {self.approach_m}",
+        )
+        need(
+            math.isfinite(self.dt_max_s) and 1e-5 <= self.dt_max_s <= 0.01,
+            f"dt_max_s must be in [1e-5, 0.01] s, got {self.dt_max_s}",
+        )
+        need(
+            math.isfinite(self.window_fraction) and 0 <= self.window_fraction < 1,
+            f"window_fraction must be in [0, 1), got {self.window_fraction}",
+        )
+        need(
+            self.moment_form in ("mode-acceleration", "paper"),
+            f"moment_form must be 'mode-acceleration' or 'paper', got {self.moment_form!r}",
+        )
+
+    @property
+    def start_x_m(self) -> float:
+        return -self.approach_m
+
+    @property
+    def substeps(self) -> int:
+        """Time steps per 0.1 m knot, the same at every speed so that all speeds share one position
+        grid (set by the slowest speed and ``dt_max_s``)."""
+        v_min = self.speed_min_kmh / 3.6
+        return max(1, math.ceil(KNOT_SPACING_M / (v_min * self.dt_max_s) - 1e-9))
+
+    def speed_nodes_kmh(self) -> np.ndarray:
+        """Speeds uniform in speed, ascending, both ends included (see the module docstring)."""
+        return np.linspace(self.speed_min_kmh, self.speed_max_kmh, self.n_speeds)
+
+    def theta(self, damping_kns_m: np.ndarray | float) -> np.ndarray:
+        """The interpolation variable ``theta = c/(c + c_ref)`` (see module docstring)."""
+        c = np.asarray(damping_kns_m, dtype=float)
+        return c / (c + self.damping_scale_kns_m)
+
+    def theta_nodes(self) -> np.ndarray:
+        """Chebyshev-Lobatto nodes in theta over the damping range, ascending, both ends included."""
+        a, b = self.theta(self.damping_min_kns_m), self.theta(self.damping_max_kns_m)
+        t = -np.cos(np.pi * np.arange(self.n_dampings) / (self.n_dampings - 1))
+        return a + (b - a) * (t + 1.0) / 2.0
+
+    def damping_nodes_kns_m(self) -> np.ndarray:
+        theta = self.theta_nodes()
+        nodes = self.damping_scale_kns_m * theta / (1.0 - theta)
+        nodes[0], nodes[-1] = self.damping_min_kns_m, self.damping_max_kns_m
+        return nodes
+
+    def crossing(self, speed_kmh: float) -> Crossing:
+        """The crossing whose time grid the set uses at ``speed_kmh``: a full simulation with it is
+        directly comparable with the set's DAE (same start, same steps)."""
+        v = speed_kmh / 3.6
+        return Crossing(
+            speed_kmh,
+            start_x_m=self.start_x_m,
+            dt_max_s=KNOT_SPACING_M / (self.substeps * v),
+            moment_form=self.moment_form,
+        )
+
+    def as_dict(self) -> dict[str, float | int | str]:
+        return {name: getattr(self, name) for name in self.__dataclass_fields__}
+
+
+@dataclass(frozen=True, eq=False)
+class ResponseLayout:
+    """Where things sit in a set's arrays; follows from the vehicle, bridge and grid alone.
+
+    Rows are deck-phase time steps (front contact at ``row_front_x_m``), ``in_window`` marks those
+    kept at every step.  Ramps ``0..n_ramps-1`` start at ``ramp_x_m``; the last ``n_direct`` of them
+    have direct columns.  Columns of a block's ``moment`` are ``[smooth road, 2nv entry-state
+    components, n_direct direct ramps]``.
+    """
+
+    substeps: int
+    step_m: float
+    n_entry: int
+    n_steps: int
+    entry_front_x_m: float
+    row_steps: np.ndarray
+    row_front_x_m: np.ndarray
+    in_window: np.ndarray
+    ramp_x_m: np.ndarray
+    n_direct: int
+    n_state: int
+    rigid_translation: np.ndarray
+
+    @property
+    def n_ramps(self) -> int:
+        return int(self.ramp_x_m.shape[0])
+
+    @property
+    def n_rows(self) -> int:
+        return int(self.row_steps.shape[0])
+
+    @property
+    def n_columns(self) -> int:
+        return 1 + self.n_state + self.n_direct
+
+    @property
+    def n_far(self) -> int:
+        return self.n_ramps - self.n_direct
+
+    @property
+    def profile_end_m(self) -> float:
+        """The last knot a profile must reach: the end of the last ramp."""
+        return float(self.ramp_x_m[-1] + KNOT_SPACING_M)
+
+    def entry_lags(self) -> np.ndarray:
+        """Steps from each ramp's first contact to deck entry; negative for ramps not yet reached."""
+        return self.n_entry - self.substeps * np.arange(self.n_ramps)
+
+
+def rigid_translation(vehicle: VehicleModel) -> np.ndarray:
+    """``u`` with ``K_v u = 0`` and ``A u = 1``: the static response to a uniform unit fall of the
+    road, solved as such (``(K_v + A^T k_c A) u = A^T k_c 1``) so no DOF meaning is assumed."""
+    A, kc = vehicle.contact_rows, vehicle.contact_stiffness_n_m
+    u, *_ = np.linalg.lstsq(vehicle.rigid_road_stiffness(), A.T @ kc, rcond=None)
+    return u
+
+
+def response_layout(vehicle: VehicleModel, bridge: Bridge, grid: ResponseGrid) -> ResponseLayout:
+    """The set's rows, ramps and columns (see `ResponseLayout`)."""
+    tg = time_grid(vehicle, bridge, grid.crossing(grid.speed_min_kmh))
+    x_front = tg.front_x_m
+    deck = np.arange(tg.n_entry + 1, tg.n_steps + 1)
+    m0 = max_static_midspan_moment_nm(bridge.span_m, vehicle.static_contact_force_n, vehicle.contact_offset_m)
+    static = static_midspan_moment_nm(
+        bridge.span_m, vehicle.static_contact_force_n, vehicle.contact_offset_m, x_front[deck]
+    )
+    window = static >= grid.window_fraction * m0 - 1e-9 * m0
+    at_knot = (deck % grid.substeps) == (tg.n_entry + 1) % grid.substeps
+    keep = window | at_knot
+    n_ramps = math.ceil((bridge.span_m + grid.approach_m) / KNOT_SPACING_M - 1e-9)
+    ramp_x = grid.start_x_m + KNOT_SPACING_M * np.arange(n_ramps)
+    entry_x = float(x_front[tg.n_entry])
+    # a ramp is "far" once the last contact is past its end at entry
+    far = ramp_x + KNOT_SPACING_M <= entry_x - vehicle.length_m + 1e-9
+    return ResponseLayout(
+        substeps=grid.substeps,
+        step_m=KNOT_SPACING_M / grid.substeps,
+        n_entry=tg.n_entry,
+        n_steps=tg.n_steps,
+        entry_front_x_m=entry_x,
+        row_steps=deck[keep],
+        row_front_x_m=x_front[deck[keep]],
+        in_window=window[keep],
+        ramp_x_m=ramp_x,
+        n_direct=int(n_ramps - far.sum()),
+        n_state=2 * vehicle.n_dof,
+        rigid_translation=rigid_translation(vehicle),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class ResponseBlock:
+    """The arrays of one speed node, for all damping nodes (P of them).
+
+    ``moment`` (P, rows, columns) float32: deck-phase moment / M0 per column (see `ResponseLayout`);
+    ``entry`` (P, ramps, 2nv) float32: each ramp's vehicle state at entry (rigid part removed for
+    far ramps, zero for ramps not reached), in m and m/s (radians for pitch DOFs) per unit ramp.
+    """
+
+    speed_index: int
+    speed_kmh: float
+    moment: np.ndarray
+    entry: np.ndarray
+
+
+class _DeckColumns:
+    """Road input of a block's deck run: the smooth road with the static loads, 2nv flat columns
+    that carry the entry-state responses, then the direct ramps."""
+
+    def __init__(self, ramps: UnitRampRoad, n_flat: int) -> None:
+        self.ramps = ramps
+        self.n_flat = n_flat
+        self.static_weight = np.r_[1.0, np.zeros(n_flat + ramps.n_ramps)]
+
+    def at(self, x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        elevation, slope = self.ramps.at(x_m)
+        flat = np.zeros((*elevation.shape[:-1], 1 + self.n_flat))
+        return np.concatenate([flat, elevation], -1), np.concatenate([flat, slope], -1)
+
+
+def compute_block(
+    vehicle: VehicleModel, bridge: Bridge, grid: ResponseGrid, speed_index: int
+) -> ResponseBlock:
+    """One speed node's arrays: one vehicle-only run of one ramp over the approach, then one
+    batched deck-phase run of ``1 + 2nv + n_direct`` columns for all damping nodes."""
+    layout = response_layout(vehicle, bridge, grid)
+    speed = float(grid.speed_nodes_kmh()[speed_index])
+    crossing = grid.crossing(speed)
+    tg = time_grid(vehicle, bridge, crossing)
+    _check_same_positions(tg, layout)
+    dampings = grid.damping_nodes_kns_m() * 1e3
+    n_d, nv, ns = dampings.shape[0], vehicle.n_dof, layout.n_state
+    system = CoupledSystem(vehicle, bridge, crossing.speed_m_s, dampings)
+    base = base_transition(system, tg.dt_s)
+    m0 = max_static_midspan_moment_nm(bridge.span_m, vehicle.static_contact_force_n, vehicle.contact_offset_m)
+
+    one_ramp = UnitRampRoad(grid.start_x_m, KNOT_SPACING_M, 1)
+    history = {"state": np.zeros((tg.n_entry + 1, n_d, ns, 1))}
+    run_approach(system, tg, one_ramp, base, history)
+    lags = layout.entry_lags()
+    reached = lags >= 0
+    entry = np.zeros((n_d, layout.n_ramps, ns))
+    entry[:, reached] = history["state"][lags[reached], :, :, 0].transpose(1, 0, 2)
+    entry[:, : layout.n_far, :nv] -= H_UNIT_M * layout.rigid_translation
+
+    direct = UnitRampRoad(float(layout.ramp_x_m[layout.n_far]), KNOT_SPACING_M, layout.n_direct)
+    road = _DeckColumns(direct, ns)
+    start_state = np.zeros((n_d, ns, layout.n_columns))
+    start_state[:, :, 1 : 1 + ns] = np.eye(ns)
+    n_t = tg.n_steps + 1
+    sink = {
+        "moment": np.zeros((n_t, n_d, layout.n_columns)),
+        "deflection": np.zeros((n_t, n_d, layout.n_columns)),
+    }
+    run_deck(system, tg, road, base, start_state, sink, moment_form=grid.moment_form)
+    moment = sink["moment"][layout.row_steps].transpose(1, 0, 2) / m0
+    return ResponseBlock(speed_index, speed, moment.astype(np.float32), entry.astype(np.float32))
+
+
+def _check_same_positions(tg: TimeGrid, layout: ResponseLayout) -> None:
+    if tg.n_entry != layout.n_entry or tg.n_steps != layout.n_steps:
+        raise AssertionError("speed nodes must share one position grid")  # by construction of substeps
+
+
+def fingerprint(vehicle: VehicleModel, bridge: Bridge) -> str:
+    """SHA-256 over everything of the vehicle and bridge that enters a response set, so a set is
+    never applied to a model it was not computed for."""
+    h = hashlib.sha256()
+    for a in (
+        vehicle.mass,
+        vehicle.stiffness,
+        vehicle.damping_fixed,
+        vehicle.damping_unit,
+        vehicle.contact_rows,
+        vehicle.contact_offset_m,
+        vehicle.contact_stiffness_n_m,
+        vehicle.contact_damping_fixed,
+        vehicle.contact_damping_unit,
+        vehicle.static_contact_force_n,
+    ):
+        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    h.update(
+        repr(
+            (
+                bridge.span_m,
+                bridge.mass_per_length_kg_m,
+                bridge.damping_ratio,
+                bridge.n_modes,
+                bridge.flexural_rigidity,
+            )
+        ).encode()
+    )
+    return h.hexdigest()
+
+
+@dataclass(frozen=True, eq=False)
+class ResponseSet:
+    """A complete (or partly filled) response set: grid, layout, M0 and one block per speed node."""
+
+    grid: ResponseGrid
+    layout: ResponseLayout
+    m0_nm: float
+    vehicle_name: str
+    model_fingerprint: str
+    blocks: tuple[ResponseBlock | None, ...]
+    _cache: dict[str, object] = field(default_factory=dict, repr=False)
+
+    @property
+    def complete(self) -> bool:
+        return all(b is not None for b in self.blocks)
+
+    def missing_speed_indices(self) -> list[int]:
+        return [i for i, b in enumerate(self.blocks) if b is None]
+
+    def with_block(self, block: ResponseBlock) -> ResponseSet:
+        blocks = list(self.blocks)
+        blocks[block.speed_index] = block
+        return ResponseSet(
+            self.grid, self.layout, self.m0_nm, self.vehicle_name, self.model_fingerprint, tuple(blocks)
+        )
+
+    @property
+    def nbytes(self) -> int:
+        return sum(b.moment.nbytes + b.entry.nbytes for b in self.blocks if b is not None)
+
+
+def empty_response_set(vehicle: VehicleModel, bridge: Bridge, grid: ResponseGrid) -> ResponseSet:
+    m0 = max_static_midspan_moment_nm(bridge.span_m, vehicle.static_contact_force_n, vehicle.contact_offset_m)
+    return ResponseSet(
+        grid=grid,
+        layout=response_layout(vehicle, bridge, grid),
+        m0_nm=m0,
+        vehicle_name=vehicle.name,
+        model_fingerprint=fingerprint(vehicle, bridge),
+        blocks=(None,) * grid.n_speeds,
+    )
+
+
+def compute_response_set(vehicle: VehicleModel, bridge: Bridge, grid: ResponseGrid) -> ResponseSet:
+    """Every block, one after another (workers compute blocks in parallel instead)."""
+    rs = empty_response_set(vehicle, bridge, grid)
+    for i in range(grid.n_speeds):
+        rs = rs.with_block(compute_block(vehicle, bridge, grid, i))
+    return rs

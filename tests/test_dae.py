@@ -1,0 +1,328 @@
+"""The DAE engine: response sets against full simulations, interpolation, optimum, errors, bytes.
+
+A small set (80-84 km/h, 1 km/h nodes, 5 damping nodes, 20 m approach) keeps CI fast; the default
+set's figures over 54 cases are measured by benchmarks/dae_accuracy.py.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from app.physics.crossing import (
+    CoupledSystem,
+    Crossing,
+    ProfileRoad,
+    base_transition,
+    run_approach,
+    simulate_crossing,
+    time_grid,
+)
+from app.physics.dae import (
+    _barycentric_matrix,
+    dae_curve,
+    full_simulation,
+    histories_at_speed,
+    node_histories,
+    ramp_scale_factors,
+    speed_weights,
+)
+from app.physics.presets import build_vehicle
+from app.physics.profiles import RoadProfile, synthesize_profile, with_pothole, with_step
+from app.physics.ramps import UnitRampRoad
+from app.physics.response_codec import (
+    ResponseFormatError,
+    decode_block,
+    decode_set,
+    encode_block,
+    encode_set,
+)
+from app.physics.responses import (
+    ResponseError,
+    ResponseGrid,
+    compute_response_set,
+    empty_response_set,
+    response_layout,
+    rigid_translation,
+)
+
+GRID = ResponseGrid(
+    speed_min_kmh=80.0, speed_max_kmh=84.0, n_speeds=5, n_dampings=5, approach_m=20.0, window_fraction=0.3
+)
+
+
+@pytest.fixture(scope="module")
+def small_set(truck, paper_bridge):
+    return compute_response_set(truck, paper_bridge, GRID)
+
+
+def _road(seed, roughness="B", x0=-21.0):
+    return synthesize_profile(33.0, roughness=roughness, seed=seed, x0_m=x0)
+
+
+@pytest.mark.parametrize("preset", ["harris2007-5axle", "quarter-car", "two-axle-rigid", "sprung-mass"])
+def test_rigid_translation_moves_every_contact_by_one_without_spring_force(preset):
+    vehicle = build_vehicle(preset)
+    u = rigid_translation(vehicle)
+    np.testing.assert_allclose(vehicle.contact_rows @ u, 1.0, atol=1e-12)
+    np.testing.assert_allclose(vehicle.stiffness @ u, 0.0, atol=1e-6 * np.abs(vehicle.stiffness).max())
+
+
+def test_entry_states_are_time_shifts_of_one_ramp(truck, paper_bridge):
+    """The set's entry states (one run, shifted) against a separate approach run per ramp."""
+    rs = empty_response_set(truck, paper_bridge, GRID)
+    from app.physics.responses import compute_block
+
+    block = compute_block(truck, paper_bridge, GRID, 2)
+    lay = rs.layout
+    crossing = GRID.crossing(block.speed_kmh)
+    tg = time_grid(truck, paper_bridge, crossing)
+    system = CoupledSystem(truck, paper_bridge, crossing.speed_m_s, GRID.damping_nodes_kns_m() * 1e3)
+    base = base_transition(system, tg.dt_s)
+    picks = np.array([0, 7, lay.n_far - 1, lay.n_far, lay.n_far + 40])
+    ramps = UnitRampRoad(GRID.start_x_m, 0.1, lay.n_ramps)
+
+    class Picked:
+        static_weight = np.zeros(len(picks))
+
+        def at(self, x):
+            e, s = ramps.at(x)
+            return e[..., picks], s[..., picks]
+
+    state = run_approach(system, tg, Picked(), base, {})  # (D, 2nv, R)
+    expected = state.transpose(0, 2, 1).copy()
+    far = picks < lay.n_far
+    expected[:, far, : truck.n_dof] -= 1e-3 * lay.rigid_translation
+    np.testing.assert_allclose(block.entry[:, picks], expected, rtol=0, atol=1e-6 * np.abs(expected).max())
+
+
+def test_dae_equals_full_simulation_at_nodes(small_set, truck, paper_bridge):
+    """Eq. (18) through the set's decomposition against full simulations on the same knots and steps:
+    float32 storage is the only difference."""
+    profiles = [_road(1, "B"), _road(2, "D"), with_step(_road(3, "A"), 0.0, 0.01)]
+    for i in (0, 3):
+        v = float(GRID.speed_nodes_kmh()[i])
+        for p in profiles:
+            full = full_simulation(truck, paper_bridge, small_set, p, v, GRID.damping_nodes_kns_m())
+            H = node_histories(small_set, ramp_scale_factors(small_set, p), np.array([i]))[0]
+            rows = small_set.layout.row_steps
+            expected = full.midspan_moment_nm[:, rows, 0] / full.m0_nm
+            np.testing.assert_allclose(H, expected, rtol=0, atol=5e-6 * np.abs(expected).max())
+            np.testing.assert_allclose(H.max(axis=1), full.daf[:, 0], atol=1e-5)
+
+
+def test_dae_between_speed_and_damping_nodes(small_set, truck, paper_bridge):
+    """Off the grid the DAE is interpolated: within the issue's 3e-3 of the full simulation."""
+    profile = with_pothole(_road(4, "C"), -2.0, 0.6, 0.02)
+    dampings = np.array([6.3, 10.0, 17.7, 31.0, 44.2])
+    for v in (80.4, 81.5, 83.7):
+        H = histories_at_speed(small_set, ramp_scale_factors(small_set, profile), v)
+        dae = (_barycentric_matrix(small_set, dampings) @ H).max(axis=1)
+        daf = full_simulation(truck, paper_bridge, small_set, profile, v, dampings).daf[:, 0]
+        assert np.abs(dae - daf).max() <= 3e-3, (v, dae, daf)
+
+
+def test_speed_weights_are_cubic_lagrange():
+    rs_grid = ResponseGrid(speed_min_kmh=60, speed_max_kmh=70, n_speeds=11)
+
+    class FakeSet:
+        grid = rs_grid
+
+    idx, w = speed_weights(FakeSet(), 63.0)
+    assert idx.tolist() == [3] and w.tolist() == [1.0]
+    for v in (60.3, 64.6, 69.9):
+        idx, w = speed_weights(FakeSet(), v)
+        nodes = rs_grid.speed_nodes_kmh()[idx]
+        assert len(idx) == 4 and nodes.min() <= v <= nodes.max()
+        for power in range(4):  # exact for cubics
+            assert np.dot(w, nodes**power) == pytest.approx(v**power, rel=1e-12)
+    with pytest.raises(ResponseError, match="speed_kmh must be within the response set's 60-70 km/h"):
+        speed_weights(FakeSet(), 71.0)
+
+
+def test_damping_interpolation_is_exact_at_nodes_and_sums_to_one(small_set):
+    nodes = GRID.damping_nodes_kns_m()
+    L = _barycentric_matrix(small_set, nodes)
+    np.testing.assert_allclose(L, np.eye(len(nodes)), atol=1e-12)
+    L = _barycentric_matrix(small_set, np.linspace(5, 45, 17))
+    np.testing.assert_allclose(L.sum(axis=1), 1.0, atol=1e-12)
+    assert nodes[0] == 5.0 and nodes[-1] == 45.0
+
+
+def test_optimum_is_the_continuous_minimum_of_the_curve(small_set):
+    profile = _road(5, "C")
+    result = dae_curve(small_set, profile, 81.3)
+    H = histories_at_speed(small_set, ramp_scale_factors(small_set, profile), 81.3)
+    dense = np.linspace(5, 45, 4001)
+    brute = (_barycentric_matrix(small_set, dense) @ H).max(axis=1)
+    assert result.dae_optimal <= brute.min() + 1e-6
+    assert result.dae_optimal == pytest.approx(
+        (_barycentric_matrix(small_set, [result.optimal_damping_kns_m]) @ H).max(), abs=1e-12
+    )
+    assert result.dae_passive == pytest.approx((_barycentric_matrix(small_set, [10.0]) @ H).max(), abs=1e-12)
+    assert result.dae_optimal <= result.dae_passive
+    assert result.dae.shape == result.damping_kns_m.shape
+
+
+def test_optimum_at_a_bound_is_flagged_and_real(small_set, truck, paper_bridge):
+    """When c_hat sits at a bound, the full simulation agrees the DAF keeps falling towards it."""
+    flagged = []
+    for seed in range(6, 14):
+        profile = _road(seed, "C")
+        result = dae_curve(small_set, profile, 82.0)
+        if result.at_bound is None:
+            continue
+        flagged.append(result.at_bound)
+        c = 45.0 if result.at_bound == "upper" else 5.0
+        inner = 40.0 if result.at_bound == "upper" else 8.0
+        daf = full_simulation(truck, paper_bridge, small_set, profile, 82.0, [c, inner]).daf[:, 0]
+        assert daf[0] <= daf[1] + 1e-6
+        assert result.optimal_damping_kns_m == pytest.approx(c, abs=0.2)
+    assert flagged, "no case at a bound among 8 class C roads: the check above never ran"
+
+
+def test_robust_optimum_minimises_the_worst_dae_over_the_band(small_set):
+    profile = _road(15, "B")
+    robust = dae_curve(small_set, profile, 82.0, speed_uncertainty_kmh=1.5)
+    assert robust.speed_band_kmh == (80.5, 83.5)
+    speeds = np.linspace(80.5, 83.5, 13)
+    s = ramp_scale_factors(small_set, profile)
+
+    def worst(c):
+        L = _barycentric_matrix(small_set, [c])
+        return max((L @ histories_at_speed(small_set, s, v)).max() for v in speeds)
+
+    assert robust.dae_optimal == pytest.approx(worst(robust.optimal_damping_kns_m), abs=1e-9)
+    for c in np.linspace(5, 45, 41):
+        assert robust.dae_optimal <= worst(c) + 1e-9
+    plain = dae_curve(small_set, profile, 82.0)
+    assert robust.dae_optimal >= plain.dae_optimal - 1e-12
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"speed_kmh": 79.0}, "speed_kmh must be within the response set's 80-84 km/h, got 79"),
+        ({"speed_kmh": 83.0, "speed_uncertainty_kmh": 2.0}, "speed band 81-85 km/h"),
+        ({"speed_kmh": 82.0, "passive_damping_kns_m": 50.0}, "passive_damping_kns_m must be within"),
+        ({"speed_kmh": 82.0, "speed_uncertainty_kmh": -1.0}, "speed_uncertainty_kmh must be >= 0"),
+    ],
+)
+def test_query_errors_say_what_is_wrong(small_set, kwargs, message):
+    with pytest.raises(ResponseError, match=message):
+        dae_curve(small_set, _road(1), **kwargs)
+
+
+def test_profile_that_misses_the_approach_or_deck_is_refused(small_set):
+    short_start = RoadProfile(-15.0, 0.1, np.zeros(300))
+    with pytest.raises(ResponseError, match=r"5\.000 m of approach before x = -15 m missing"):
+        dae_curve(small_set, short_start, 82.0)
+    short_end = RoadProfile(-20.0, 0.1, np.zeros(250))
+    with pytest.raises(ResponseError, match=r"x from -20 m to 10 m.*after x = 4\.9 m missing"):
+        dae_curve(small_set, short_end, 82.0)
+
+
+def test_incomplete_set_is_refused(truck, paper_bridge, small_set):
+    rs = empty_response_set(truck, paper_bridge, GRID).with_block(small_set.blocks[0])
+    with pytest.raises(ResponseError, match=r"incomplete: speed nodes \[1, 2, 3, 4\] are missing"):
+        dae_curve(rs, _road(1), 82.0)
+
+
+def test_any_profile_spacing_is_accepted(small_set):
+    """A 0.05 m profile and the same road at 0.1 m give the same DAE: the knots are interpolated."""
+    fine = synthesize_profile(33.0, roughness="B", seed=3, x0_m=-21.0, dx_m=0.05)
+    coarse = RoadProfile(fine.x0_m, 0.1, fine.elevation_m[::2])
+    a, b = dae_curve(small_set, fine, 81.0), dae_curve(small_set, coarse, 81.0)
+    assert a.dae_optimal == pytest.approx(b.dae_optimal, abs=1e-9)
+
+
+def test_grid_validation_names_the_field():
+    with pytest.raises(ResponseError, match="speed_min_kmh must be < speed_max_kmh"):
+        ResponseGrid(speed_min_kmh=90, speed_max_kmh=80)
+    with pytest.raises(ResponseError, match=r"approach_m must be a multiple of the 0\.1 m knot spacing"):
+        ResponseGrid(approach_m=50.05)
+    with pytest.raises(ResponseError, match=r"n_dampings must be in 2\.\.64"):
+        ResponseGrid(n_dampings=1)
+
+
+def test_layout_of_the_default_set(truck, paper_bridge):
+    """600 ramps from -50 m; direct columns from one truck length (10.3 m) before the deck; every
+    deck step with a static moment of at least 0.3 M0 kept."""
+    lay = response_layout(truck, paper_bridge, ResponseGrid())
+    assert lay.n_ramps == 600 and lay.ramp_x_m[0] == -50.0
+    first_direct = lay.ramp_x_m[lay.n_far]
+    assert -10.5 < first_direct <= -10.3
+    assert lay.substeps == 6
+    assert lay.in_window.sum() > 0.6 * lay.n_rows
+
+
+# ---- bytes ----
+
+
+def test_block_roundtrip(small_set):
+    block = small_set.blocks[1]
+    same = decode_block(encode_block(block, "float32"))
+    assert np.array_equal(same.moment, block.moment) and np.array_equal(same.entry, block.entry)
+    approx = decode_block(encode_block(block, "int16"))
+    peak = np.abs(block.moment).max(axis=1, keepdims=True)
+    # half a quantum per value, plus float32 rounding of the scaled product
+    assert np.all(np.abs(approx.moment - block.moment) <= 0.51 * peak / 32767)
+
+
+def test_set_roundtrip_gives_the_same_answers(small_set):
+    profile = _road(9, "C")
+    for codec, tol in (("float32", 0.0), ("int16", 2e-4)):
+        back = decode_set(encode_set(small_set, codec))
+        assert back.complete and back.model_fingerprint == small_set.model_fingerprint
+        a, b = dae_curve(small_set, profile, 81.7), dae_curve(back, profile, 81.7)
+        assert abs(a.dae_optimal - b.dae_optimal) <= tol
+        np.testing.assert_allclose(a.dae, b.dae, atol=tol)
+
+
+def test_encoding_is_deterministic(small_set):
+    assert encode_set(small_set) == encode_set(small_set)
+
+
+def test_corrupt_bytes_are_refused(small_set):
+    data = bytearray(encode_block(small_set.blocks[0]))
+    data[-100] ^= 0x01
+    with pytest.raises(ResponseFormatError, match="checksum mismatch"):
+        decode_block(bytes(data))
+    good = encode_block(small_set.blocks[0])
+    with pytest.raises(ResponseFormatError, match="format version 7"):
+        decode_block(good[:5] + (7).to_bytes(2, "little") + good[7:])
+    with pytest.raises(ResponseFormatError, match="starts with"):
+        decode_block(b"XXXXX" + good[5:])
+    with pytest.raises(ResponseFormatError, match="too short"):
+        decode_block(good[:4])
+    with pytest.raises(ResponseFormatError, match="payload is"):
+        decode_block(good[:-2])
+    with pytest.raises(ResponseFormatError, match="not a response set"):
+        decode_set(good)
+
+
+def test_a_block_from_another_grid_is_refused(small_set, truck, paper_bridge):
+    other = dataclasses.replace(GRID, speed_max_kmh=85.0)
+    rs = empty_response_set(truck, paper_bridge, other)
+    data = encode_set(small_set)
+    from app.physics.response_codec import check_block_fits
+
+    with pytest.raises(ResponseFormatError, match="is not the set's node"):
+        check_block_fits(rs, small_set.blocks[1])
+    assert decode_set(data).complete
+
+
+def test_full_simulation_refuses_another_model(small_set, paper_bridge):
+    with pytest.raises(ResponseError, match="different vehicle or bridge"):
+        full_simulation(build_vehicle("quarter-car"), paper_bridge, small_set, _road(1), 82.0, [10.0])
+
+
+def test_full_simulation_is_the_plain_simulation_on_the_knots(small_set, truck, paper_bridge):
+    """`full_simulation` adds nothing to the physics: the same as simulate_crossing on the knots."""
+    profile = _road(2)
+    a = full_simulation(truck, paper_bridge, small_set, profile, 81.0, [12.0]).daf[0, 0]
+    knots = -20.0 + 0.1 * np.arange(301)
+    road = ProfileRoad.from_arrays(-20.0, 0.1, profile.elevation_at(knots))
+    crossing = Crossing(81.0, start_x_m=-20.0, dt_max_s=0.1 / (GRID.substeps * 81.0 / 3.6))
+    b = simulate_crossing(truck, paper_bridge, crossing, road, 12e3, detail=False).daf[0, 0]
+    assert a == b
