@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -85,16 +86,43 @@ def simulate(path: str) -> dict[str, Any]:
     }
 
 
+def reproduce(out: str, set_path: str | None, seeds: int) -> None:
+    """``bfd reproduce``: write the validation report (progress on stderr)."""
+    from app.physics.response_codec import ResponseFormatError
+    from app.reproduce import ReportSize, run
+
+    if seeds < 1:
+        raise InputError(f"--seeds must be >= 1, got {seeds}")
+    if set_path is not None and not Path(set_path).is_file():
+        raise InputError(f"--set {set_path}: no such file")
+    try:
+        report = run(Path(out), Path(set_path) if set_path else None, ReportSize(seeds=seeds))
+    except ResponseFormatError as exc:
+        raise InputError(f"--set {set_path}: {exc}") from None
+    print(report)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    # many small matrix products: BLAS threads only thrash (style.md); before numpy is imported
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     parser = argparse.ArgumentParser(prog="bfd", description="Bridge-Friendly Damping")
     commands = parser.add_subparsers(dest="command", required=True)
     sim = commands.add_parser("simulate", help="full time-domain simulation of one crossing")
     sim.add_argument("file", help="JSON input: bridge, vehicle, speed_kmh, damping_kns_m, profile")
+    rep = commands.add_parser("reproduce", help="the paper's validation: a report folder with plots")
+    rep.add_argument("--out", default="bfd-report", help="folder for report.md and the plots")
+    rep.add_argument(
+        "--set", default=None, help="a response-set file from an earlier run (skips computing it)"
+    )
+    rep.add_argument("--seeds", type=int, default=3, help="seeds per artificial roughness (default 3)")
     args = parser.parse_args(argv)
     try:
         if args.command == "simulate":
             json.dump(simulate(args.file), sys.stdout)
             sys.stdout.write("\n")
+        elif args.command == "reproduce":
+            reproduce(args.out, args.set, args.seeds)
     except InputError as exc:
         print(f"bfd {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -38,7 +38,7 @@ from app.physics.dae import (  # noqa: E402
 )
 from app.physics.presets import build_vehicle  # noqa: E402
 from app.physics.profiles import synthesize_profile, with_pothole, with_step  # noqa: E402
-from app.physics.response_codec import decode_set  # noqa: E402
+from app.physics.response_codec import CODECS, decode_set, encode_set  # noqa: E402
 from app.physics.responses import ResponseGrid, compute_response_set  # noqa: E402
 
 ROUGHNESS = ["A", "B", "C", "D", 32e-6, 64e-6]
@@ -66,6 +66,7 @@ def main() -> None:
     parser.add_argument("set", nargs="?", help="response-set file; default: compute the default set")
     parser.add_argument("--cases", type=int, default=54)
     parser.add_argument("--seed", type=int, default=5000)
+    parser.add_argument("--codec", choices=CODECS, help="round-trip the set through this codec first")
     args = parser.parse_args()
     truck, bridge = build_vehicle("harris2007-5axle"), Bridge()
     if args.set:
@@ -74,6 +75,9 @@ def main() -> None:
         t0 = time.perf_counter()
         rs = compute_response_set(truck, bridge, ResponseGrid())
         print(f"computed the default set in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    if args.codec:
+        rs = decode_set(encode_set(rs, args.codec))
+        print(f"set round-tripped through the {args.codec} codec", file=sys.stderr)
     g = rs.grid
     nodes_v, nodes_c = g.speed_nodes_kmh(), g.damping_nodes_kns_m()
     rng = np.random.default_rng(args.seed)

@@ -128,14 +128,15 @@ def test_speed_weights_are_cubic_lagrange():
     class FakeSet:
         grid = rs_grid
 
-    idx, w = speed_weights(FakeSet(), 63.0)
+    node = float(rs_grid.speed_nodes_kmh()[3])
+    idx, w = speed_weights(FakeSet(), node)
     assert idx.tolist() == [3] and w.tolist() == [1.0]
     for v in (60.3, 64.6, 69.9):
         idx, w = speed_weights(FakeSet(), v)
-        nodes = rs_grid.speed_nodes_kmh()[idx]
-        assert len(idx) == 4 and nodes.min() <= v <= nodes.max()
-        for power in range(4):  # exact for cubics
-            assert np.dot(w, nodes**power) == pytest.approx(v**power, rel=1e-12)
+        nodes = np.log(rs_grid.speed_nodes_kmh()[idx])
+        assert len(idx) == 4 and nodes.min() <= np.log(v) <= nodes.max()
+        for power in range(4):  # exact for cubics in log(speed)
+            assert np.dot(w, nodes**power) == pytest.approx(np.log(v) ** power, rel=1e-12)
     with pytest.raises(ResponseError, match="speed_kmh must be within the response set's 60-70 km/h"):
         speed_weights(FakeSet(), 71.0)
 
@@ -326,3 +327,23 @@ def test_full_simulation_is_the_plain_simulation_on_the_knots(small_set, truck, 
     crossing = Crossing(81.0, start_x_m=-20.0, dt_max_s=0.1 / (GRID.substeps * 81.0 / 3.6))
     b = simulate_crossing(truck, paper_bridge, crossing, road, 12e3, detail=False).daf[0, 0]
     assert a == b
+
+
+def test_peak_rows_hold_the_max_of_every_curve_damping(small_set):
+    """The two-stage evaluation (coarse rows, then fine rows near coarse peaks) against all rows, on
+    very rough roads (class D, and a deep pothole on the deck) where the moment is most jagged."""
+    from app.physics.dae import _curve_dampings, peak_rows
+
+    _, L = _curve_dampings(small_set)
+    roads = [_road(seed, "D") for seed in range(20, 30)] + [with_pothole(_road(31, "B"), 4.0, 0.5, 0.05)]
+    selected = []
+    for k, profile in enumerate(roads):
+        v = 80.0 + 4.0 * k / len(roads)
+        s = ramp_scale_factors(small_set, profile)
+        part, rows = peak_rows(small_set, s, v)
+        every = histories_at_speed(small_set, s, v)
+        # float32 products over a subset of rows round differently: 1e-6 of M0
+        np.testing.assert_allclose(part, every[:, rows], rtol=0, atol=1e-6)
+        np.testing.assert_allclose((L @ part).max(axis=1), (L @ every).max(axis=1), rtol=0, atol=1e-6)
+        selected.append(len(rows) / small_set.layout.n_rows)
+    assert max(selected) < 0.9  # otherwise the two stages save nothing

@@ -7,11 +7,12 @@ For a profile and speed:
 2. at each speed node of the interpolation stencil and each damping node, (18) is evaluated as one
    product with the block's columns: ``M = [M_f | Psi | D] [1; E^T s; s_direct]``
    (see :mod:`app.physics.responses`);
-3. the histories are interpolated to the speed by cubic Lagrange interpolation between the uniform
-   speed nodes (4 nodes; 1 at a node), then to any damping by barycentric interpolation on the
+3. the histories are interpolated to the speed by cubic Lagrange interpolation in log(speed) between
+   the speed nodes (4 nodes; 1 at a node), then to any damping by barycentric interpolation on the
    Chebyshev-Lobatto nodes in ``theta = c/(c + c_ref)``; ``DAE(c) = max over rows of M(c)``;
-4. ``c_hat`` minimises DAE over the damping range: the curve on a fine grid, then a bounded scalar
-   minimisation between the neighbours of the best grid point, so ``c_hat`` is continuous.
+4. ``c_hat`` minimises DAE over the damping range: the curve on a fine grid, then two rounds of
+   zooming between the neighbours of the best grid point, so ``c_hat`` is continuous (to 1e-3
+   kNs/m).  Only the rows that can hold a peak are evaluated (`peak_rows`).
 
 The robust variant minimises ``max over the speed band of DAE(c, v)``, the band sampled every
 0.25 km/h and at its ends.
@@ -24,7 +25,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from app.physics.beam import Bridge
 from app.physics.crossing import KNOT_SPACING_M, CrossingResult, ProfileRoad, simulate_crossing
@@ -37,6 +37,12 @@ BAND_STEP_KMH = 0.25
 # A coarse (knot) row outside the window within this much of the window's max flags the result:
 # between knots the moment can exceed its knot samples by ~0.02 M0 on a class D road (measured).
 WINDOW_MARGIN = 0.05
+# Fine rows are evaluated near coarse rows within this much of a curve's coarse maximum (see
+# `peak_rows`): three times the largest excursion between knot rows measured (0.018 M0, class D).
+COARSE_MARGIN = 0.06
+# Dampings at which the coarse stage looks for peaks: 1 kNs/m apart over 5-45 kNs/m; between them
+# a history changes by far less than the margin.
+DETECT_POINTS = 41
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,28 +99,30 @@ def speed_weights(rs: ResponseSet, speed_kmh: float) -> tuple[np.ndarray, np.nda
             "precompute a set that covers it"
         )
     n = grid.n_speeds
-    t = (speed_kmh - lo) / (hi - lo) * (n - 1)
+    t = math.log(speed_kmh / lo) / math.log(hi / lo) * (n - 1)
     nearest = round(t)
     if abs(t - nearest) < 1e-9:
         return np.array([nearest]), np.ones(1)
     order = min(4, n)
     first = min(max(math.floor(t) - (order // 2 - 1), 0), n - order)
     idx = np.arange(first, first + order)
-    # uniform nodes: the Lagrange weights in node-index units
-    w = np.array(
-        [np.prod([(t - idx[m]) / (idx[j] - idx[m]) for m in range(order) if m != j]) for j in range(order)]
-    )
+    # nodes uniform in log(speed): the Lagrange weights in node-index units of log(speed)
+    d = t - idx
+    others = ~np.eye(order, dtype=bool)
+    w = np.prod(np.where(others, d[None, :] / (idx[:, None] - idx[None, :] + ~others), 1.0), axis=1)
     return idx, w
 
 
-def _barycentric_matrix(rs: ResponseSet, damping_kns_m: np.ndarray) -> np.ndarray:
+def _barycentric_matrix(rs: ResponseSet, damping_kns_m: np.ndarray | list[float]) -> np.ndarray:
     """(len(c), P): interpolation weights of the damping nodes at each damping (rows sum to 1)."""
-    nodes = rs.grid.theta_nodes()
-    p = nodes.shape[0]
-    w = (-1.0) ** np.arange(p)
-    w[0] *= 0.5
-    w[-1] *= 0.5
-    theta = rs.grid.theta(np.atleast_1d(damping_kns_m))
+    if "theta" not in rs._cache:
+        p = rs.grid.n_dampings
+        w = (-1.0) ** np.arange(p)
+        w[0] *= 0.5
+        w[-1] *= 0.5
+        rs._cache["theta"] = (rs.grid.theta_nodes(), w)
+    nodes, w = rs._cache["theta"]
+    theta = rs.grid.theta(np.atleast_1d(np.asarray(damping_kns_m, dtype=float)))
     diff = theta[:, None] - nodes[None, :]
     exact = np.abs(diff) < 1e-14
     diff[exact] = 1.0
@@ -125,21 +133,22 @@ def _barycentric_matrix(rs: ResponseSet, damping_kns_m: np.ndarray) -> np.ndarra
     return L
 
 
-def _curve_dampings(rs: ResponseSet) -> np.ndarray:
+def _curve_dampings(rs: ResponseSet) -> tuple[np.ndarray, np.ndarray]:
     key = "curve"
     if key not in rs._cache:
         g = rs.grid
         c = np.linspace(g.damping_min_kns_m, g.damping_max_kns_m, CURVE_POINTS)
         rs._cache[key] = (c, _barycentric_matrix(rs, c))
-    return rs._cache[key]  # type: ignore[return-value]
+    c_grid, weights = rs._cache[key]
+    return c_grid, weights
 
 
-def node_histories(rs: ResponseSet, s: np.ndarray, speed_indices: np.ndarray) -> np.ndarray:
-    """(len(speed_indices), P, rows): the moment / M0 of (18) at speed and damping nodes."""
+def _node_vectors(rs: ResponseSet, s: np.ndarray, speed_indices: np.ndarray) -> list[np.ndarray]:
+    """Per speed node the (P, columns) vectors ``[1, E^T s, s_direct]`` of (18)."""
     lay = rs.layout
     s32 = np.asarray(s, dtype=np.float32)
-    out = np.empty((len(speed_indices), rs.grid.n_dampings, lay.n_rows))
-    for n, i in enumerate(speed_indices):
+    out = []
+    for i in speed_indices:
         block = rs.blocks[int(i)]
         if block is None:
             raise ResponseError(f"the response set has no block for speed node {int(i)} yet")
@@ -147,14 +156,109 @@ def node_histories(rs: ResponseSet, s: np.ndarray, speed_indices: np.ndarray) ->
         z[:, 0] = 1.0
         z[:, 1 : 1 + lay.n_state] = s32 @ block.entry  # (P, ns)
         z[:, 1 + lay.n_state :] = s32[lay.n_far :]
-        out[n] = np.matmul(block.moment, z[:, :, None])[:, :, 0]
+        out.append(z)
     return out
 
 
+def _rows_at(
+    rs: ResponseSet,
+    speed_indices: np.ndarray,
+    weights: np.ndarray,
+    z: list[np.ndarray],
+    rows: slice | np.ndarray,
+) -> np.ndarray:
+    """(P, rows): the sum over the speed nodes of weight x (the block's rows @ z)."""
+    total: np.ndarray | None = None
+    for i, w, zi in zip(speed_indices, weights, z, strict=True):
+        block = rs.blocks[int(i)]
+        assert block is not None  # checked by _node_vectors
+        moment = block.moment
+        part = w * np.matmul(moment[:, rows], zi[:, :, None])[:, :, 0]
+        total = part if total is None else total + part
+    assert total is not None
+    return total
+
+
+def node_histories(rs: ResponseSet, s: np.ndarray, speed_indices: np.ndarray) -> np.ndarray:
+    """(len(speed_indices), P, rows): the moment / M0 of (18) at speed and damping nodes, all rows."""
+    z = _node_vectors(rs, s, speed_indices)
+    return np.stack(
+        [
+            _rows_at(rs, np.array([i]), np.ones(1), [zi], slice(None))
+            for i, zi in zip(speed_indices, z, strict=True)
+        ]
+    )
+
+
 def histories_at_speed(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> np.ndarray:
-    """(P, rows): the moment / M0 at the damping nodes, interpolated to ``speed_kmh``."""
+    """(P, rows): the moment / M0 at the damping nodes, interpolated to ``speed_kmh``, all rows."""
     idx, w = speed_weights(rs, speed_kmh)
-    return np.tensordot(w, node_histories(rs, s, idx), axes=1)
+    return _rows_at(rs, idx, w, _node_vectors(rs, s, idx), slice(None))
+
+
+def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndarray, np.ndarray]:
+    """(P, n) histories at the rows that can hold a peak of any DAE(c), and those rows' indices.
+
+    The coarse rows (the knot rows) are evaluated first; the fine rows only in the coarse
+    intervals next to a coarse row within `COARSE_MARGIN` of the largest coarse value at one of
+    `DETECT_POINTS` dampings.  For a vehicle whose axle spacings are whole knots (the paper's truck) every
+    kink of the moment (an axle passing a knot, midspan or a deck end) falls on a knot row, so
+    between coarse rows the moment is smooth; the largest excursion above its knot samples
+    measured is 0.018 M0 (class D roads at 60 km/h).  tests/test_dae.py checks that the max over
+    the selected rows equals the max over all rows on very rough roads.
+    """
+    lay = rs.layout
+    idx, w = speed_weights(rs, speed_kmh)
+    z = _node_vectors(rs, s, idx)
+    coarse = _rows_at(rs, idx, w, z, slice(0, lay.n_coarse))
+    if "detect" not in rs._cache:
+        g = rs.grid
+        rs._cache["detect"] = _barycentric_matrix(
+            rs, np.linspace(g.damping_min_kns_m, g.damping_max_kns_m, DETECT_POINTS)
+        )
+    m = rs._cache["detect"] @ coarse  # (dampings, coarse rows)
+    hot = (m >= m.max(axis=1, keepdims=True) - COARSE_MARGIN).any(axis=0)
+    # interval i + 1 (of n_coarse + 1, with the two open ends) lies between coarse rows i and i + 1
+    hot_interval = np.zeros(lay.n_coarse + 1, dtype=bool)
+    hot_interval[:-1] |= hot
+    hot_interval[1:] |= hot
+    if "fine_bounds" not in rs._cache:
+        # the fine rows of interval k are the contiguous rows bounds[k]:bounds[k + 1] after the coarse
+        counts = np.bincount(lay.fine_intervals() + 1, minlength=lay.n_coarse + 1)
+        rs._cache["fine_bounds"] = lay.n_coarse + np.concatenate([[0], np.cumsum(counts)])
+    bounds = rs._cache["fine_bounds"]
+    # runs of hot intervals are contiguous slices of rows: views, no copies
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], hot_interval.astype(np.int8), [0]])))
+    parts, rows = [coarse], [np.arange(lay.n_coarse)]
+    for first, stop in zip(edges[::2], edges[1::2], strict=True):
+        a, b = int(bounds[first]), int(bounds[stop])
+        if b > a:
+            parts.append(_rows_at(rs, idx, w, z, slice(a, b)))
+            rows.append(np.arange(a, b))
+    return np.concatenate(parts, axis=1), np.concatenate(rows)
+
+
+def _refine(
+    f, c_grid: np.ndarray, curve: np.ndarray, extra_c: float, rounds: int = 2, points: int = 21
+) -> tuple[float, float, float]:
+    """Zoom on the grid minimum: ``points`` evaluations between its neighbours, ``rounds`` times
+    (resolution step / (points - 1)^rounds); f maps an array of dampings to DAE values.  Returns
+    the minimiser, the minimum and f(extra_c), which rides along with the first round."""
+    j = int(np.argmin(curve))
+    lo, hi = c_grid[max(j - 1, 0)], c_grid[min(j + 1, len(c_grid) - 1)]
+    best_c, best = float(c_grid[j]), float(curve[j])
+    extra = float("nan")
+    for n in range(rounds):
+        cs = np.linspace(lo, hi, points)
+        values = f(np.append(cs, extra_c) if n == 0 else cs)
+        if n == 0:
+            extra, values = float(values[-1]), values[:-1]
+        k = int(np.argmin(values))
+        if values[k] < best:
+            best_c, best = float(cs[k]), float(values[k])
+        step = cs[1] - cs[0]
+        lo, hi = max(lo, best_c - step), min(hi, best_c + step)
+    return best_c, best, extra
 
 
 def dae_curve(
@@ -191,49 +295,44 @@ def dae_curve(
             f"the response set is incomplete: speed nodes {rs.missing_speed_indices()} are missing"
         )
     s = ramp_scale_factors(rs, profile)
+    band: tuple[float, float] | None = None
     if speed_uncertainty_kmh > 0:
         band = (speed_kmh - speed_uncertainty_kmh, speed_kmh + speed_uncertainty_kmh)
         for end in band:
             if not (g.speed_min_kmh - 1e-9 <= end <= g.speed_max_kmh + 1e-9):
                 raise ResponseError(
-                    f"speed band {band[0]:g}-{band[1]:g} km/h (speed_kmh +/- speed_uncertainty_kmh) must lie "
-                    f"within the response set's {g.speed_min_kmh:g}-{g.speed_max_kmh:g} km/h"
+                    f"speed band {band[0]:g}-{band[1]:g} km/h (speed_kmh +/- speed_uncertainty_kmh) "
+                    f"must lie within the response set's {g.speed_min_kmh:g}-{g.speed_max_kmh:g} km/h"
                 )
         n = max(2, math.ceil((band[1] - band[0]) / BAND_STEP_KMH - 1e-9) + 1)
-        speeds = np.linspace(band[0], band[1], n)
-        stencils = [speed_weights(rs, float(v)) for v in speeds]
+        stencils = [speed_weights(rs, float(v)) for v in np.linspace(band[0], band[1], n)]
         used = np.unique(np.concatenate([i for i, _ in stencils]))
         at_nodes = node_histories(rs, s, used)
         where = {int(i): k for k, i in enumerate(used)}
         H = np.stack([np.tensordot(w, at_nodes[[where[int(j)] for j in i]], axes=1) for i, w in stencils])
+        window = rs.layout.in_window
     else:
-        band = None
-        H = histories_at_speed(rs, s, speed_kmh)[None]  # (1, P, rows)
-    window = rs.layout.in_window
+        rows_h, rows = peak_rows(rs, s, speed_kmh)
+        H = rows_h[None]  # (1, P, rows)
+        window = rs.layout.in_window[rows]
+
+    n_in = int(window.sum())
+    H = np.concatenate([H[:, :, window], H[:, :, ~window]], axis=2)  # window rows first
 
     def worst(L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # (c, P) weights -> DAE over the window and over the coarse rows outside, worst over speeds
-        m = np.matmul(L[None], H)  # (speeds, c, rows)
-        inside = m[:, :, window].max(axis=2).max(axis=0)
-        outside = (
-            m[:, :, ~window].max(axis=2).max(axis=0) if (~window).any() else np.full(L.shape[0], -np.inf)
-        )
+        m = np.matmul(L, H)  # (speeds, c, rows)
+        inside = m[:, :, :n_in].max(axis=2).max(axis=0)
+        outside = m[:, :, n_in:].max(axis=2).max(axis=0) if m.shape[2] > n_in else np.full(len(L), -np.inf)
         return inside, outside
+
+    def dae_at(c: np.ndarray) -> np.ndarray:
+        return np.maximum(*worst(_barycentric_matrix(rs, c)))
 
     c_grid, L_grid = _curve_dampings(rs)
     inside, outside = worst(L_grid)
     curve = np.maximum(inside, outside)
-    j = int(np.argmin(curve))
-
-    def f(c: float) -> float:
-        a, b = worst(_barycentric_matrix(rs, np.array([c])))
-        return float(max(a[0], b[0]))
-
-    lo_c, hi_c = c_grid[max(j - 1, 0)], c_grid[min(j + 1, len(c_grid) - 1)]
-    found = minimize_scalar(f, bounds=(lo_c, hi_c), method="bounded", options={"xatol": 1e-4})
-    c_hat, dae_hat = float(found.x), float(found.fun)
-    if curve[j] < dae_hat:  # the bounded search stays inside; an end point can be the minimum
-        c_hat, dae_hat = float(c_grid[j]), float(curve[j])
+    c_hat, dae_hat, dae_passive = _refine(dae_at, c_grid, curve, passive_damping_kns_m)
     step = c_grid[1] - c_grid[0]
     at_bound: Literal["lower", "upper"] | None = None
     if c_hat - g.damping_min_kns_m < 0.5 * step:
@@ -248,7 +347,7 @@ def dae_curve(
         optimal_damping_kns_m=c_hat,
         dae_optimal=dae_hat,
         passive_damping_kns_m=float(passive_damping_kns_m),
-        dae_passive=f(passive_damping_kns_m),
+        dae_passive=dae_passive,
         at_bound=at_bound,
         peak_in_window=bool(np.all(outside < inside - WINDOW_MARGIN)),
     )

@@ -146,6 +146,7 @@ def set_header(rs: ResponseSet) -> dict[str, Any]:
             "n_direct": lay.n_direct,
             "n_state": lay.n_state,
             "rigid_translation": lay.rigid_translation.tolist(),
+            "n_coarse": lay.n_coarse,
         },
     }
 
@@ -169,6 +170,7 @@ def response_set_from_header(header: dict[str, Any]) -> ResponseSet:
             n_direct=int(h["n_direct"]),
             n_state=int(h["n_state"]),
             rigid_translation=np.asarray(h["rigid_translation"], dtype=float),
+            n_coarse=int(h["n_coarse"]),
         )
         return ResponseSet(
             grid=grid,

@@ -25,12 +25,14 @@ and time invariance (up to the integrator's error) and far smaller than K full h
   least ``window_fraction`` of M0 are kept at every time step (the max has always been inside in
   our checks: see tests/test_dae.py); outside that window only the steps at knots are kept, so a
   query can tell when a peak outside the window might have been missed.
-* Grid.  Speeds are uniform nodes, interpolated with cubic Lagrange weights at fixed positions of
-  the rows.  The error comes from the phase ``omega d / v`` of oscillations excited a distance d
-  earlier, which is why nodes uniform in slowness ``1/v`` looked natural; but the amplitudes grow
-  with speed (and peak where axle spacings match the bridge's period), so the measured error at a
-  fixed slowness step is 40 times larger at 118 km/h than at 61 km/h, and uniform speed nodes
-  (1 km/h by default) do better for the same count (benchmarks/README.md).  Dampings are
+* Grid.  Speeds are nodes uniform in ``log v`` (1.16 % apart by default: 0.69 km/h at 60 km/h,
+  1.39 km/h at 120 km/h), interpolated with cubic Lagrange weights at fixed positions of the rows.
+  The error comes from the phase ``omega d / v`` of oscillations excited a distance d earlier,
+  whose sensitivity to speed falls as ``1/v^2``, so nodes uniform in slowness ``1/v`` looked
+  natural; but the amplitudes grow with speed (and peak where axle spacings match the bridge's
+  period): at a fixed slowness step the measured error is 40 times larger at 118 km/h than at
+  61 km/h, while uniform 1 km/h nodes left the worst errors at the low end.  Geometric spacing sits
+  between the two (benchmarks/README.md).  Dampings are
   Chebyshev-Lobatto nodes in ``theta = c/(c + c_ref)``: the controllable damper is a rank-one term
   of C, so (exactly for the time-invariant parts of the problem) responses are Moebius functions of
   c, smooth in theta; 7 nodes there do better than 13 in c itself.
@@ -44,7 +46,7 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -154,8 +156,10 @@ class ResponseGrid:
         return max(1, math.ceil(KNOT_SPACING_M / (v_min * self.dt_max_s) - 1e-9))
 
     def speed_nodes_kmh(self) -> np.ndarray:
-        """Speeds uniform in speed, ascending, both ends included (see the module docstring)."""
-        return np.linspace(self.speed_min_kmh, self.speed_max_kmh, self.n_speeds)
+        """Speeds uniform in log(speed), ascending, both ends included (see the module docstring)."""
+        nodes = np.geomspace(self.speed_min_kmh, self.speed_max_kmh, self.n_speeds)
+        nodes[0], nodes[-1] = self.speed_min_kmh, self.speed_max_kmh
+        return nodes
 
     def theta(self, damping_kns_m: np.ndarray | float) -> np.ndarray:
         """The interpolation variable ``theta = c/(c + c_ref)`` (see module docstring)."""
@@ -194,9 +198,12 @@ class ResponseLayout:
     """Where things sit in a set's arrays; follows from the vehicle, bridge and grid alone.
 
     Rows are deck-phase time steps (front contact at ``row_front_x_m``), ``in_window`` marks those
-    kept at every step.  Ramps ``0..n_ramps-1`` start at ``ramp_x_m``; the last ``n_direct`` of them
-    have direct columns.  Columns of a block's ``moment`` are ``[smooth road, 2nv entry-state
-    components, n_direct direct ramps]``.
+    kept at every step.  The first ``n_coarse`` rows, in step order, are the coarse rows (the steps
+    at which the front contact is on a knot); the other rows follow in step order, so a query can
+    evaluate the coarse rows first and then only the fine rows near a peak (:mod:`app.physics.dae`).
+    Ramps ``0..n_ramps-1`` start at ``ramp_x_m``; the last ``n_direct`` of them have direct columns.
+    Columns of a block's ``moment`` are ``[smooth road, 2nv entry-state components, n_direct direct
+    ramps]``.
     """
 
     substeps: int
@@ -211,6 +218,7 @@ class ResponseLayout:
     n_direct: int
     n_state: int
     rigid_translation: np.ndarray
+    n_coarse: int
 
     @property
     def n_ramps(self) -> int:
@@ -232,6 +240,12 @@ class ResponseLayout:
     def profile_end_m(self) -> float:
         """The last knot a profile must reach: the end of the last ramp."""
         return float(self.ramp_x_m[-1] + KNOT_SPACING_M)
+
+    def fine_intervals(self) -> np.ndarray:
+        """For each fine row, the coarse interval it lies in: i for a step between coarse rows i
+        and i + 1 (coarse rows are in step order)."""
+        coarse = self.row_steps[: self.n_coarse]
+        return np.searchsorted(coarse, self.row_steps[self.n_coarse :]) - 1
 
     def entry_lags(self) -> np.ndarray:
         """Steps from each ramp's first contact to deck entry; negative for ramps not yet reached."""
@@ -256,8 +270,11 @@ def response_layout(vehicle: VehicleModel, bridge: Bridge, grid: ResponseGrid) -
         bridge.span_m, vehicle.static_contact_force_n, vehicle.contact_offset_m, x_front[deck]
     )
     window = static >= grid.window_fraction * m0 - 1e-9 * m0
-    at_knot = (deck % grid.substeps) == (tg.n_entry + 1) % grid.substeps
+    offset = deck - (tg.n_entry + 1)
+    at_knot = offset % grid.substeps == 0
     keep = window | at_knot
+    # the knot rows come first in the row order: the coarse stage of a query (app.physics.dae)
+    order = np.concatenate([np.flatnonzero(at_knot), np.flatnonzero(keep & ~at_knot)])
     n_ramps = math.ceil((bridge.span_m + grid.approach_m) / KNOT_SPACING_M - 1e-9)
     ramp_x = grid.start_x_m + KNOT_SPACING_M * np.arange(n_ramps)
     entry_x = float(x_front[tg.n_entry])
@@ -269,9 +286,10 @@ def response_layout(vehicle: VehicleModel, bridge: Bridge, grid: ResponseGrid) -
         n_entry=tg.n_entry,
         n_steps=tg.n_steps,
         entry_front_x_m=entry_x,
-        row_steps=deck[keep],
-        row_front_x_m=x_front[deck[keep]],
-        in_window=window[keep],
+        row_steps=deck[order],
+        row_front_x_m=x_front[deck[order]],
+        in_window=window[order],
+        n_coarse=int(at_knot.sum()),
         ramp_x_m=ramp_x,
         n_direct=int(n_ramps - far.sum()),
         n_state=2 * vehicle.n_dof,
@@ -394,7 +412,8 @@ class ResponseSet:
     vehicle_name: str
     model_fingerprint: str
     blocks: tuple[ResponseBlock | None, ...]
-    _cache: dict[str, object] = field(default_factory=dict, repr=False)
+    # query helpers derived from the grid and layout (app.physics.dae), computed once per set
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
     def complete(self) -> bool:

@@ -1,0 +1,73 @@
+"""`bfd reproduce` on a small response set (70-74 km/h): the report is written, its plots are PNGs,
+and its numbers hold together (the default size is timed in benchmarks/README.md)."""
+
+import re
+import subprocess
+import sys
+
+import pytest
+
+from app.physics.response_codec import encode_set
+from app.physics.responses import ResponseGrid, compute_response_set
+from app.reproduce import ReportSize, run
+
+
+@pytest.fixture(scope="module")
+def small_set_file(tmp_path_factory, truck, paper_bridge):
+    grid = ResponseGrid(speed_min_kmh=70.0, speed_max_kmh=74.0, n_speeds=3)
+    path = tmp_path_factory.mktemp("set") / "set.bfdrs"
+    path.write_bytes(encode_set(compute_response_set(truck, paper_bridge, grid), "float32"))
+    return path
+
+
+def test_report_is_written_and_consistent(tmp_path, small_set_file):
+    report = run(tmp_path, small_set_file, ReportSize(seeds=1, speed_step_kmh=2.0, sweep_points=9))
+    text = report.read_text()
+    for png in ("fig6_dae_daf_72kmh.png", "fig8_smooth.png", "fig9_rough.png", "profiles.png"):
+        assert (tmp_path / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert png in text
+    rows = re.findall(
+        r"^\| (AR\d-\d|ISO-[A-D]) \|.*\| ([\d.]+) \| ([\d.]+) \| (-?[\d.]+) % \| (-?[\d.]+) % \|", text, re.M
+    )
+    assert [r[0] for r in rows] == ["AR1-1", "AR2-1", "ISO-A", "ISO-B", "ISO-C", "ISO-D"]
+    for _, passive, bf, daf_red, inc_red in rows:
+        passive, bf = float(passive), float(bf)
+        # c_hat minimises the DAE, which is within 3e-3 of the DAF: never worse than passive by more
+        assert bf <= passive + 3e-3
+        # the table's DAFs are rounded to 1e-3: the percentages recomputed from them carry that
+        assert float(daf_red) == pytest.approx(100 * (passive - bf) / passive, abs=0.11)
+        assert float(inc_red) == pytest.approx(
+            100 * (passive - bf) / (passive - 1), abs=0.05 + 100 * 1e-3 / (passive - 1)
+        )
+    assert "NL1" in text and "11.7 %" in text  # the paper's numbers are set beside ours
+
+
+def test_cli_reports_a_missing_set_in_one_line(tmp_path):
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "reproduce",
+            "--out",
+            str(tmp_path / "r"),
+            "--set",
+            str(tmp_path / "nope"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 2
+    assert out.stderr.strip().count("\n") == 0 and "no such file" in out.stderr
+
+
+def test_cli_refuses_a_file_that_is_not_a_set(tmp_path):
+    bad = tmp_path / "bad.bfdrs"
+    bad.write_bytes(b"hello world, not a set")
+    out = subprocess.run(
+        [sys.executable, "-m", "app.cli", "reproduce", "--out", str(tmp_path / "r"), "--set", str(bad)],
+        capture_output=True,
+        text=True,
+    )
+    last = out.stderr.strip().splitlines()[-1]  # after the progress line, one line of error
+    assert out.returncode == 2 and last.startswith("bfd reproduce: error:") and "not a response set" in last
