@@ -86,11 +86,13 @@ def response_set(path: Path | None, save_to: Path, workers: int = 2) -> Response
 
 def profiles(size: ReportSize) -> dict[str, tuple[str, RoadProfile]]:
     """Label -> (description, profile), all from x = -50 m to past the deck's end."""
-    out: dict[str, tuple[str, RoadProfile]] = {}
+    out: dict[str, tuple[str, RoadProfile]] = {
+        "smooth": ("no roughness (the baseline)", RoadProfile(-50.0, 0.1, np.zeros(611)))
+    }
     for name, gd in (("AR1", 32e-6), ("AR2", 64e-6)):
         for s in range(1, size.seeds + 1):
             out[f"{name}-{s}"] = (
-                f"G_d(n0) = {gd:.0e} m^3, seed {s}",
+                f"G_d(n0) = {gd * 1e6:g}e-6 m^3, seed {s}",
                 synthesize_profile(61.0, roughness=gd, seed=100 + s, x0_m=-50.0),
             )
     for cls in "ABCD":
@@ -171,6 +173,7 @@ def _plot_fig6(rs: ResponseSet, profile: RoadProfile, size: ReportSize, out: Pat
         "c_daf": float(sweep[j]),
         "max_err": float(np.abs(np.interp(sweep, result.damping_kns_m, result.dae) - daf).max()),
         "points": float(len(sweep)),
+        "daf_min": float(daf[j]),
     }
 
 
@@ -258,6 +261,24 @@ def run(out_dir: Path, set_path: Path | None = None, size: ReportSize = ReportSi
     return report
 
 
+def _ride_sentence(rows: list[dict[str, float | str]], sweeps: dict[str, SpeedSweep]) -> str:
+    """What the ride columns show, from the numbers: the largest rise of each and when it happens."""
+    tyre = max(rows, key=lambda r: float(r["tyre_change_pct"]))
+    body = max(rows, key=lambda r: abs(float(r["body_change_pct"])))
+    s = sweeps[str(tyre["label"])]
+    soft = int((s.c_hat_kns_m < PASSIVE_KNS_M).sum())
+    return (
+        "* Ride: the RMS tractor-body acceleration changes by at most "
+        f"{float(body['body_change_pct']):+.1f} % "
+        f"({body['label']}), close to the paper's 'up to 2.0 %'. The RMS drive-axle tyre force, which the "
+        "paper found largely unaffected, rises here by up to "
+        f"{float(tyre['tyre_change_pct']):+.1f} % ({tyre['label']}), where c_hat is below the passive "
+        f"10 kNs/m at {soft} of {len(s.speeds_kmh)} speeds: a softer drive-axle damper lets that axle hop "
+        "more. Our RMS is over the whole run (approach and deck); the paper does not say over what "
+        "window it took its RMS."
+    )
+
+
 def _pct(new: float, old: float) -> float:
     return 100.0 * (new - old) / old
 
@@ -297,8 +318,9 @@ def _markdown(
     seconds: float,
 ) -> str:
     rows = table2_rows(items, sweeps)
-    inc = [float(r["increment_reduction_pct"]) for r in rows]
-    ride = [abs(float(r["body_change_pct"])) for r in rows] + [abs(float(r["tyre_change_pct"])) for r in rows]
+    inc = [float(r["increment_reduction_pct"]) for r in rows if r["label"] != "smooth"]
+    ar1_daf = [float(r["daf_passive"]) for r in rows if str(r["label"]).startswith("AR1")]
+    ar1 = (min(ar1_daf), max(ar1_daf))
     g = rs.grid
     lines = [
         "# BFD: the paper's validation reproduced",
@@ -324,6 +346,15 @@ def _markdown(
         f"{int(fig6['points'])}-point sweep is {fig6['c_daf']:.1f} kNs/m (the paper: 13.0 against 12.8 "
         "on its own test profile). The largest gap between the curve and the simulated points is "
         f"{fig6['max_err']:.1e}.",
+        "",
+        f"At the optimum the DAF is {fig6['daf_min']:.3f}"
+        + (
+            ": below 1, because at the instant of the static maximum the axles on the deck are "
+            "unloading (their dynamic forces are below the static ones); tests/test_crossing.py "
+            "shows such a case."
+            if fig6["daf_min"] < 1
+            else "."
+        ),
         "",
         "## Figs. 8 and 9 analogues: c_hat and DAF against speed",
         "",
@@ -363,10 +394,10 @@ def _markdown(
         "",
         "## How this compares with the paper, and why it differs",
         "",
-        f"* Here the bridge-friendly damping removes {min(inc):.1f} % to {max(inc):.1f} % of the dynamic "
-        "increment (the paper: 11.7 % to 40.7 %), and changes the ride quantities by at most "
-        f"{max(ride):.1f} % (the paper: up to about 2 % for the body acceleration, the tyre force "
-        "largely unaffected).",
+        f"* On the rough roads the bridge-friendly damping removes {min(inc):.1f} % to {max(inc):.1f} % "
+        "of the dynamic increment (the paper: 11.7 % to 40.7 %). Our passive maximum DAFs on the "
+        f"G_d(n0) = 32e-6 m^3 roads are {ar1[0]:.3f} to {ar1[1]:.3f} against the paper's AR1 1.082, and "
+        f"the smooth road alone gives {float(rows[0]['daf_passive']):.3f}.",
         "* The measured profiles NL1, NL2, SI1 and SI2 are not available, so the table uses synthetic",
         "  roads. The paper's AR1 and AR2 are single realisations of G_d(n0) = 32e-6 and 64e-6 m^3; ours are",
         "  other seeds of the same spectra, and a single realisation's maximum DAF depends strongly on the",
@@ -380,8 +411,7 @@ def _markdown(
         "* The optimum often lies at a bound of the damper's range: there the DAF keeps falling towards",
         "  the bound in the full simulation as well (tests/test_dae.py checks this), i.e. a wider damper",
         "  range would help more. The paper's Figs. 8-9 show the same jumps between the bounds.",
-        "* Ride: c_hat changes only the drive axle's damper, so the tractor-body acceleration and the",
-        "  drive-axle tyre force change little.",
+        _ride_sentence(rows, sweeps),
         "",
     ]
     return "\n".join(lines)

@@ -51,7 +51,7 @@ def profiles(n_cases: int, seed0: int = 5000):
     while len(out) < n_cases - 3:
         rough = ROUGHNESS[k % len(ROUGHNESS)]
         seed = seed0 + k
-        label = f"{rough if isinstance(rough, str) else f'{rough:.0e}'} seed {seed}"
+        label = f"{rough if isinstance(rough, str) else f'{rough * 1e6:g}e-6'} seed {seed}"
         out.append((label, synthesize_profile(62.0, roughness=rough, seed=seed, x0_m=-51.0)))
         k += 1
     base = synthesize_profile(62.0, roughness="B", seed=seed0 + 999, x0_m=-51.0)

@@ -8,7 +8,8 @@ Prints, for the default response set of the paper's bridge and truck (or the gri
 * query time in-process for a 60 m profile: DAE curve + optimum, at a speed node and between nodes
   (median and 99th percentile of 300 queries on fresh profiles), and the robust +/- 5 km/h query.
 
-Writes the set (float32) to benchmarks/.cache/default-set.bfdrs for benchmarks/dae_accuracy.py.
+Writes the set (float32) to benchmarks/.cache/default-set.bfdrs (or --out) for
+benchmarks/dae_accuracy.py.
 """
 
 import os
@@ -47,6 +48,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--grid", nargs="*", default=[], help="ResponseGrid fields, e.g. n_speeds=31")
     parser.add_argument("--skip-serial", action="store_true", help="only the 2-process precompute")
+    parser.add_argument("--out", type=Path, default=CACHE, help=f"where to write the set (default {CACHE})")
     args = parser.parse_args()
     fields = {}
     for item in args.grid:
@@ -77,8 +79,8 @@ def main() -> None:
         data = encode_set(rs, codec)
         print(f"stored size, {codec}: {len(data) / 2**20:.1f} MiB")
         if codec == "float32":
-            CACHE.parent.mkdir(exist_ok=True)
-            CACHE.write_bytes(data)
+            args.out.parent.mkdir(exist_ok=True)
+            args.out.write_bytes(data)
     print(f"in memory: {rs.nbytes / 2**20:.1f} MiB")
 
     rng = np.random.default_rng(7)

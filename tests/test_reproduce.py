@@ -27,9 +27,11 @@ def test_report_is_written_and_consistent(tmp_path, small_set_file):
         assert (tmp_path / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert png in text
     rows = re.findall(
-        r"^\| (AR\d-\d|ISO-[A-D]) \|.*\| ([\d.]+) \| ([\d.]+) \| (-?[\d.]+) % \| (-?[\d.]+) % \|", text, re.M
+        r"^\| (smooth|AR\d-\d|ISO-[A-D]) \|.*\| ([\d.]+) \| ([\d.]+) \| (-?[\d.]+) % \| (-?[\d.]+) % \|",
+        text,
+        re.M,
     )
-    assert [r[0] for r in rows] == ["AR1-1", "AR2-1", "ISO-A", "ISO-B", "ISO-C", "ISO-D"]
+    assert [r[0] for r in rows] == ["smooth", "AR1-1", "AR2-1", "ISO-A", "ISO-B", "ISO-C", "ISO-D"]
     for _, passive, bf, daf_red, inc_red in rows:
         passive, bf = float(passive), float(bf)
         # c_hat minimises the DAE, which is within 3e-3 of the DAF: never worse than passive by more
