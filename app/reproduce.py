@@ -146,7 +146,8 @@ def _plot_fig6(rs: ResponseSet, profile: RoadProfile, size: ReportSize, out: Pat
     vehicle, bridge = build_vehicle(PRESET), Bridge()
     result = dae_curve(rs, profile, 72.0)
     sweep = np.linspace(rs.grid.damping_min_kns_m, rs.grid.damping_max_kns_m, size.sweep_points)
-    daf = full_simulation(vehicle, bridge, rs, profile, 72.0, sweep).daf[:, 0]
+    full = full_simulation(vehicle, bridge, rs, profile, 72.0, np.append(sweep, result.optimal_damping_kns_m))
+    daf, daf_at_c_hat = full.daf[:-1, 0], float(full.daf[-1, 0])
     j = int(np.argmin(daf))
     fig, ax = plt.subplots(figsize=(7, 4.2))
     ax.plot(result.damping_kns_m, result.dae, "-", color="tab:blue", label="DAE (response set)")
@@ -173,7 +174,8 @@ def _plot_fig6(rs: ResponseSet, profile: RoadProfile, size: ReportSize, out: Pat
         "c_daf": float(sweep[j]),
         "max_err": float(np.abs(np.interp(sweep, result.damping_kns_m, result.dae) - daf).max()),
         "points": float(len(sweep)),
-        "daf_min": float(daf[j]),
+        "daf_at_c_hat": daf_at_c_hat,
+        "dae_at_c_hat": result.dae_optimal,
     }
 
 
@@ -263,8 +265,10 @@ def run(out_dir: Path, set_path: Path | None = None, size: ReportSize = ReportSi
 
 def _ride_sentence(rows: list[dict[str, float | str]], sweeps: dict[str, SpeedSweep]) -> str:
     """What the ride columns show, from the numbers: the largest rise of each and when it happens."""
-    tyre = max(rows, key=lambda r: float(r["tyre_change_pct"]))
-    body = max(rows, key=lambda r: abs(float(r["body_change_pct"])))
+    # the smooth road's dynamic tyre force is tiny (bridge-induced only): its percentages say little
+    rough = [r for r in rows if r["label"] != "smooth"]
+    tyre = max(rough, key=lambda r: float(r["tyre_change_pct"]))
+    body = max(rough, key=lambda r: abs(float(r["body_change_pct"])))
     s = sweeps[str(tyre["label"])]
     soft = int((s.c_hat_kns_m < PASSIVE_KNS_M).sum())
     return (
@@ -275,7 +279,8 @@ def _ride_sentence(rows: list[dict[str, float | str]], sweeps: dict[str, SpeedSw
         f"{float(tyre['tyre_change_pct']):+.1f} % ({tyre['label']}), where c_hat is below the passive "
         f"10 kNs/m at {soft} of {len(s.speeds_kmh)} speeds: a softer drive-axle damper lets that axle hop "
         "more. Our RMS is over the whole run (approach and deck); the paper does not say over what "
-        "window it took its RMS."
+        "window it took its RMS. (On the smooth road the dynamic tyre force comes only from the "
+        "bridge's motion, so its percentage change, though large, is of a very small force.)"
     )
 
 
@@ -347,12 +352,13 @@ def _markdown(
         "on its own test profile). The largest gap between the curve and the simulated points is "
         f"{fig6['max_err']:.1e}.",
         "",
-        f"At the optimum the DAF is {fig6['daf_min']:.3f}"
+        f"At c_hat the DAE is {fig6['dae_at_c_hat']:.4f} and the full simulation's DAF "
+        f"{fig6['daf_at_c_hat']:.4f}"
         + (
-            ": below 1, because at the instant of the static maximum the axles on the deck are "
-            "unloading (their dynamic forces are below the static ones); tests/test_crossing.py "
-            "shows such a case."
-            if fig6["daf_min"] < 1
+            ": below 1, because when the static moment is at its maximum the axles on the deck are "
+            "unloading (their dynamic forces are below the static ones) and the peak elsewhere is "
+            "lower; tests/test_crossing.py shows such a case in detail."
+            if fig6["daf_at_c_hat"] < 1
             else "."
         ),
         "",

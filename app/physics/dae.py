@@ -11,8 +11,8 @@ For a profile and speed:
    the speed nodes (4 nodes; 1 at a node), then to any damping by barycentric interpolation on the
    Chebyshev-Lobatto nodes in ``theta = c/(c + c_ref)``; ``DAE(c) = max over rows of M(c)``;
 4. ``c_hat`` minimises DAE over the damping range: the curve on a fine grid, then two rounds of
-   zooming between the neighbours of the best grid point, so ``c_hat`` is continuous (to 1e-3
-   kNs/m).  Only the rows that can hold a peak are evaluated (`peak_rows`).
+   zooming between the neighbours of the best grid point, so ``c_hat`` is continuous (to about
+   1e-3 kNs/m).  Only the rows that can hold a peak are evaluated (`peak_rows`).
 
 The robust variant minimises ``max over the speed band of DAE(c, v)``, the band sampled every
 0.25 km/h and at its ends.
@@ -32,16 +32,18 @@ from app.physics.profiles import H_UNIT_M, RoadProfile
 from app.physics.responses import ResponseError, ResponseSet, fingerprint
 from app.physics.vehicle import VehicleModel
 
-CURVE_POINTS = 161
+CURVE_POINTS = 81
 BAND_STEP_KMH = 0.25
 # A coarse (knot) row outside the window within this much of the window's max flags the result:
-# between knots the moment can exceed its knot samples by ~0.02 M0 on a class D road (measured).
+# between knots the moment can exceed its knot samples by up to 0.033 M0 (class D roads at
+# 60 km/h, benchmarks/dae_rows.py).
 WINDOW_MARGIN = 0.05
-# Fine rows are evaluated near coarse rows within this much of a curve's coarse maximum (see
-# `peak_rows`): three times the largest excursion between knot rows measured (0.018 M0, class D).
-COARSE_MARGIN = 0.06
-# Dampings at which the coarse stage looks for peaks: 1 kNs/m apart over 5-45 kNs/m; between them
-# a history changes by far less than the margin.
+# Fine rows are evaluated near coarse rows within this much (plus the change of the histories
+# between neighbouring detection dampings) of a coarse maximum (see `peak_rows`): the moment
+# exceeds its knot samples by up to 0.033 M0 (class D roads at 60 km/h, benchmarks/dae_rows.py).
+COARSE_MARGIN = 0.05
+# Dampings at which the coarse stage looks for peaks: uniform in theta, so dense where the
+# responses change fastest (0.27 kNs/m apart at 5 kNs/m, 3.7 kNs/m at 45 kNs/m).
 DETECT_POINTS = 41
 
 
@@ -84,8 +86,10 @@ def ramp_scale_factors(rs: ResponseSet, profile: RoadProfile) -> np.ndarray:
             f"profile must cover the approach and deck, x from {start:g} m to {end:g} m; "
             f"it covers {profile.x0_m:g} m to {profile.end_m:g} m ({' and '.join(missing)} missing)"
         )
-    knots = np.append(lay.ramp_x_m, end)
-    r = profile.elevation_at(knots)
+    if "knots" not in rs._cache:
+        rs._cache["knots"] = np.append(lay.ramp_x_m, end)
+    # linear interpolation, exact at the profile's samples (as RoadProfile.elevation_at), 10x faster
+    r = np.interp(rs._cache["knots"], profile.x_m, profile.elevation_m)
     return (r[:-1] - r[1:]) / H_UNIT_M
 
 
@@ -200,12 +204,13 @@ def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndar
     """(P, n) histories at the rows that can hold a peak of any DAE(c), and those rows' indices.
 
     The coarse rows (the knot rows) are evaluated first; the fine rows only in the coarse
-    intervals next to a coarse row within `COARSE_MARGIN` of the largest coarse value at one of
-    `DETECT_POINTS` dampings.  For a vehicle whose axle spacings are whole knots (the paper's truck) every
+    intervals next to a coarse row within `COARSE_MARGIN`, plus twice the change of the histories
+    to the neighbouring detection damping, of the largest coarse value at one of `DETECT_POINTS`
+    dampings.  For a vehicle whose axle spacings are whole knots (the paper's truck) every
     kink of the moment (an axle passing a knot, midspan or a deck end) falls on a knot row, so
     between coarse rows the moment is smooth; the largest excursion above its knot samples
-    measured is 0.018 M0 (class D roads at 60 km/h).  tests/test_dae.py checks that the max over
-    the selected rows equals the max over all rows on very rough roads.
+    measured is 0.033 M0 (class D roads at 60 km/h, benchmarks/dae_rows.py).  tests/test_dae.py
+    checks that the max over the selected rows equals the max over all rows on very rough roads.
     """
     lay = rs.layout
     idx, w = speed_weights(rs, speed_kmh)
@@ -213,11 +218,14 @@ def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndar
     coarse = _rows_at(rs, idx, w, z, slice(0, lay.n_coarse))
     if "detect" not in rs._cache:
         g = rs.grid
-        rs._cache["detect"] = _barycentric_matrix(
-            rs, np.linspace(g.damping_min_kns_m, g.damping_max_kns_m, DETECT_POINTS)
-        )
+        theta = np.linspace(g.theta(g.damping_min_kns_m), g.theta(g.damping_max_kns_m), DETECT_POINTS)
+        rs._cache["detect"] = _barycentric_matrix(rs, g.damping_scale_kns_m * theta / (1.0 - theta))
     m = rs._cache["detect"] @ coarse  # (dampings, coarse rows)
-    hot = (m >= m.max(axis=1, keepdims=True) - COARSE_MARGIN).any(axis=0)
+    # a row that peaks between two detection dampings is within twice the histories' change there
+    # of the peak at both
+    change = np.abs(np.diff(m, axis=0)).max(axis=1)
+    near = np.maximum(np.r_[change, 0.0], np.r_[0.0, change])
+    hot = (m >= (m.max(axis=1) - COARSE_MARGIN - 2.0 * near)[:, None]).any(axis=0)
     # interval i + 1 (of n_coarse + 1, with the two open ends) lies between coarse rows i and i + 1
     hot_interval = np.zeros(lay.n_coarse + 1, dtype=bool)
     hot_interval[:-1] |= hot

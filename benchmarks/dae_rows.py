@@ -1,0 +1,101 @@
+"""Which rows a set keeps and a query reads (issue 3): `.venv/bin/python benchmarks/dae_rows.py [SET]`.
+
+1. Full simulations on 24 roads (ISO A-D, 32e-6 and 64e-6 m^3) at 60, 75, 90 and 120 km/h and
+   three dampings: how much the maximum moment changes when only every k-th time step is kept
+   (why rows are stored at every step), and where the front axle is at the maximum (why the window
+   of static moment >= 0.3 M0 is wide enough).
+2. With the response set (SET, default benchmarks/.cache/default-set.bfdrs): the two-stage row
+   evaluation against all rows on 60 very rough cases, for the default margin and for none, with
+   the query time of each.
+"""
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from app.physics import dae  # noqa: E402
+from app.physics.beam import Bridge, static_midspan_moment_nm  # noqa: E402
+from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing  # noqa: E402
+from app.physics.presets import build_vehicle  # noqa: E402
+from app.physics.profiles import synthesize_profile, with_pothole  # noqa: E402
+from app.physics.response_codec import decode_set  # noqa: E402
+
+
+def sampling() -> None:
+    truck, bridge = build_vehicle("harris2007-5axle"), Bridge()
+    roads = [
+        synthesize_profile(61.0, roughness=r, seed=s, x0_m=-50.0)
+        for r in ("A", "B", "C", "D", 32e-6, 64e-6)
+        for s in range(20, 24)
+    ]
+    road = ProfileRoad.from_arrays(-50.0, 0.1, np.stack([p.elevation_m for p in roads], axis=1))
+    print("| speed | max change keeping every 2nd / 3rd / 6th step | front axle at the max | min static/M0 |")
+    print("|---|---|---|---|")
+    for v in (60.0, 75.0, 90.0, 120.0):
+        crossing = Crossing(v, start_x_m=-50.0, dt_max_s=0.1 / (6 * v / 3.6))
+        r = simulate_crossing(truck, bridge, crossing, road, np.array([5e3, 10e3, 45e3]), detail=False)
+        m = r.midspan_moment_nm / r.m0_nm
+        n0 = r.grid.n_entry + 1
+        full = m.max(axis=1)
+        changes = [float(np.abs(full - m[:, n0::k].max(axis=1)).max()) for k in (2, 3, 6)]
+        x = r.grid.front_x_m[m.argmax(axis=1)]
+        static = (
+            static_midspan_moment_nm(10.0, truck.static_contact_force_n, truck.contact_offset_m, x) / r.m0_nm
+        )
+        print(
+            f"| {v:.0f} km/h | {' / '.join(f'{c:.1e}' for c in changes)} | {x.min():.1f}-{x.max():.1f} m | "
+            f"{static.min():.2f} |",
+            flush=True,
+        )
+
+
+def two_stage(path: Path) -> None:
+    rs = decode_set(path.read_bytes())
+    _, L = dae._curve_dampings(rs)
+    cases = [
+        (synthesize_profile(60.0, roughness="D", seed=100 + k, x0_m=-50.0), 60.0 + 0.37 * k)
+        for k in range(40)
+    ]
+    cases += [
+        (
+            with_pothole(
+                synthesize_profile(60.0, roughness="B", seed=300 + k, x0_m=-50.0), 3.0 + 0.1 * k, 0.5, 0.05
+            ),
+            60.0 + k,
+        )
+        for k in range(20)
+    ]
+    default = dae.COARSE_MARGIN
+    for margin in (default, 0.0):
+        dae.COARSE_MARGIN = margin
+        worst, fine, times = 0.0, [], []
+        for profile, v in cases:
+            s = dae.ramp_scale_factors(rs, profile)
+            part, rows = dae.peak_rows(rs, s, v)
+            every = dae.histories_at_speed(rs, s, v)
+            worst = max(worst, float(np.abs((L @ part).max(axis=1) - (L @ every).max(axis=1)).max()))
+            fine.append(len(rows) - rs.layout.n_coarse)
+            t = time.perf_counter()
+            dae.dae_curve(rs, profile, v)
+            times.append(time.perf_counter() - t)
+        print(
+            f"margin {margin:g}: largest miss of a curve maximum {worst:.1e}; fine rows read median "
+            f"{statistics.median(fine):.0f}, max {max(fine)} (of {rs.layout.n_rows - rs.layout.n_coarse}); "
+            f"query median {statistics.median(times) * 1e3:.2f} ms"
+        )
+    dae.COARSE_MARGIN = default
+
+
+if __name__ == "__main__":
+    sampling()
+    two_stage(
+        Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).parent / ".cache" / "default-set.bfdrs"
+    )
