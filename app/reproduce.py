@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.physics.beam import Bridge
+from app.physics.beam import Bridge, static_midspan_moment_nm
 from app.physics.dae import dae_curve, full_simulation
 from app.physics.presets import build_vehicle
 from app.physics.profiles import RoadProfile, synthesize_profile
@@ -146,8 +146,24 @@ def _plot_fig6(rs: ResponseSet, profile: RoadProfile, size: ReportSize, out: Pat
     vehicle, bridge = build_vehicle(PRESET), Bridge()
     result = dae_curve(rs, profile, 72.0)
     sweep = np.linspace(rs.grid.damping_min_kns_m, rs.grid.damping_max_kns_m, size.sweep_points)
-    full = full_simulation(vehicle, bridge, rs, profile, 72.0, np.append(sweep, result.optimal_damping_kns_m))
+    full = full_simulation(
+        vehicle, bridge, rs, profile, 72.0, np.append(sweep, result.optimal_damping_kns_m), detail=True
+    )
     daf, daf_at_c_hat = full.daf[:-1, 0], float(full.daf[-1, 0])
+    # at c_hat: the axle forces on the deck when the static moment peaks, against their static values
+    x = full.grid.front_x_m
+    n_static = int(
+        np.argmax(
+            static_midspan_moment_nm(
+                bridge.span_m, vehicle.static_contact_force_n, vehicle.contact_offset_m, x
+            )
+        )
+    )
+    axle_x = x[n_static] - vehicle.contact_offset_m
+    on = (axle_x >= 0) & (axle_x <= bridge.span_m)
+    forces = full.contact_force_n
+    assert forces is not None  # detail=True
+    force_ratio = float(forces[-1, n_static, on, 0].sum() / vehicle.static_contact_force_n[on].sum())
     j = int(np.argmin(daf))
     fig, ax = plt.subplots(figsize=(7, 4.2))
     ax.plot(result.damping_kns_m, result.dae, "-", color="tab:blue", label="DAE (response set)")
@@ -175,6 +191,7 @@ def _plot_fig6(rs: ResponseSet, profile: RoadProfile, size: ReportSize, out: Pat
         "max_err": float(np.abs(np.interp(sweep, result.damping_kns_m, result.dae) - daf).max()),
         "points": float(len(sweep)),
         "daf_at_c_hat": daf_at_c_hat,
+        "force_ratio": force_ratio,
         "dae_at_c_hat": result.dae_optimal,
     }
 
@@ -356,8 +373,8 @@ def _markdown(
         f"{fig6['daf_at_c_hat']:.4f}"
         + (
             ": below 1, because when the static moment is at its maximum the axles on the deck are "
-            "unloading (their dynamic forces are below the static ones) and the peak elsewhere is "
-            "lower; tests/test_crossing.py shows such a case in detail."
+            f"unloading (they carry {100 * fig6['force_ratio']:.1f} % of their static load then) and the "
+            "moment is lower at every other instant; tests/test_crossing.py checks such a case."
             if fig6["daf_at_c_hat"] < 1
             else "."
         ),
