@@ -26,8 +26,8 @@ run: install
 	$(BIN)/bfd simulate examples/paper-crossing.json
 
 lint: install
-	$(BIN)/ruff check app workers tests benchmarks
-	$(BIN)/ruff format --check app workers tests benchmarks
+	$(BIN)/ruff check app workers tests benchmarks migrations
+	$(BIN)/ruff format --check app workers tests benchmarks migrations
 	$(BIN)/mypy
 
 test: lint

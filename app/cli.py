@@ -8,9 +8,12 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
+
+if TYPE_CHECKING:
+    from app.settings import Settings
 
 
 class InputError(Exception):
@@ -86,6 +89,36 @@ def simulate(path: str) -> dict[str, Any]:
     }
 
 
+def settings() -> Settings:
+    """The service settings, or a one-line error naming the variable."""
+    from app.settings import Settings
+
+    try:
+        return Settings()
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        field = "BFD_" + str(err["loc"][0]).upper() if err["loc"] else "settings"
+        raise InputError(f"{field}: {err['msg']}") from None
+
+
+def db_upgrade() -> None:
+    """``bfd db upgrade``: Alembic upgrade to head, then the presets as vehicles."""
+    from sqlalchemy.exc import OperationalError
+
+    from app.catalog import ensure_presets
+    from app.db import session_scope
+    from app.migrate import current_revision, upgrade
+
+    s = settings()
+    try:
+        upgrade(s.database_url)
+        with session_scope(s.database_url, s.database_timeout_s) as session:
+            ensure_presets(session=session)
+    except OperationalError as exc:
+        raise InputError(f"BFD_DATABASE_URL: cannot reach the database: {exc.orig}") from None
+    print(f"database at revision {current_revision(s.database_url)}")
+
+
 def reproduce(out: str, set_path: str | None, seeds: int) -> None:
     """``bfd reproduce``: write the validation report (progress on stderr)."""
     from app.physics.response_codec import ResponseFormatError
@@ -116,9 +149,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--set", default=None, help="a response-set file from an earlier run (skips computing it)"
     )
     rep.add_argument("--seeds", type=int, default=3, help="seeds per artificial roughness (default 3)")
+    db = commands.add_parser("db", help="database administration")
+    db_commands = db.add_subparsers(dest="db_command", required=True)
+    db_commands.add_parser("upgrade", help="bring the database at BFD_DATABASE_URL to the newest schema")
+    commands.add_parser(
+        "worker", help="run queued precompute jobs (Dask: BFD_DASK_SCHEDULER or a LocalCluster)"
+    )
     args = parser.parse_args(argv)
     try:
-        if args.command == "simulate":
+        if args.command == "db":
+            db_upgrade()
+        elif args.command == "worker":
+            from workers.runner import main as worker_main
+
+            worker_main(settings())
+        elif args.command == "simulate":
             json.dump(simulate(args.file), sys.stdout)
             sys.stdout.write("\n")
         elif args.command == "reproduce":

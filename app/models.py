@@ -1,0 +1,169 @@
+"""Database tables (SQLAlchemy 2).  Schema changes go through Alembic (``migrations/``), never
+``create_all``.  Nothing is overwritten: a profile upload is a new version, a response set records
+the grid it was computed on, blocks are written once per (set, speed node)."""
+
+from __future__ import annotations
+
+import secrets
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    DateTime,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    MetaData,
+    String,
+    Text,
+    UniqueConstraint,
+    text,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+NAMING = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+JOB_STATES = ("queued", "running", "done", "failed")
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+def new_id(prefix: str) -> str:
+    return f"{prefix}_{secrets.token_hex(8)}"
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING)
+
+
+class Bridge(Base):
+    __tablename__ = "bridges"
+
+    id: Mapped[str] = mapped_column(String(40), primary_key=True, default=lambda: new_id("br"))
+    name: Mapped[str] = mapped_column(String(200))
+    span_m: Mapped[float] = mapped_column(Float)
+    first_frequency_hz: Mapped[float | None] = mapped_column(Float, nullable=True)
+    flexural_rigidity_n_m2: Mapped[float | None] = mapped_column(Float, nullable=True)
+    mass_per_length_kg_m: Mapped[float] = mapped_column(Float)
+    damping_ratio: Mapped[float] = mapped_column(Float)
+    n_modes: Mapped[int] = mapped_column(Integer)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class RoadProfile(Base):
+    """One uploaded version of a bridge's road profile; the bridge's profile is its newest version."""
+
+    __tablename__ = "road_profiles"
+    __table_args__ = (UniqueConstraint("bridge_id", "version"),)
+
+    id: Mapped[str] = mapped_column(String(40), primary_key=True, default=lambda: new_id("pr"))
+    bridge_id: Mapped[str] = mapped_column(ForeignKey("bridges.id", ondelete="CASCADE"), index=True)
+    version: Mapped[int] = mapped_column(Integer)
+    x0_m: Mapped[float] = mapped_column(Float)
+    dx_m: Mapped[float] = mapped_column(Float)
+    n_samples: Mapped[int] = mapped_column(Integer)
+    # little-endian float64 elevations, metres, positive up
+    elevation: Mapped[bytes] = mapped_column(LargeBinary)
+    source: Mapped[str] = mapped_column(String(20))
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class Vehicle(Base):
+    """A preset (id = the preset's name) or a preset with parameters overridden."""
+
+    __tablename__ = "vehicles"
+
+    id: Mapped[str] = mapped_column(String(60), primary_key=True, default=lambda: new_id("veh"))
+    name: Mapped[str] = mapped_column(String(200))
+    preset: Mapped[str] = mapped_column(String(60))
+    parameters: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    builtin: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class ResponseSetRecord(Base):
+    """A response set: its grid and header; its blocks are rows of `response_blocks`."""
+
+    __tablename__ = "response_sets"
+
+    id: Mapped[str] = mapped_column(String(40), primary_key=True, default=lambda: new_id("rs"))
+    bridge_id: Mapped[str] = mapped_column(ForeignKey("bridges.id", ondelete="CASCADE"), index=True)
+    vehicle_id: Mapped[str] = mapped_column(ForeignKey("vehicles.id", ondelete="CASCADE"), index=True)
+    grid: Mapped[dict[str, Any]] = mapped_column(JSON)
+    # app.physics.response_codec.set_header as JSON: what decoding the blocks needs
+    header: Mapped[str] = mapped_column(Text)
+    model_fingerprint: Mapped[str] = mapped_column(String(64))
+    n_blocks: Mapped[int] = mapped_column(Integer)
+    complete: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    completed_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+
+
+class ResponseBlockRecord(Base):
+    """One speed node of a set, as `app.physics.response_codec.encode_block` bytes."""
+
+    __tablename__ = "response_blocks"
+    __table_args__ = (UniqueConstraint("set_id", "speed_index"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    set_id: Mapped[str] = mapped_column(ForeignKey("response_sets.id", ondelete="CASCADE"), index=True)
+    speed_index: Mapped[int] = mapped_column(Integer)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+    sha256: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class Job(Base):
+    """A precompute job.  ``request_key`` identifies what it computes: at most one queued or running
+    job per key (a partial unique index), so a repeated request gets the existing job."""
+
+    __tablename__ = "jobs"
+    __table_args__ = (
+        Index(
+            "uq_jobs_active_request",
+            "request_key",
+            unique=True,
+            sqlite_where=text("state IN ('queued', 'running')"),
+            postgresql_where=text("state IN ('queued', 'running')"),
+        ),
+        Index("ix_jobs_state_created", "state", "created_at"),
+    )
+
+    id: Mapped[str] = mapped_column(String(40), primary_key=True, default=lambda: new_id("job"))
+    kind: Mapped[str] = mapped_column(String(20), default="precompute")
+    request_key: Mapped[str] = mapped_column(String(64))
+    set_id: Mapped[str] = mapped_column(ForeignKey("response_sets.id", ondelete="CASCADE"), index=True)
+    state: Mapped[str] = mapped_column(String(10), default="queued")
+    progress: Mapped[float] = mapped_column(Float, default=0.0)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    worker: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    heartbeat_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+
+
+class ApiKey(Base):
+    """An API key, stored as its SHA-256 (the key itself is shown once, at creation)."""
+
+    __tablename__ = "api_keys"
+
+    id: Mapped[str] = mapped_column(String(40), primary_key=True, default=lambda: new_id("key"))
+    name: Mapped[str] = mapped_column(String(200))
+    role: Mapped[str] = mapped_column(String(10))
+    key_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    prefix: Mapped[str] = mapped_column(String(12))
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    revoked_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)

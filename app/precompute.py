@@ -1,0 +1,295 @@
+"""Response sets and precompute jobs: requesting, claiming, storing blocks, finishing, loading.
+
+Job state lives in the database, so any worker can take over a job whose worker died: a running
+job whose heartbeat is older than the lease is claimable again, and it resumes from the blocks
+already stored (a block is written once per set and speed node; its bytes are deterministic).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from datetime import timedelta
+from typing import Any
+
+from sqlalchemy import func, or_, select, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from app.catalog import beam, get_bridge, get_vehicle, vehicle_model
+from app.errors import Invalid, NotFound, NotPrecomputed
+from app.models import Job, ResponseBlockRecord, ResponseSetRecord, utcnow
+from app.physics.response_codec import (
+    ResponseFormatError,
+    check_block_fits,
+    decode_block,
+    response_set_from_header,
+    set_header,
+)
+from app.physics.responses import ResponseError, ResponseGrid, ResponseSet, empty_response_set, fingerprint
+
+
+@dataclass(frozen=True)
+class BlockTask:
+    """What a worker needs to compute one block: plain data, so it pickles to Dask workers."""
+
+    set_id: str
+    speed_index: int
+    bridge: dict[str, Any]
+    vehicle_preset: str
+    vehicle_parameters: dict[str, Any]
+    grid: dict[str, Any]
+
+
+def request_key(bridge_id: str, vehicle_id: str, grid: ResponseGrid) -> str:
+    payload = json.dumps([bridge_id, vehicle_id, grid.as_dict()], sort_keys=True)
+    return hashlib.sha256(payload.encode()).hexdigest()
+
+
+def request_precompute(*, session: Session, bridge_id: str, vehicle_id: str, grid: ResponseGrid) -> Job:
+    """The job for this response set: the queued or running one if there is one (also when two
+    requests race: a partial unique index admits one), the finished one if the set is complete,
+    else a new queued job with an empty set."""
+    bridge = get_bridge(session=session, bridge_id=bridge_id)
+    vehicle = get_vehicle(session=session, vehicle_id=vehicle_id)
+    key = request_key(bridge_id, vehicle_id, grid)
+    existing = _job_for_key(session, key)
+    if existing is not None:
+        return existing
+    try:
+        model, deck = vehicle_model(vehicle), beam(bridge)
+        rs = empty_response_set(model, deck, grid)
+    except (ResponseError, ValueError) as exc:
+        raise Invalid(str(exc)) from None
+    record = ResponseSetRecord(
+        bridge_id=bridge_id,
+        vehicle_id=vehicle_id,
+        grid=grid.as_dict(),
+        header=json.dumps(set_header(rs)),
+        model_fingerprint=rs.model_fingerprint,
+        n_blocks=grid.n_speeds,
+    )
+    try:
+        with session.begin_nested():
+            session.add(record)
+            session.flush()
+            job = Job(request_key=key, set_id=record.id)
+            session.add(job)
+            session.flush()
+    except IntegrityError:
+        # another request created the active job between our check and insert
+        raced = _job_for_key(session, key)
+        if raced is None:
+            raise
+        return raced
+    return job
+
+
+def _job_for_key(session: Session, key: str) -> Job | None:
+    active = session.scalars(
+        select(Job).where(Job.request_key == key, Job.state.in_(("queued", "running")))
+    ).first()
+    if active is not None:
+        return active
+    return session.scalars(
+        select(Job)
+        .join(ResponseSetRecord, ResponseSetRecord.id == Job.set_id)
+        .where(Job.request_key == key, Job.state == "done", ResponseSetRecord.complete)
+        .order_by(Job.finished_at.desc())
+    ).first()
+
+
+def get_job(*, session: Session, job_id: str) -> Job:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise NotFound(f"job {job_id!r} not found")
+    return job
+
+
+def claim_job(*, session: Session, worker: str, lease_s: float) -> Job | None:
+    """Take the oldest queued job, or a running one whose worker stopped reporting.
+
+    The candidate is selected (``FOR UPDATE SKIP LOCKED`` on PostgreSQL, so concurrent workers
+    skip each other's row) and then taken by a conditional UPDATE that only succeeds if nobody
+    changed its state and heartbeat meanwhile (the guard on SQLite, which has no row locks).
+    """
+    stale = utcnow() - timedelta(seconds=lease_s)
+    candidate = session.scalars(
+        select(Job)
+        .where(or_(Job.state == "queued", (Job.state == "running") & (Job.heartbeat_at < stale)))
+        .order_by(Job.created_at)
+        .limit(1)
+        .with_for_update(skip_locked=True)
+    ).first()
+    if candidate is None:
+        return None
+    now = utcnow()
+    beat = candidate.heartbeat_at
+    same_beat = Job.heartbeat_at.is_(None) if beat is None else Job.heartbeat_at == beat
+    taken = session.execute(
+        update(Job)
+        .where(Job.id == candidate.id, Job.state == candidate.state, same_beat)
+        .values(
+            state="running",
+            worker=worker,
+            attempts=Job.attempts + 1,
+            started_at=now,
+            heartbeat_at=now,
+            error=None,
+        )
+        .execution_options(synchronize_session=False)
+    )
+    if taken.rowcount != 1:  # type: ignore[attr-defined]
+        return None
+    session.refresh(candidate)
+    return candidate
+
+
+def block_tasks(*, session: Session, job: Job) -> list[BlockTask]:
+    """The blocks of the job's set that are not stored yet."""
+    record = session.get(ResponseSetRecord, job.set_id)
+    assert record is not None
+    bridge = get_bridge(session=session, bridge_id=record.bridge_id)
+    vehicle = get_vehicle(session=session, vehicle_id=record.vehicle_id)
+    done = set(
+        session.scalars(
+            select(ResponseBlockRecord.speed_index).where(ResponseBlockRecord.set_id == record.id)
+        )
+    )
+    bridge_data = {
+        "span_m": bridge.span_m,
+        "mass_per_length_kg_m": bridge.mass_per_length_kg_m,
+        "damping_ratio": bridge.damping_ratio,
+        "n_modes": bridge.n_modes,
+        "first_frequency_hz": bridge.first_frequency_hz,
+        "flexural_rigidity_n_m2": bridge.flexural_rigidity_n_m2,
+    }
+    return [
+        BlockTask(record.id, i, bridge_data, vehicle.preset, dict(vehicle.parameters), dict(record.grid))
+        for i in range(record.n_blocks)
+        if i not in done
+    ]
+
+
+def store_block(*, session: Session, job_id: str, set_id: str, speed_index: int, data: bytes) -> float:
+    """Write a block once (a second write of the same node is ignored), beat the job's heartbeat
+    and return its progress (stored blocks / all blocks)."""
+    record = session.get(ResponseSetRecord, set_id)
+    assert record is not None
+    block = decode_block(data)  # never store what cannot be read back
+    rs = response_set_from_header(json.loads(record.header))
+    check_block_fits(rs, block)
+    exists = session.scalar(
+        select(ResponseBlockRecord.id).where(
+            ResponseBlockRecord.set_id == set_id, ResponseBlockRecord.speed_index == speed_index
+        )
+    )
+    if exists is None:
+        try:
+            with session.begin_nested():
+                session.add(
+                    ResponseBlockRecord(
+                        set_id=set_id,
+                        speed_index=speed_index,
+                        data=data,
+                        sha256=hashlib.sha256(data).hexdigest(),
+                    )
+                )
+        except IntegrityError:
+            pass  # another worker stored it first: the bytes are the same
+    n = (
+        session.scalar(select(func.count(ResponseBlockRecord.id)).where(ResponseBlockRecord.set_id == set_id))
+        or 0
+    )
+    progress = n / record.n_blocks
+    session.execute(update(Job).where(Job.id == job_id).values(progress=progress, heartbeat_at=utcnow()))
+    return progress
+
+
+def finish_job(*, session: Session, job_id: str) -> None:
+    job = get_job(session=session, job_id=job_id)
+    record = session.get(ResponseSetRecord, job.set_id)
+    assert record is not None
+    n = (
+        session.scalar(
+            select(func.count(ResponseBlockRecord.id)).where(ResponseBlockRecord.set_id == record.id)
+        )
+        or 0
+    )
+    if n != record.n_blocks:
+        raise RuntimeError(f"job {job_id}: {n} of {record.n_blocks} blocks stored; not finishing")
+    now = utcnow()
+    record.complete, record.completed_at = True, now
+    job.state, job.progress, job.finished_at, job.heartbeat_at = "done", 1.0, now, now
+
+
+def fail_job(*, session: Session, job_id: str, error: str) -> None:
+    job = get_job(session=session, job_id=job_id)
+    now = utcnow()
+    job.state, job.error, job.finished_at, job.heartbeat_at = "failed", error[:4000], now, now
+
+
+def load_response_set(*, session: Session, set_id: str) -> ResponseSet:
+    """Decode a complete set from its blocks; a block that fails its checksum is refused."""
+    record = session.get(ResponseSetRecord, set_id)
+    if record is None:
+        raise NotFound(f"response set {set_id!r} not found")
+    rs = response_set_from_header(json.loads(record.header))
+    for block_record in session.scalars(
+        select(ResponseBlockRecord)
+        .where(ResponseBlockRecord.set_id == set_id)
+        .order_by(ResponseBlockRecord.speed_index)
+    ):
+        try:
+            block = decode_block(block_record.data)
+            check_block_fits(rs, block)
+        except ResponseFormatError as exc:
+            raise ResponseFormatError(
+                f"response set {set_id}, speed node {block_record.speed_index}: {exc}"
+            ) from None
+        rs = rs.with_block(block)
+    return rs
+
+
+def covering_sets(*, session: Session, bridge_id: str, vehicle_id: str) -> list[ResponseSetRecord]:
+    """Complete sets of the bridge and vehicle, newest first."""
+    return list(
+        session.scalars(
+            select(ResponseSetRecord)
+            .where(
+                ResponseSetRecord.bridge_id == bridge_id,
+                ResponseSetRecord.vehicle_id == vehicle_id,
+                ResponseSetRecord.complete,
+            )
+            .order_by(ResponseSetRecord.completed_at.desc())
+        )
+    )
+
+
+def set_for_speed(
+    *, session: Session, bridge_id: str, vehicle_id: str, speed_kmh: float
+) -> ResponseSetRecord:
+    """The newest complete set covering the speed, or NotPrecomputed saying what to request."""
+    for record in covering_sets(session=session, bridge_id=bridge_id, vehicle_id=vehicle_id):
+        grid = record.grid
+        if grid["speed_min_kmh"] - 1e-9 <= speed_kmh <= grid["speed_max_kmh"] + 1e-9:
+            return record
+    lo = min(60.0, speed_kmh)
+    hi = max(120.0, speed_kmh)
+    raise NotPrecomputed(
+        f"no finished precompute of bridge {bridge_id!r} and vehicle {vehicle_id!r} "
+        f"covers {speed_kmh:g} km/h",
+        precompute={
+            "method": "POST",
+            "path": f"/v1/bridges/{bridge_id}/precompute",
+            "body": {"vehicle_id": vehicle_id, "speed_kmh": {"min": lo, "max": hi}},
+        },
+    )
+
+
+def model_matches(record: ResponseSetRecord, *, session: Session) -> bool:
+    """Whether the set was computed for the bridge and vehicle as they are stored now."""
+    bridge = get_bridge(session=session, bridge_id=record.bridge_id)
+    vehicle = get_vehicle(session=session, vehicle_id=record.vehicle_id)
+    return fingerprint(vehicle_model(vehicle), beam(bridge)) == record.model_fingerprint

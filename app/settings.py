@@ -1,0 +1,52 @@
+"""Settings, read once from the environment (``BFD_*``), with refusals for unsafe production values."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Literal
+
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Every knob of the service; the README lists them with their defaults."""
+
+    model_config = SettingsConfigDict(env_prefix="BFD_", extra="ignore")
+
+    env: Literal["development", "production"] = "development"
+    database_url: str = "sqlite:///bfd.sqlite3"
+    admin_api_key: str | None = Field(default=None, repr=False)
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=1, le=65535)
+    # None: a LocalCluster in the worker process; else the address of a running scheduler
+    dask_scheduler: str | None = None
+    dask_workers: int = Field(default=2, ge=1, le=64)
+    block_retries: int = Field(default=2, ge=0, le=10)
+    # a running job whose worker has not reported for this long is taken over by another worker
+    job_lease_s: float = Field(default=120.0, gt=0)
+    worker_poll_s: float = Field(default=1.0, gt=0)
+    cache_bytes: int = Field(default=2 * 2**30, ge=0)
+    database_timeout_s: float = Field(default=5.0, gt=0)
+
+    @field_validator("database_url")
+    @classmethod
+    def _known_database(cls, value: str) -> str:
+        if not value.startswith(("sqlite:", "postgresql:", "postgresql+psycopg:")):
+            raise ValueError("BFD_DATABASE_URL must be a sqlite:/// or postgresql:// URL")
+        if value.startswith("postgresql://"):
+            value = "postgresql+psycopg://" + value.removeprefix("postgresql://")
+        return value
+
+    @model_validator(mode="after")
+    def _safe_in_production(self) -> Settings:
+        if self.env == "production" and not self.admin_api_key:
+            raise ValueError("BFD_ADMIN_API_KEY must be set when BFD_ENV=production")
+        if self.admin_api_key is not None and len(self.admin_api_key) < 16:
+            raise ValueError("BFD_ADMIN_API_KEY must be at least 16 characters")
+        return self
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

@@ -1,0 +1,136 @@
+"""The precompute worker on Dask, on SQLite and PostgreSQL: a job runs to a complete set whose blocks
+are byte-identical to a direct computation; a job interrupted after some blocks resumes with only
+the missing ones; a failing block is retried, then fails the job with its error."""
+
+import json
+from datetime import timedelta
+
+import pytest
+from distributed import Client, LocalCluster
+from sqlalchemy import func, select, update
+
+from app.catalog import create_bridge
+from app.db import session_scope
+from app.inputs import BridgeIn
+from app.models import Job, ResponseBlockRecord, ResponseSetRecord, utcnow
+from app.physics.beam import Bridge
+from app.physics.presets import build_vehicle
+from app.physics.response_codec import encode_block
+from app.physics.responses import ResponseGrid, compute_block
+from app.precompute import BlockTask, block_tasks, claim_job, get_job, load_response_set, request_precompute
+from app.settings import Settings
+from workers.runner import run
+from workers.tasks import compute_block_bytes
+
+GRID = ResponseGrid(speed_min_kmh=80.0, speed_max_kmh=82.0, n_speeds=3, n_dampings=3, approach_m=10.0)
+PAPER = BridgeIn(name="paper", span_m=10.0, first_frequency_hz=10.0, mass_per_length_kg_m=17125.0)
+
+
+# Dask pickles a task's function: a closure's state would be copied, a module's is shared (the
+# cluster runs in this process)
+CALLS: list[int] = []
+
+
+def counting(task: BlockTask) -> bytes:
+    CALLS.append(task.speed_index)
+    return compute_block_bytes(task)
+
+
+def broken(task: BlockTask) -> bytes:
+    CALLS.append(task.speed_index)
+    if task.speed_index == 2:
+        raise RuntimeError("solver blew up")
+    return compute_block_bytes(task)
+
+
+@pytest.fixture(scope="module")
+def client():
+    """Dask in-process: the tasks are the same functions the process workers run."""
+    cluster = LocalCluster(processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None)
+    with Client(cluster) as c:
+        yield c
+    cluster.close()
+
+
+def _job(url):
+    with session_scope(url) as session:
+        bridge_id = create_bridge(session=session, data=PAPER).id
+        return request_precompute(
+            session=session, bridge_id=bridge_id, vehicle_id="harris2007-5axle", grid=GRID
+        ).id
+
+
+def _settings(url, **kw):
+    return Settings(database_url=url, worker_poll_s=0.05, **kw)
+
+
+def _expected_blocks():
+    truck, bridge = build_vehicle("harris2007-5axle"), Bridge()
+    return [encode_block(compute_block(truck, bridge, GRID, i)) for i in range(GRID.n_speeds)]
+
+
+@pytest.fixture(scope="module")
+def expected():
+    return _expected_blocks()
+
+
+def _stored(url, job_id):
+    with session_scope(url) as session:
+        job = get_job(session=session, job_id=job_id)
+        rows = session.scalars(
+            select(ResponseBlockRecord)
+            .where(ResponseBlockRecord.set_id == job.set_id)
+            .order_by(ResponseBlockRecord.speed_index)
+        ).all()
+        return job.state, job.progress, job.error, [r.data for r in rows], job.set_id
+
+
+def test_job_runs_to_a_complete_set(db_url, client, expected):
+    job_id = _job(db_url)
+    assert run(_settings(db_url), client=client, until_idle=True) == 1
+    state, progress, error, blocks, set_id = _stored(db_url, job_id)
+    assert (state, progress, error) == ("done", 1.0, None)
+    assert blocks == expected  # deterministic: byte for byte what a direct computation gives
+    with session_scope(db_url) as session:
+        rs = load_response_set(session=session, set_id=set_id)
+        assert rs.complete and session.get(ResponseSetRecord, set_id).complete
+
+
+def test_interrupted_job_resumes_with_the_missing_blocks(db_url, client, expected):
+    job_id = _job(db_url)
+    with session_scope(db_url) as session:  # a worker claimed it, stored block 1, then died
+        job = claim_job(session=session, worker="dead", lease_s=60)
+        assert job is not None
+        session.add(ResponseBlockRecord(set_id=job.set_id, speed_index=1, data=expected[1], sha256="x" * 64))
+    with session_scope(db_url) as session:
+        session.execute(update(Job).values(heartbeat_at=utcnow() - timedelta(seconds=600)))
+    CALLS.clear()
+    assert run(_settings(db_url, job_lease_s=60), client=client, until_idle=True, compute=counting) == 1
+    state, _, _, blocks, _ = _stored(db_url, job_id)
+    assert state == "done" and sorted(CALLS) == [0, 2]
+    assert blocks == expected
+
+
+def test_a_failing_block_is_retried_then_fails_the_job(db_url, client):
+    job_id = _job(db_url)
+    CALLS.clear()
+    run(_settings(db_url, block_retries=2), client=client, until_idle=True, compute=broken)
+    state, _, error, blocks, _ = _stored(db_url, job_id)
+    assert state == "failed"
+    assert "speed node 2" in error and "solver blew up" in error
+    assert CALLS.count(2) == 3  # the first try and two retries
+    assert len(blocks) <= 2  # what finished before the failure is kept
+
+
+def test_block_tasks_skip_stored_blocks(db_url, expected):
+    job_id = _job(db_url)
+    with session_scope(db_url) as session:
+        job = get_job(session=session, job_id=job_id)
+        session.add(ResponseBlockRecord(set_id=job.set_id, speed_index=0, data=expected[0], sha256="x" * 64))
+    with session_scope(db_url) as session:
+        job = get_job(session=session, job_id=job_id)
+        tasks = block_tasks(session=session, job=job)
+        assert [t.speed_index for t in tasks] == [1, 2]
+        assert json.dumps(tasks[0].grid, sort_keys=True) == json.dumps(GRID.as_dict(), sort_keys=True)
+        n = session.scalar(select(func.count(ResponseBlockRecord.id)))
+        assert n == 1

@@ -1,0 +1,168 @@
+"""`bfd worker`: claim precompute jobs from the database and compute their blocks on Dask.
+
+A job is split into one task per missing block (speed node).  Tasks run on a Dask LocalCluster by
+default, or on the scheduler at ``BFD_DASK_SCHEDULER``; Dask retries a failing task
+``BFD_BLOCK_RETRIES`` times, after which the job fails with the task's error.  Each finished block
+is stored at once, so a worker killed mid-job loses at most the blocks in flight: the next worker
+to claim the job (after its lease expires) computes only the blocks that are missing.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from sqlalchemy.exc import OperationalError
+
+from app.db import session_scope
+from app.precompute import BlockTask, block_tasks, claim_job, fail_job, finish_job, get_job, store_block
+from app.settings import Settings
+
+log = logging.getLogger("bfd.worker")
+
+
+def make_client(settings: Settings) -> Any:
+    """A Dask client: on the scheduler at ``BFD_DASK_SCHEDULER``, else on a LocalCluster of
+    ``BFD_DASK_WORKERS`` single-threaded worker processes."""
+    from distributed import Client, LocalCluster
+
+    if settings.dask_scheduler:
+        return Client(settings.dask_scheduler)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")  # inherited by the worker processes
+    cluster = LocalCluster(
+        n_workers=settings.dask_workers, threads_per_worker=1, processes=True, dashboard_address=None
+    )
+    return Client(cluster)
+
+
+def worker_name() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def run_job(
+    job_id: str,
+    client: Any,
+    settings: Settings,
+    compute: Callable[[BlockTask], bytes] | None = None,
+) -> str:
+    """Compute and store the missing blocks of a claimed job; returns its final state."""
+    from distributed import as_completed
+
+    if compute is None:
+        from workers.tasks import compute_block_bytes
+
+        compute = compute_block_bytes
+    url, timeout = settings.database_url, settings.database_timeout_s
+    with session_scope(url, timeout) as session:
+        job = get_job(session=session, job_id=job_id)
+        tasks = block_tasks(session=session, job=job)
+    log.info("job %s: %d blocks to compute", job_id, len(tasks))
+    futures = {
+        client.submit(
+            compute,
+            task,
+            key=f"block-{task.set_id}-{task.speed_index}",
+            retries=settings.block_retries,
+            pure=False,
+        ): task
+        for task in tasks
+    }
+    task: BlockTask | None = None
+    try:
+        for future in as_completed(futures):
+            task = futures[future]
+            data = future.result()
+            with session_scope(url, timeout) as session:
+                progress = store_block(
+                    session=session,
+                    job_id=job_id,
+                    set_id=task.set_id,
+                    speed_index=task.speed_index,
+                    data=data,
+                )
+            log.info("job %s: block %d stored, %.0f %%", job_id, task.speed_index, 100 * progress)
+    except Exception as exc:  # a task that failed after its retries, or a block that did not decode
+        for pending in futures:
+            pending.cancel()
+        node = "?" if task is None else task.speed_index
+        message = f"speed node {node}: {type(exc).__name__}: {exc}"
+        log.error("job %s failed: %s", job_id, message)
+        with session_scope(url, timeout) as session:
+            fail_job(session=session, job_id=job_id, error=message)
+        return "failed"
+    with session_scope(url, timeout) as session:
+        finish_job(session=session, job_id=job_id)
+    log.info("job %s done", job_id)
+    return "done"
+
+
+def claim_next(settings: Settings, name: str) -> str | None:
+    try:
+        with session_scope(settings.database_url, settings.database_timeout_s) as session:
+            job = claim_job(session=session, worker=name, lease_s=settings.job_lease_s)
+            return job.id if job is not None else None
+    except OperationalError as exc:  # database busy or briefly away: try again next poll
+        log.warning("could not claim a job: %s", exc.orig)
+        return None
+
+
+def run(
+    settings: Settings,
+    *,
+    client: Any = None,
+    stop: threading.Event | None = None,
+    until_idle: bool = False,
+    compute: Callable[[BlockTask], bytes] | None = None,
+) -> int:
+    """Claim and run jobs until ``stop`` is set (or, with ``until_idle``, no job is left).
+    Returns the number of jobs run."""
+    stop = stop or threading.Event()
+    own_client = client is None
+    client = client or make_client(settings)
+    name = worker_name()
+    n = 0
+    try:
+        while not stop.is_set():
+            job_id = claim_next(settings, name)
+            if job_id is None:
+                if until_idle:
+                    break
+                stop.wait(settings.worker_poll_s)
+                continue
+            log.info("claimed job %s", job_id)
+            run_job(job_id, client, settings, compute)
+            n += 1
+    finally:
+        if own_client:
+            cluster = getattr(client, "cluster", None)
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    return n
+
+
+def main(settings: Settings) -> None:
+    """Entry point of `bfd worker`: runs until SIGINT/SIGTERM."""
+    import signal
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    log.info("worker %s polling %s", worker_name(), _safe_url(settings.database_url))
+    started = time.perf_counter()
+    n = run(settings, stop=stop)
+    log.info("worker stopping after %d jobs, %.0f s", n, time.perf_counter() - started)
+
+
+def _safe_url(url: str) -> str:
+    """The database URL without its password, for logs."""
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
