@@ -122,6 +122,7 @@ def db_upgrade() -> None:
 def reproduce(out: str, set_path: str | None, seeds: int) -> None:
     """``bfd reproduce``: write the validation report (progress on stderr)."""
     from app.physics.response_codec import ResponseFormatError
+    from app.physics.responses import ResponseError
     from app.reproduce import ReportSize, run
 
     if seeds < 1:
@@ -130,7 +131,7 @@ def reproduce(out: str, set_path: str | None, seeds: int) -> None:
         raise InputError(f"--set {set_path}: no such file")
     try:
         report = run(Path(out), Path(set_path) if set_path else None, ReportSize(seeds=seeds))
-    except ResponseFormatError as exc:
+    except (ResponseFormatError, ResponseError) as exc:
         raise InputError(f"--set {set_path}: {exc}") from None
     print(report)
 

@@ -27,7 +27,14 @@ from app.physics.dae import dae_curve, full_simulation
 from app.physics.presets import build_vehicle
 from app.physics.profiles import RoadProfile, synthesize_profile
 from app.physics.response_codec import decode_set, encode_set
-from app.physics.responses import ResponseGrid, ResponseSet, compute_block, empty_response_set
+from app.physics.responses import (
+    ResponseError,
+    ResponseGrid,
+    ResponseSet,
+    compute_block,
+    empty_response_set,
+    fingerprint,
+)
 
 PRESET = "harris2007-5axle"
 PASSIVE_KNS_M = 10.0
@@ -65,7 +72,9 @@ def response_set(path: Path | None, save_to: Path, workers: int = 2) -> Response
     """Load the set at ``path`` or compute the default one (progress on stderr) and save it."""
     if path is not None:
         _say(f"response set: reading {path}")
-        return decode_set(path.read_bytes())
+        rs = decode_set(path.read_bytes())
+        check_usable(rs)
+        return rs
     grid = ResponseGrid()
     rs = empty_response_set(build_vehicle(PRESET), Bridge(), grid)
     t0 = time.perf_counter()
@@ -82,6 +91,25 @@ def response_set(path: Path | None, save_to: Path, workers: int = 2) -> Response
     save_to.write_bytes(encode_set(rs, "float32"))
     _say(f"response set: saved to {save_to} (reuse with --set)")
     return rs
+
+
+def check_usable(rs: ResponseSet) -> None:
+    """Refuse, before any work, a set the report cannot use."""
+    g = rs.grid
+    if rs.model_fingerprint != fingerprint(build_vehicle(PRESET), Bridge()):
+        raise ResponseError("the response set is not for the paper's bridge and truck")
+    if not rs.complete:
+        raise ResponseError(
+            f"the response set is incomplete: speed nodes {rs.missing_speed_indices()} are missing"
+        )
+    if not g.speed_min_kmh <= 72.0 <= g.speed_max_kmh:
+        raise ResponseError(
+            f"the response set's {g.speed_min_kmh:g}-{g.speed_max_kmh:g} km/h must include 72 km/h"
+        )
+    if g.approach_m > 50.0:
+        raise ResponseError(
+            f"the response set's approach must be at most the report's 50 m, got {g.approach_m:g} m"
+        )
 
 
 def profiles(size: ReportSize) -> dict[str, tuple[str, RoadProfile]]:
@@ -164,6 +192,7 @@ def _plot_fig6(rs: ResponseSet, profile: RoadProfile, size: ReportSize, out: Pat
     forces = full.contact_force_n
     assert forces is not None  # detail=True
     force_ratio = float(forces[-1, n_static, on, 0].sum() / vehicle.static_contact_force_n[on].sum())
+    peak_at_static_max = int(np.argmax(full.midspan_moment_nm[-1, :, 0])) == n_static
     j = int(np.argmin(daf))
     fig, ax = plt.subplots(figsize=(7, 4.2))
     ax.plot(result.damping_kns_m, result.dae, "-", color="tab:blue", label="DAE (response set)")
@@ -192,26 +221,23 @@ def _plot_fig6(rs: ResponseSet, profile: RoadProfile, size: ReportSize, out: Pat
         "points": float(len(sweep)),
         "daf_at_c_hat": daf_at_c_hat,
         "force_ratio": force_ratio,
+        "peak_at_static_max": float(peak_at_static_max),
         "dae_at_c_hat": result.dae_optimal,
     }
 
 
 def moment_form_gap(rs: ResponseSet, profile: RoadProfile, speeds_kmh: np.ndarray) -> float:
     """Largest |DAF with the paper's (12) - DAF with (12')| over the speeds, passive damping."""
-    import dataclasses
-
-    from app.physics.crossing import ProfileRoad, simulate_crossing
-
     vehicle, bridge = build_vehicle(PRESET), Bridge()
-    knots = np.append(rs.layout.ramp_x_m, rs.layout.profile_end_m)
-    road = ProfileRoad.from_arrays(float(knots[0]), 0.1, profile.elevation_at(knots))
-    gaps = []
-    for v in speeds_kmh:
-        ours = rs.grid.crossing(float(v))
-        paper = dataclasses.replace(ours, moment_form="paper")
-        a = simulate_crossing(vehicle, bridge, ours, road, PASSIVE_KNS_M * 1e3, detail=False).daf[0, 0]
-        b = simulate_crossing(vehicle, bridge, paper, road, PASSIVE_KNS_M * 1e3, detail=False).daf[0, 0]
-        gaps.append(abs(a - b))
+    gaps = [
+        abs(
+            full_simulation(vehicle, bridge, rs, profile, float(v), [PASSIVE_KNS_M]).daf[0, 0]
+            - full_simulation(
+                vehicle, bridge, rs, profile, float(v), [PASSIVE_KNS_M], moment_form="paper"
+            ).daf[0, 0]
+        )
+        for v in speeds_kmh
+    ]
     return float(max(gaps))
 
 
@@ -273,31 +299,44 @@ def run(out_dir: Path, set_path: Path | None = None, size: ReportSize = ReportSi
     )
     _plot_sweep(sweeps["ISO-C"], "Fig. 9 analogue: rough road (ISO 8608 class C)", out_dir / "fig9_rough.png")
     _say("moment form: the paper's (12) against (12') on the rough road")
-    gap = moment_form_gap(rs, items["ISO-C"][1], speeds[::5])
+    gap_speeds = speeds[::5]
+    gap = moment_form_gap(rs, items["ISO-C"][1], gap_speeds)
     report = out_dir / "report.md"
-    report.write_text(_markdown(rs, items, sweeps, fig6, gap, time.perf_counter() - t0), encoding="utf-8")
+    report.write_text(
+        _markdown(rs, items, sweeps, fig6, (gap, gap_speeds), time.perf_counter() - t0), encoding="utf-8"
+    )
     _say(f"report: {report} ({time.perf_counter() - t0:.0f} s)")
     return report
 
 
 def _ride_sentence(rows: list[dict[str, float | str]], sweeps: dict[str, SpeedSweep]) -> str:
-    """What the ride columns show, from the numbers: the largest rise of each and when it happens."""
+    """What the ride columns show, worded from the numbers."""
     # the smooth road's dynamic tyre force is tiny (bridge-induced only): its percentages say little
     rough = [r for r in rows if r["label"] != "smooth"]
     tyre = max(rough, key=lambda r: float(r["tyre_change_pct"]))
     body = max(rough, key=lambda r: abs(float(r["body_change_pct"])))
+    b, t = float(body["body_change_pct"]), float(tyre["tyre_change_pct"])
     s = sweeps[str(tyre["label"])]
     soft = int((s.c_hat_kns_m < PASSIVE_KNS_M).sum())
-    return (
-        "* Ride: the RMS tractor-body acceleration changes by at most "
-        f"{float(body['body_change_pct']):+.1f} % "
-        f"({body['label']}), close to the paper's 'up to 2.0 %'. The RMS drive-axle tyre force, which the "
-        "paper found largely unaffected, rises here by up to "
-        f"{float(tyre['tyre_change_pct']):+.1f} % ({tyre['label']}), where c_hat is below the passive "
-        f"10 kNs/m at {soft} of {len(s.speeds_kmh)} speeds: a softer drive-axle damper lets that axle hop "
-        "more. Our RMS is over the whole run (approach and deck); the paper does not say over what "
-        "window it took its RMS. (On the smooth road the dynamic tyre force comes only from the "
-        "bridge's motion, so its percentage change, though large, is of a very small force.)"
+    text = (
+        f"* Ride: the RMS tractor-body acceleration changes by at most {b:+.1f} % ({body['label']}), "
+        + ("close to" if abs(b) <= 3.0 else "more than")
+        + " the paper's 'up to 2.0 %'. "
+    )
+    if t > 5.0:
+        text += (
+            f"The RMS drive-axle tyre force, which the paper found largely unaffected, rises by up to "
+            f"{t:+.1f} % ({tyre['label']}); there c_hat is below the passive 10 kNs/m at {soft} of "
+            f"{len(s.speeds_kmh)} speeds, and a less damped drive axle hops more. "
+        )
+    else:
+        text += (
+            f"The RMS drive-axle tyre force changes by at most {t:+.1f} %, as unaffected as in the paper. "
+        )
+    return text + (
+        "Our RMS is over the whole run (approach and deck); the paper does not say over what window it "
+        "took its RMS. On the smooth road the dynamic tyre force comes only from the bridge's motion, so "
+        "its percentage change is of a very small force."
     )
 
 
@@ -336,13 +375,18 @@ def _markdown(
     items: dict[str, tuple[str, RoadProfile]],
     sweeps: dict[str, SpeedSweep],
     fig6: dict[str, float],
-    moment_gap: float,
+    moment_gap: tuple[float, np.ndarray],
     seconds: float,
 ) -> str:
     rows = table2_rows(items, sweeps)
     inc = [float(r["increment_reduction_pct"]) for r in rows if r["label"] != "smooth"]
-    ar1_daf = [float(r["daf_passive"]) for r in rows if str(r["label"]).startswith("AR1")]
-    ar1 = (min(ar1_daf), max(ar1_daf))
+    inc = [x for x in inc if np.isfinite(x)] or [float("nan")]  # undefined where passive DAF <= 1
+
+    def span(prefix: str) -> tuple[float, float]:
+        values = [float(r["daf_passive"]) for r in rows if str(r["label"]).startswith(prefix)]
+        return min(values), max(values)
+
+    ar1, ar2 = span("AR1"), span("AR2")
     g = rs.grid
     lines = [
         "# BFD: the paper's validation reproduced",
@@ -372,11 +416,11 @@ def _markdown(
         f"At c_hat the DAE is {fig6['dae_at_c_hat']:.4f} and the full simulation's DAF "
         f"{fig6['daf_at_c_hat']:.4f}"
         + (
-            ": below 1, because when the static moment is at its maximum the axles on the deck are "
-            f"unloading (they carry {100 * fig6['force_ratio']:.1f} % of their static load then) and the "
-            "moment is lower at every other instant; tests/test_crossing.py checks such a case."
-            if fig6["daf_at_c_hat"] < 1
-            else "."
+            ": below 1. The peak moment occurs when the static moment peaks, and the axles on the deck "
+            f"then carry {100 * fig6['force_ratio']:.1f} % of their static load: the truck is unloading "
+            "the deck at that instant (tests/test_crossing.py checks such a case)."
+            if fig6["daf_at_c_hat"] < 1 and fig6["force_ratio"] < 1 and fig6["peak_at_static_max"]
+            else (": below 1." if fig6["daf_at_c_hat"] < 1 else ".")
         ),
         "",
         "## Figs. 8 and 9 analogues: c_hat and DAF against speed",
@@ -417,7 +461,8 @@ def _markdown(
         "",
         "## How this compares with the paper, and why it differs",
         "",
-        f"* On the rough roads the bridge-friendly damping removes {min(inc):.1f} % to {max(inc):.1f} % "
+        f"* On the rough roads (all but the smooth one) the bridge-friendly damping removes {min(inc):.1f} % "
+        f"to {max(inc):.1f} % "
         "of the dynamic increment (the paper: 11.7 % to 40.7 %). Our passive maximum DAFs on the "
         f"G_d(n0) = 32e-6 m^3 roads are {ar1[0]:.3f} to {ar1[1]:.3f} against the paper's AR1 1.082, and "
         f"the smooth road alone gives {float(rows[0]['daf_passive']):.3f}.",
@@ -427,10 +472,16 @@ def _markdown(
         "  seed (compare the seeds above), so only the range is comparable, not row by row.",
         "* Our profiles are tyre-enveloped with the 0.3 m moving average (notes §3), which removes",
         "  short-wave content; whether the paper filtered its artificial profiles the same way is not",
-        "  stated, and the paper's AR2 (DAF 1.81 at 64e-6 m^3) is rougher near the deck than our seeds.",
+        f"  stated. The paper's one AR2 realisation reached DAF 1.81; our 64e-6 m^3 seeds reach {ar2[0]:.3f}"
+        f" to {ar2[1]:.3f}.",
         "* Moment: this service uses the mode-acceleration form with the modal damping term (12'),",
         "  where the paper's (12) drops it; on the class C road the two DAFs differ by at most "
-        f"{moment_gap:.1e} (every 10 km/h, passive damping), so the form does not explain the differences.",
+        f"{moment_gap[0]:.1e} (at {', '.join(f'{v:g}' for v in moment_gap[1])} km/h, passive damping), "
+        + (
+            "small beside the differences above."
+            if moment_gap[0] < 0.01
+            else "which accounts for part of the differences above."
+        ),
         "* The optimum often lies at a bound of the damper's range: there the DAF keeps falling towards",
         "  the bound in the full simulation as well (tests/test_dae.py checks this), i.e. a wider damper",
         "  range would help more. The paper's Figs. 8-9 show the same jumps between the bounds.",

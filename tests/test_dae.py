@@ -9,15 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from app.physics.crossing import (
-    CoupledSystem,
-    Crossing,
-    ProfileRoad,
-    base_transition,
-    run_approach,
-    simulate_crossing,
-    time_grid,
-)
+from app.physics.crossing import CoupledSystem, base_transition, run_approach, time_grid
 from app.physics.dae import (
     _barycentric_matrix,
     dae_curve,
@@ -79,7 +71,8 @@ def test_entry_states_are_time_shifts_of_one_ramp(truck, paper_bridge):
     tg = time_grid(truck, paper_bridge, crossing)
     system = CoupledSystem(truck, paper_bridge, crossing.speed_m_s, GRID.damping_nodes_kns_m() * 1e3)
     base = base_transition(system, tg.dt_s)
-    picks = np.array([0, 7, lay.n_far - 1, lay.n_far, lay.n_far + 40])
+    first_unreached = int(np.flatnonzero(lay.entry_lags() < 0)[0])
+    picks = np.array([0, 7, lay.n_far - 1, lay.n_far, lay.n_far + 40, first_unreached])
     ramps = UnitRampRoad(GRID.start_x_m, 0.1, lay.n_ramps)
 
     class Picked:
@@ -92,8 +85,10 @@ def test_entry_states_are_time_shifts_of_one_ramp(truck, paper_bridge):
     state = run_approach(system, tg, Picked(), base, {})  # (D, 2nv, R)
     expected = state.transpose(0, 2, 1).copy()
     far = picks < lay.n_far
-    expected[:, far, : truck.n_dof] -= 1e-3 * lay.rigid_translation
+    # a 1 mm fall moves the truck down 1 mm: bounce and every axle, no pitch (DOFs y_T, th_T, th_S, y_1..y_5)
+    expected[:, far, : truck.n_dof] -= 1e-3 * np.array([1, 0, 0, 1, 1, 1, 1, 1])
     np.testing.assert_allclose(block.entry[:, picks], expected, rtol=0, atol=1e-6 * np.abs(expected).max())
+    assert np.all(block.entry[:, first_unreached] == 0) and lay.ramp_x_m[first_unreached] >= -1e-9
 
 
 def test_dae_equals_full_simulation_at_nodes(small_set, truck, paper_bridge):
@@ -141,12 +136,16 @@ def test_speed_weights_are_cubic_lagrange():
         speed_weights(FakeSet(), 71.0)
 
 
-def test_damping_interpolation_is_exact_at_nodes_and_sums_to_one(small_set):
+def test_damping_interpolation_reproduces_polynomials_in_theta(small_set):
+    """Barycentric weights on Chebyshev-Lobatto nodes: exact for every polynomial of degree < P in
+    theta (wrong end weights or first-kind weights fail this), and the identity at the nodes."""
     nodes = GRID.damping_nodes_kns_m()
-    L = _barycentric_matrix(small_set, nodes)
-    np.testing.assert_allclose(L, np.eye(len(nodes)), atol=1e-12)
-    L = _barycentric_matrix(small_set, np.linspace(5, 45, 17))
-    np.testing.assert_allclose(L.sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(_barycentric_matrix(small_set, nodes), np.eye(len(nodes)), atol=1e-12)
+    c = np.linspace(5, 45, 37)
+    L = _barycentric_matrix(small_set, c)
+    theta, theta_nodes = GRID.theta(c), GRID.theta(nodes)
+    for degree in range(len(nodes)):
+        np.testing.assert_allclose(L @ theta_nodes**degree, theta**degree, rtol=0, atol=1e-12)
     assert nodes[0] == 5.0 and nodes[-1] == 45.0
 
 
@@ -174,11 +173,15 @@ def test_optimum_at_a_bound_is_flagged_and_real(small_set, truck, paper_bridge):
         if result.at_bound is None:
             continue
         flagged.append(result.at_bound)
-        c = 45.0 if result.at_bound == "upper" else 5.0
-        inner = 40.0 if result.at_bound == "upper" else 8.0
-        daf = full_simulation(truck, paper_bridge, small_set, profile, 82.0, [c, inner]).daf[:, 0]
-        assert daf[0] <= daf[1] + 1e-6
-        assert result.optimal_damping_kns_m == pytest.approx(c, abs=0.2)
+        # the full simulation's DAF falls all the way to the bound
+        cs = (
+            np.array([45.0, 43.0, 41.0, 39.0])
+            if result.at_bound == "upper"
+            else np.array([5.0, 5.5, 6.0, 6.5])
+        )
+        daf = full_simulation(truck, paper_bridge, small_set, profile, 82.0, cs).daf[:, 0]
+        assert np.all(np.diff(daf) >= -1e-6), (result.at_bound, daf)
+        assert result.optimal_damping_kns_m == cs[0]
     assert flagged, "no case at a bound among 8 class C roads: the check above never ran"
 
 
@@ -248,13 +251,28 @@ def test_grid_validation_names_the_field():
 
 def test_layout_of_the_default_set(truck, paper_bridge):
     """600 ramps from -50 m; direct columns from one truck length (10.3 m) before the deck; every
-    deck step with a static moment of at least 0.3 M0 kept."""
+    deck step with a static moment of at least 0.3 M0 kept, the others only at knots."""
     lay = response_layout(truck, paper_bridge, ResponseGrid())
     assert lay.n_ramps == 600 and lay.ramp_x_m[0] == -50.0
     first_direct = lay.ramp_x_m[lay.n_far]
     assert -10.5 < first_direct <= -10.3
     assert lay.substeps == 6
-    assert lay.in_window.sum() > 0.6 * lay.n_rows
+    # static moment by hand: the five axle loads on the midspan influence line x(L - x)/L... / 2
+    steps = np.arange(lay.n_entry + 1, lay.n_steps + 1)
+    front = -50.0 + steps / 60.0
+    loads, offsets = truck.static_contact_force_n, truck.contact_offset_m
+    a = front[:, None] - offsets[None, :]
+    g = np.where((a >= 0) & (a <= 10), np.minimum(a, 10 - a) / 2, 0.0)
+    static = g @ loads
+    m0 = 0.0
+    for x in np.linspace(0, 30, 30001):
+        b = x - offsets
+        m0 = max(m0, float(np.where((b >= 0) & (b <= 10), np.minimum(b, 10 - b) / 2, 0.0) @ loads))
+    window = steps[static >= 0.3 * m0 + 1e-6]
+    kept = set(lay.row_steps.tolist())
+    assert set(window.tolist()) <= kept
+    outside = sorted(kept - set(window.tolist()))
+    assert all((n - lay.n_entry - 1) % 6 == 0 for n in outside)  # knots only
 
 
 # ---- bytes ----
@@ -302,15 +320,79 @@ def test_corrupt_bytes_are_refused(small_set):
         decode_set(good)
 
 
-def test_a_block_from_another_grid_is_refused(small_set, truck, paper_bridge):
-    other = dataclasses.replace(GRID, speed_max_kmh=85.0)
-    rs = empty_response_set(truck, paper_bridge, other)
+def _set_with_header(small_set, edit):
+    """The set's bytes with its header edited (and re-digested, so only the consistency checks
+    stand between the edit and a wrong answer)."""
+    import hashlib
+    import json
+    import struct
+
     data = encode_set(small_set)
+    magic, version, n, _ = struct.unpack_from("<5sHI32s", data)
+    start = struct.calcsize("<5sHI32s")
+    header = json.loads(data[start : start + n])
+    edit(header)
+    head = json.dumps(header, separators=(",", ":"), sort_keys=True).encode()
+    return (
+        struct.pack("<5sHI32s", magic, version, len(head), hashlib.sha256(head).digest())
+        + head
+        + data[start + n :]
+    )
+
+
+def test_a_block_from_another_grid_is_refused(small_set, truck, paper_bridge):
     from app.physics.response_codec import check_block_fits
 
+    other = dataclasses.replace(GRID, speed_max_kmh=85.0, n_speeds=2)
+    foreign = compute_response_set(truck, paper_bridge, other)
     with pytest.raises(ResponseFormatError, match="is not the set's node"):
-        check_block_fits(rs, small_set.blocks[1])
-    assert decode_set(data).complete
+        check_block_fits(empty_response_set(truck, paper_bridge, GRID), foreign.blocks[1])
+    mixed = dataclasses.replace(small_set, blocks=(*small_set.blocks[:-1], foreign.blocks[1]), _cache={})
+    with pytest.raises(ResponseFormatError, match="is not the set's node"):
+        decode_set(encode_set(mixed))
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda h: h["layout"].update(ramp_x0_m=-19.0), "ramps do not start at the approach"),
+        (
+            lambda h: h["layout"].update(in_window=h["layout"]["in_window"][:-3]),
+            "row arrays of different lengths",
+        ),
+        (lambda h: h["layout"].update(n_coarse=10**6), "row arrays of different lengths"),
+        (
+            lambda h: h["layout"].update(row_steps=[s + 3 for s in h["layout"]["row_steps"]]),
+            "outside the deck",
+        ),
+        (lambda h: h["layout"].update(n_ramps=10**12), "ramp counts out of range"),
+    ],
+)
+def test_an_inconsistent_set_header_is_refused(small_set, edit, message):
+    with pytest.raises(ResponseFormatError, match=message):
+        decode_set(_set_with_header(small_set, edit))
+
+
+def test_a_duplicated_block_is_refused(small_set):
+    twice = dataclasses.replace(small_set, blocks=(small_set.blocks[0], small_set.blocks[0]), _cache={})
+    with pytest.raises(ResponseFormatError, match="speed node 0 twice"):
+        decode_set(encode_set(twice))
+
+
+def test_a_corrupted_or_truncated_set_is_refused(small_set):
+    import hashlib
+    import struct
+
+    data = bytearray(encode_set(small_set))
+    data[60] ^= 0x20  # inside the header
+    with pytest.raises(ResponseFormatError, match="header checksum mismatch"):
+        decode_set(bytes(data))
+    with pytest.raises(ResponseFormatError, match="payload is"):
+        decode_set(encode_set(small_set)[:-1000])
+    nested = b"[" * 100_000 + b"]" * 100_000
+    bomb = struct.pack("<5sHI32s", b"BFDRS", 1, len(nested), hashlib.sha256(nested).digest()) + nested
+    with pytest.raises(ResponseFormatError, match="not valid JSON"):
+        decode_set(bomb)
 
 
 def test_full_simulation_refuses_another_model(small_set, paper_bridge):
@@ -318,15 +400,25 @@ def test_full_simulation_refuses_another_model(small_set, paper_bridge):
         full_simulation(build_vehicle("quarter-car"), paper_bridge, small_set, _road(1), 82.0, [10.0])
 
 
-def test_full_simulation_is_the_plain_simulation_on_the_knots(small_set, truck, paper_bridge):
-    """`full_simulation` adds nothing to the physics: the same as simulate_crossing on the knots."""
-    profile = _road(2)
-    a = full_simulation(truck, paper_bridge, small_set, profile, 81.0, [12.0]).daf[0, 0]
-    knots = -20.0 + 0.1 * np.arange(301)
-    road = ProfileRoad.from_arrays(-20.0, 0.1, profile.elevation_at(knots))
-    crossing = Crossing(81.0, start_x_m=-20.0, dt_max_s=0.1 / (GRID.substeps * 81.0 / 3.6))
-    b = simulate_crossing(truck, paper_bridge, crossing, road, 12e3, detail=False).daf[0, 0]
-    assert a == b
+@pytest.fixture(scope="module")
+def low_set(truck, paper_bridge):
+    """60-61 km/h: the low end, where the moment is most jagged between knots."""
+    return compute_response_set(
+        truck, paper_bridge, ResponseGrid(speed_min_kmh=60.0, speed_max_kmh=61.0, n_speeds=2, approach_m=20.0)
+    )
+
+
+def test_peak_rows_hold_the_max_at_low_speed(low_set):
+    from app.physics.dae import peak_rows
+
+    L = _barycentric_matrix(low_set, np.linspace(5, 45, 401))
+    for seed in range(40, 52):
+        profile = with_pothole(_road(seed, "D"), 1.0 + 0.7 * (seed - 40), 0.3, 0.04)
+        for v in (60.0, 60.5):
+            s = ramp_scale_factors(low_set, profile)
+            part, _ = peak_rows(low_set, s, v)
+            every = histories_at_speed(low_set, s, v)
+            np.testing.assert_allclose((L @ part).max(axis=1), (L @ every).max(axis=1), rtol=0, atol=1e-6)
 
 
 def test_peak_rows_hold_the_max_of_every_curve_damping(small_set):

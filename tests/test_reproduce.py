@@ -5,6 +5,7 @@ import re
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from app.physics.response_codec import encode_set
@@ -73,3 +74,31 @@ def test_cli_refuses_a_file_that_is_not_a_set(tmp_path):
     )
     last = out.stderr.strip().splitlines()[-1]  # after the progress line, one line of error
     assert out.returncode == 2 and last.startswith("bfd reproduce: error:") and "not a response set" in last
+
+
+def test_an_unusable_set_is_refused_before_any_work(truck, paper_bridge):
+    from app.physics.beam import Bridge
+    from app.physics.presets import build_vehicle
+    from app.physics.responses import ResponseError, empty_response_set
+    from app.reproduce import check_usable
+
+    grid = ResponseGrid(speed_min_kmh=70.0, speed_max_kmh=74.0, n_speeds=3)
+    with pytest.raises(ResponseError, match="not for the paper's bridge and truck"):
+        check_usable(empty_response_set(build_vehicle("quarter-car"), Bridge(), grid))
+    with pytest.raises(ResponseError, match="incomplete"):
+        check_usable(empty_response_set(truck, paper_bridge, grid))
+
+
+def test_ride_sentence_follows_the_numbers():
+    from app.reproduce import SpeedSweep, _ride_sentence
+
+    sweep = SpeedSweep(*[np.array([60.0, 62.0])] * 9)
+    rows = [
+        {"label": "smooth", "tyre_change_pct": 40.0, "body_change_pct": 0.1},
+        {"label": "AR1-1", "tyre_change_pct": 1.0, "body_change_pct": -1.5},
+    ]
+    calm = _ride_sentence(rows, {"smooth": sweep, "AR1-1": sweep})
+    assert "close to the paper" in calm and "changes by at most +1.0 %" in calm and "rises" not in calm
+    rows[1] = {"label": "AR1-1", "tyre_change_pct": 19.0, "body_change_pct": 4.0}
+    loud = _ride_sentence(rows, {"smooth": sweep, "AR1-1": sweep})
+    assert "more than the paper" in loud and "rises by up to +19.0 % (AR1-1)" in loud

@@ -11,8 +11,8 @@ For a profile and speed:
    the speed nodes (4 nodes; 1 at a node), then to any damping by barycentric interpolation on the
    Chebyshev-Lobatto nodes in ``theta = c/(c + c_ref)``; ``DAE(c) = max over rows of M(c)``;
 4. ``c_hat`` minimises DAE over the damping range: the curve on a fine grid, then two rounds of
-   zooming between the neighbours of the best grid point, so ``c_hat`` is continuous (to about
-   1e-3 kNs/m).  Only the rows that can hold a peak are evaluated (`peak_rows`).
+   zooming between the neighbours of the best grid point, so ``c_hat`` is continuous (to
+   5e-3 kNs/m).  Only the rows that can hold a peak are evaluated (`peak_rows`).
 
 The robust variant minimises ``max over the speed band of DAE(c, v)``, the band sampled every
 0.25 km/h and at its ends.
@@ -20,6 +20,7 @@ The robust variant minimises ``max over the speed band of DAE(c, v)``, the band 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -28,19 +29,20 @@ import numpy as np
 
 from app.physics.beam import Bridge
 from app.physics.crossing import KNOT_SPACING_M, CrossingResult, ProfileRoad, simulate_crossing
-from app.physics.profiles import H_UNIT_M, RoadProfile
+from app.physics.profiles import RoadProfile, unit_ramp_coefficients
 from app.physics.responses import ResponseError, ResponseSet, fingerprint
 from app.physics.vehicle import VehicleModel
 
 CURVE_POINTS = 81
 BAND_STEP_KMH = 0.25
 # A coarse (knot) row outside the window within this much of the window's max flags the result:
-# between knots the moment can exceed its knot samples by up to 0.033 M0 (class D roads at
-# 60 km/h, benchmarks/dae_rows.py).
+# between knots the moment exceeded its knot samples by up to 0.033 M0 on ISO A-D roads
+# (benchmarks/dae_rows.py).
 WINDOW_MARGIN = 0.05
-# Fine rows are evaluated near coarse rows within this much (plus the change of the histories
-# between neighbouring detection dampings) of a coarse maximum (see `peak_rows`): the moment
-# exceeds its knot samples by up to 0.033 M0 (class D roads at 60 km/h, benchmarks/dae_rows.py).
+# Fine rows are evaluated near coarse rows within this much (plus twice the change of the
+# histories between neighbouring detection dampings, which usually dominates) of a coarse maximum
+# (see `peak_rows`).  Not a bound: the peak exceeded its knot samples by up to 0.033 M0 on ISO A-D
+# roads (benchmarks/dae_rows.py), more next to sharp potholes; no peak was missed in the checks.
 COARSE_MARGIN = 0.05
 # Dampings at which the coarse stage looks for peaks: uniform in theta, so dense where the
 # responses change fastest (0.27 kNs/m apart at 5 kNs/m, 3.7 kNs/m at 45 kNs/m).
@@ -86,11 +88,17 @@ def ramp_scale_factors(rs: ResponseSet, profile: RoadProfile) -> np.ndarray:
             f"profile must cover the approach and deck, x from {start:g} m to {end:g} m; "
             f"it covers {profile.x0_m:g} m to {profile.end_m:g} m ({' and '.join(missing)} missing)"
         )
+    return unit_ramp_coefficients(knot_profile(rs, profile))
+
+
+def knot_profile(rs: ResponseSet, profile: RoadProfile) -> RoadProfile:
+    """The profile on the set's knots (approach start to deck end), linearly interpolated: exact at
+    the profile's own samples, as `RoadProfile.elevation_at`, and 10x faster."""
+    lay = rs.layout
     if "knots" not in rs._cache:
-        rs._cache["knots"] = np.append(lay.ramp_x_m, end)
-    # linear interpolation, exact at the profile's samples (as RoadProfile.elevation_at), 10x faster
+        rs._cache["knots"] = np.append(lay.ramp_x_m, lay.profile_end_m)
     r = np.interp(rs._cache["knots"], profile.x_m, profile.elevation_m)
-    return (r[:-1] - r[1:]) / H_UNIT_M
+    return RoadProfile(float(lay.ramp_x_m[0]), KNOT_SPACING_M, r)
 
 
 def speed_weights(rs: ResponseSet, speed_kmh: float) -> tuple[np.ndarray, np.ndarray]:
@@ -208,9 +216,10 @@ def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndar
     to the neighbouring detection damping, of the largest coarse value at one of `DETECT_POINTS`
     dampings.  For a vehicle whose axle spacings are whole knots (the paper's truck) every
     kink of the moment (an axle passing a knot, midspan or a deck end) falls on a knot row, so
-    between coarse rows the moment is smooth; the largest excursion above its knot samples
-    measured is 0.033 M0 (class D roads at 60 km/h, benchmarks/dae_rows.py).  tests/test_dae.py
-    checks that the max over the selected rows equals the max over all rows on very rough roads.
+    between coarse rows the moment is smooth.  The selection is a heuristic, not a bound (see
+    `COARSE_MARGIN`); tests/test_dae.py and benchmarks/dae_rows.py check that the max over the
+    selected rows equals the max over all rows on very rough roads and near potholes.  How many
+    fine rows are read depends on the road.
     """
     lay = rs.layout
     idx, w = speed_weights(rs, speed_kmh)
@@ -341,11 +350,11 @@ def dae_curve(
     inside, outside = worst(L_grid)
     curve = np.maximum(inside, outside)
     c_hat, dae_hat, dae_passive = _refine(dae_at, c_grid, curve, passive_damping_kns_m)
-    step = c_grid[1] - c_grid[0]
+    # the zoom includes the range's end points, so a minimum there is returned exactly
     at_bound: Literal["lower", "upper"] | None = None
-    if c_hat - g.damping_min_kns_m < 0.5 * step:
+    if c_hat <= g.damping_min_kns_m + 1e-9:
         at_bound = "lower"
-    elif g.damping_max_kns_m - c_hat < 0.5 * step:
+    elif c_hat >= g.damping_max_kns_m - 1e-9:
         at_bound = "upper"
     return DaeResult(
         speed_kmh=float(speed_kmh),
@@ -370,14 +379,18 @@ def full_simulation(
     damping_kns_m: np.ndarray | list[float],
     *,
     detail: bool = False,
+    moment_form: Literal["mode-acceleration", "paper"] | None = None,
 ) -> CrossingResult:
     """The full time-domain simulation that the set's DAE stands for: the same knots (the profile
-    interpolated at them, flat after the deck), start, and time steps; all dampings in one run."""
+    interpolated at them, flat after the deck), start, and time steps; all dampings in one run.
+    ``moment_form`` overrides the set's (to compare the paper's (12) with (12'))."""
     if fingerprint(vehicle, bridge) != rs.model_fingerprint:
         raise ResponseError("the response set was computed for a different vehicle or bridge")
-    lay = rs.layout
     ramp_scale_factors(rs, profile)  # the same coverage check and message as the DAE
-    knots = np.append(lay.ramp_x_m, lay.profile_end_m)
-    road = ProfileRoad.from_arrays(float(knots[0]), KNOT_SPACING_M, profile.elevation_at(knots))
+    knots = knot_profile(rs, profile)
+    road = ProfileRoad.from_arrays(knots.x0_m, knots.dx_m, knots.elevation_m)
     dampings = np.asarray(damping_kns_m, dtype=float) * 1e3
-    return simulate_crossing(vehicle, bridge, rs.grid.crossing(speed_kmh), road, dampings, detail=detail)
+    crossing = dataclasses.replace(
+        rs.grid.crossing(speed_kmh), moment_form=moment_form or rs.grid.moment_form
+    )
+    return simulate_crossing(vehicle, bridge, crossing, road, dampings, detail=detail)

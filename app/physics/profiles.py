@@ -497,7 +497,8 @@ def prepare_profile(
 
 
 def with_pothole(profile: RoadProfile, x_m: float, length_m: float, depth_m: float) -> RoadProfile:
-    """The profile with a pothole: a cosine-shaped dip ``depth_m`` deep over ``[x_m, x_m + length_m]``.
+    """The profile with a pothole: a cosine-shaped dip ``depth_m`` deep over ``[x_m, x_m + length_m]``
+    (on the samples; its bottom is reached exactly only when a sample falls at its middle).
 
     Parameters
     ----------
@@ -508,6 +509,11 @@ def with_pothole(profile: RoadProfile, x_m: float, length_m: float, depth_m: flo
         Depth, m (> 0 is a dip).
     """
     length = _positive(length_m, "length_m")
+    _require(
+        length >= 2 * profile.dx_m,
+        f"length_m must be at least two sample spacings ({2 * profile.dx_m:g} m) for the dip to be "
+        f"sampled, got {length_m}",
+    )
     x = profile.x_m
     inside = (x >= x_m) & (x <= x_m + length)
     dip = np.where(inside, 0.5 * (1.0 - np.cos(2.0 * np.pi * (x - x_m) / length)), 0.0)

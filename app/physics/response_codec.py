@@ -1,9 +1,11 @@
 """Bytes for response sets and their blocks: versioned, checksummed, refused when they cannot be read.
 
-A block (one speed node) is ``b"BFDRB" | u16 version | u32 header length | header JSON | payload``
-and a set is ``b"BFDRS" | u16 version | u32 header length | header JSON | block, block, ...``.
-Each block header carries the SHA-256 of its payload; a set header carries the grid, M0, the model
-fingerprint and the layout.  Codecs for the moment arrays:
+A block (one speed node) is ``b"BFDRB" | u16 version | u32 header length | header SHA-256 | header
+JSON | payload`` and a set is ``b"BFDRS" | u16 version | u32 header length | header SHA-256 | header
+JSON | block, block, ...``.  Each block header carries the SHA-256 of its payload; a set header
+carries the grid, M0, the model fingerprint and the layout, which decoding checks for consistency
+with the grid (sizes, orderings, the knots) before anything is allocated from it.  Codecs for the
+moment arrays:
 
 * ``float32``: as computed (the query computes in float32);
 * ``int16``: per (damping node, column) scale ``max|x| / 32767``, so each column keeps 15 bits
@@ -27,7 +29,8 @@ from app.physics.responses import ResponseBlock, ResponseGrid, ResponseLayout, R
 FORMAT_VERSION = 1
 BLOCK_MAGIC = b"BFDRB"
 SET_MAGIC = b"BFDRS"
-_PREFIX = struct.Struct("<5sHI")
+_PREFIX = struct.Struct("<5sHI32s")
+MAX_HEADER_BYTES = 16 * 2**20
 Codec = Literal["float32", "int16"]
 CODECS: tuple[Codec, ...] = ("float32", "int16")
 
@@ -38,14 +41,14 @@ class ResponseFormatError(ValueError):
 
 def _pack(magic: bytes, header: dict[str, Any], payload: bytes) -> bytes:
     head = json.dumps(header, separators=(",", ":"), sort_keys=True).encode()
-    return _PREFIX.pack(magic, FORMAT_VERSION, len(head)) + head + payload
+    return _PREFIX.pack(magic, FORMAT_VERSION, len(head), hashlib.sha256(head).digest()) + head + payload
 
 
 def _unpack(data: bytes, magic: bytes, what: str) -> tuple[dict[str, Any], memoryview, int]:
     view = memoryview(data)
     if len(view) < _PREFIX.size:
         raise ResponseFormatError(f"not a {what}: {len(view)} bytes is too short")
-    tag, version, head_len = _PREFIX.unpack_from(view)
+    tag, version, head_len, digest = _PREFIX.unpack_from(view)
     if tag != magic:
         raise ResponseFormatError(f"not a {what}: starts with {bytes(tag)!r}, expected {magic!r}")
     if version != FORMAT_VERSION:
@@ -53,12 +56,15 @@ def _unpack(data: bytes, magic: bytes, what: str) -> tuple[dict[str, Any], memor
             f"{what} has format version {version}; this build reads version {FORMAT_VERSION}: recompute it"
         )
     end = _PREFIX.size + head_len
-    if end > len(view):
+    if head_len > MAX_HEADER_BYTES or end > len(view):
         raise ResponseFormatError(f"truncated {what}: header needs {end} bytes, got {len(view)}")
+    head = bytes(view[_PREFIX.size : end])
+    if hashlib.sha256(head).digest() != digest:
+        raise ResponseFormatError(f"{what} header checksum mismatch: the stored bytes are corrupted")
     try:
-        header = json.loads(bytes(view[_PREFIX.size : end]))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ResponseFormatError(f"{what} header is not valid JSON: {exc}") from None
+        header = json.loads(head)
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise ResponseFormatError(f"{what} header is not valid JSON: {type(exc).__name__}") from None
     if not isinstance(header, dict):
         raise ResponseFormatError(f"{what} header must be a JSON object")
     return header, view[end:], end
@@ -137,7 +143,6 @@ def set_header(rs: ResponseSet) -> dict[str, Any]:
             "step_m": lay.step_m,
             "n_entry": lay.n_entry,
             "n_steps": lay.n_steps,
-            "entry_front_x_m": lay.entry_front_x_m,
             "row_steps": lay.row_steps.tolist(),
             "in_window": lay.in_window.astype(int).tolist(),
             "ramp_x0_m": float(lay.ramp_x_m[0]),
@@ -151,18 +156,43 @@ def set_header(rs: ResponseSet) -> dict[str, Any]:
     }
 
 
+def _check_layout(grid: ResponseGrid, h: dict[str, Any]) -> None:
+    """The layout fields against each other and the grid, before anything is built from them."""
+
+    def need(ok: bool, what: str) -> None:
+        if not ok:
+            raise ResponseFormatError(f"response set layout is inconsistent: {what}")
+
+    n_rows, n_steps, n_entry = len(h["row_steps"]), int(h["n_steps"]), int(h["n_entry"])
+    n_coarse, n_ramps, n_direct = int(h["n_coarse"]), int(h["n_ramps"]), int(h["n_direct"])
+    need(int(h["substeps"]) == grid.substeps, "substeps differ from the grid's")
+    need(abs(float(h["step_m"]) - 0.1 / grid.substeps) < 1e-12, "step_m is not 0.1 m / substeps")
+    need(0 <= n_entry < n_steps <= 10**7, "n_entry and n_steps out of order")
+    need(len(h["in_window"]) == n_rows and 0 < n_coarse <= n_rows, "row arrays of different lengths")
+    steps = np.asarray(h["row_steps"], dtype=np.int64)
+    need(bool(np.all((steps > n_entry) & (steps <= n_steps))), "rows outside the deck phase")
+    need(
+        bool(np.all(np.diff(steps[:n_coarse]) > 0) and np.all(np.diff(steps[n_coarse:]) > 0)),
+        "rows not in step order within the coarse and fine groups",
+    )
+    need(abs(float(h["ramp_x0_m"]) - grid.start_x_m) < 1e-9, "ramps do not start at the approach")
+    need(abs(float(h["ramp_dx_m"]) - 0.1) < 1e-12, "ramps are not 0.1 m apart")
+    need(0 < n_direct <= n_ramps <= 10**6, "ramp counts out of range")
+    need(len(h["rigid_translation"]) * 2 == int(h["n_state"]) <= 1000, "state size differs")
+
+
 def response_set_from_header(header: dict[str, Any]) -> ResponseSet:
     """An empty set (no blocks) from `set_header`'s output."""
     try:
         grid = ResponseGrid(**header["grid"])
         h = header["layout"]
+        _check_layout(grid, h)
         row_steps = np.asarray(h["row_steps"], dtype=np.intp)
         layout = ResponseLayout(
             substeps=int(h["substeps"]),
             step_m=float(h["step_m"]),
             n_entry=int(h["n_entry"]),
             n_steps=int(h["n_steps"]),
-            entry_front_x_m=float(h["entry_front_x_m"]),
             row_steps=row_steps,
             row_front_x_m=grid.start_x_m + row_steps * float(h["step_m"]),
             in_window=np.asarray(h["in_window"], dtype=bool),
@@ -180,7 +210,9 @@ def response_set_from_header(header: dict[str, Any]) -> ResponseSet:
             model_fingerprint=str(header["model_fingerprint"]),
             blocks=(None,) * grid.n_speeds,
         )
-    except (KeyError, TypeError, ValueError) as exc:
+    except ResponseFormatError:
+        raise
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise ResponseFormatError(f"response set header is invalid: {exc!r}") from None
 
 
@@ -190,7 +222,7 @@ def check_block_fits(rs: ResponseSet, block: ResponseBlock) -> None:
     if not 0 <= block.speed_index < g.n_speeds:
         raise ResponseFormatError(f"block speed index {block.speed_index} is outside 0..{g.n_speeds - 1}")
     expected = float(g.speed_nodes_kmh()[block.speed_index])
-    if abs(block.speed_kmh - expected) > 1e-9 * expected:
+    if not abs(block.speed_kmh - expected) <= 1e-9 * expected:  # also refuses NaN
         raise ResponseFormatError(f"block speed {block.speed_kmh} km/h is not the set's node {expected} km/h")
     if block.moment.shape != (g.n_dampings, lay.n_rows, lay.n_columns) or block.entry.shape != (
         g.n_dampings,
@@ -226,5 +258,7 @@ def decode_set(data: bytes) -> ResponseSet:
         block = decode_block(bytes(payload[offset : offset + n]))
         offset += n
         check_block_fits(rs, block)
+        if rs.blocks[block.speed_index] is not None:
+            raise ResponseFormatError(f"response set holds speed node {block.speed_index} twice")
         rs = rs.with_block(block)
     return rs

@@ -19,23 +19,24 @@ and time invariance (up to the integrator's error) and far smaller than K full h
   unit vehicle state at entry on a flat road without static loads, and ``D_k`` the deck-phase
   response to ramp k with the vehicle at rest at entry, non-zero only for the "direct" ramps that
   some contact still has ahead at entry (from one vehicle length before the deck to its end).
-  For the paper's truck that is 203 direct columns instead of 600 ramps, and no run over the
+  For the paper's truck that is 204 direct columns instead of 600 ramps, and no run over the
   approach per ramp.
 * Rows.  The max of (18) is taken over the deck-phase steps.  Steps where the static moment is at
-  least ``window_fraction`` of M0 are kept at every time step (the max has always been inside in
-  our checks: see tests/test_dae.py); outside that window only the steps at knots are kept, so a
+  least ``window_fraction`` of M0 are kept at every time step (every peak measured sits where it
+  is at least 0.61 M0: benchmarks/dae_rows.py); outside that window only the steps at knots are kept, so a
   query can tell when a peak outside the window might have been missed.
 * Grid.  Speeds are nodes uniform in ``log v`` (1.16 % apart by default: 0.69 km/h at 60 km/h,
   1.39 km/h at 120 km/h), interpolated with cubic Lagrange weights at fixed positions of the rows.
   The error comes from the phase ``omega d / v`` of oscillations excited a distance d earlier,
   whose sensitivity to speed falls as ``1/v^2``, so nodes uniform in slowness ``1/v`` looked
   natural; but the amplitudes grow with speed (and peak where axle spacings match the bridge's
-  period): at a fixed slowness step the measured error is 40 times larger at 118 km/h than at
-  61 km/h, while uniform 1 km/h nodes left the worst errors at the low end.  Geometric spacing sits
-  between the two (benchmarks/README.md).  Dampings are
+  period), so nodes uniform in slowness left the worst errors at the top of the range, and
+  uniform 1 km/h nodes left them at the bottom.  Geometric spacing sits between the two
+  (benchmarks/README.md).  Dampings are
   Chebyshev-Lobatto nodes in ``theta = c/(c + c_ref)``: the controllable damper is a rank-one term
-  of C, so (exactly for the time-invariant parts of the problem) responses are Moebius functions of
-  c, smooth in theta; 7 nodes there do better than 13 in c itself.
+  of C, so for a time-invariant system each frequency's response is a Moebius function of c.  Its
+  pole moves with frequency, so one ``c_ref`` is a heuristic, but a measured one: 7 nodes in theta
+  give 1.5e-4 where 11 nodes in c give 1e-3 (benchmarks/dae_damping_nodes.py).
 
 All moments are stored divided by M0, so that (18) over the rows directly gives DAE.  Every array of a
 speed node (a "block") is computed independently, so blocks can be computed by different workers.
@@ -210,7 +211,6 @@ class ResponseLayout:
     step_m: float
     n_entry: int
     n_steps: int
-    entry_front_x_m: float
     row_steps: np.ndarray
     row_front_x_m: np.ndarray
     in_window: np.ndarray
@@ -285,7 +285,6 @@ def response_layout(vehicle: VehicleModel, bridge: Bridge, grid: ResponseGrid) -
         step_m=KNOT_SPACING_M / grid.substeps,
         n_entry=tg.n_entry,
         n_steps=tg.n_steps,
-        entry_front_x_m=entry_x,
         row_steps=deck[order],
         row_front_x_m=x_front[deck[order]],
         in_window=window[order],
