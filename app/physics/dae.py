@@ -88,17 +88,16 @@ def ramp_scale_factors(rs: ResponseSet, profile: RoadProfile) -> np.ndarray:
             f"profile must cover the approach and deck, x from {start:g} m to {end:g} m; "
             f"it covers {profile.x0_m:g} m to {profile.end_m:g} m ({' and '.join(missing)} missing)"
         )
-    return unit_ramp_coefficients(knot_profile(rs, profile))
+    return unit_ramp_coefficients(_knot_elevations(rs, profile))
 
 
-def knot_profile(rs: ResponseSet, profile: RoadProfile) -> RoadProfile:
-    """The profile on the set's knots (approach start to deck end), linearly interpolated: exact at
+def _knot_elevations(rs: ResponseSet, profile: RoadProfile) -> np.ndarray:
+    """The profile at the set's knots (approach start to deck end), linearly interpolated: exact at
     the profile's own samples, as `RoadProfile.elevation_at`, and 10x faster."""
     lay = rs.layout
     if "knots" not in rs._cache:
         rs._cache["knots"] = np.append(lay.ramp_x_m, lay.profile_end_m)
-    r = np.interp(rs._cache["knots"], profile.x_m, profile.elevation_m)
-    return RoadProfile(float(lay.ramp_x_m[0]), KNOT_SPACING_M, r)
+    return np.interp(rs._cache["knots"], profile.x_m, profile.elevation_m)
 
 
 def speed_weights(rs: ResponseSet, speed_kmh: float) -> tuple[np.ndarray, np.ndarray]:
@@ -387,8 +386,9 @@ def full_simulation(
     if fingerprint(vehicle, bridge) != rs.model_fingerprint:
         raise ResponseError("the response set was computed for a different vehicle or bridge")
     ramp_scale_factors(rs, profile)  # the same coverage check and message as the DAE
-    knots = knot_profile(rs, profile)
-    road = ProfileRoad.from_arrays(knots.x0_m, knots.dx_m, knots.elevation_m)
+    road = ProfileRoad.from_arrays(
+        float(rs.layout.ramp_x_m[0]), KNOT_SPACING_M, _knot_elevations(rs, profile)
+    )
     dampings = np.asarray(damping_kns_m, dtype=float) * 1e3
     crossing = dataclasses.replace(
         rs.grid.crossing(speed_kmh), moment_form=moment_form or rs.grid.moment_form

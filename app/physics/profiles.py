@@ -529,13 +529,14 @@ def with_step(profile: RoadProfile, x_m: float, height_m: float) -> RoadProfile:
     )
 
 
-def unit_ramp_coefficients(profile: RoadProfile, h_unit_m: float = H_UNIT_M) -> FloatArray:
+def unit_ramp_coefficients(profile: RoadProfile | FloatArray, h_unit_m: float = H_UNIT_M) -> FloatArray:
     """Ramp scale factors ``s_k = (r_k - r_{k+1}) / h_unit``, k = 0..K-2 (paper eq. (16)-(17)).
 
     Parameters
     ----------
-    profile : RoadProfile
-        Profile on the method's knots (see `prepare_profile`).
+    profile : RoadProfile or ndarray
+        Profile on the method's knots (see `prepare_profile`), or its elevations (a query's hot
+        path skips building the profile).
     h_unit_m : float
         Unit ramp height, m.
 
@@ -545,7 +546,7 @@ def unit_ramp_coefficients(profile: RoadProfile, h_unit_m: float = H_UNIT_M) -> 
         Dimensionless; ``s_k > 0`` where the road falls over segment k.
     """
     h = _positive(h_unit_m, "h_unit_m")
-    r = profile.elevation_m
+    r = profile.elevation_m if isinstance(profile, RoadProfile) else np.asarray(profile)
     return np.asarray((r[:-1] - r[1:]) / h)
 
 
