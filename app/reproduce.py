@@ -180,19 +180,16 @@ def _plot_fig6(rs: ResponseSet, profile: RoadProfile, size: ReportSize, out: Pat
     daf, daf_at_c_hat = full.daf[:-1, 0], float(full.daf[-1, 0])
     # at c_hat: the axle forces on the deck when the static moment peaks, against their static values
     x = full.grid.front_x_m
-    n_static = int(
-        np.argmax(
-            static_midspan_moment_nm(
-                bridge.span_m, vehicle.static_contact_force_n, vehicle.contact_offset_m, x
-            )
-        )
+    static = static_midspan_moment_nm(
+        bridge.span_m, vehicle.static_contact_force_n, vehicle.contact_offset_m, x
     )
+    n_static = int(np.argmax(static))
     axle_x = x[n_static] - vehicle.contact_offset_m
     on = (axle_x >= 0) & (axle_x <= bridge.span_m)
     forces = full.contact_force_n
     assert forces is not None  # detail=True
     force_ratio = float(forces[-1, n_static, on, 0].sum() / vehicle.static_contact_force_n[on].sum())
-    peak_at_static_max = int(np.argmax(full.midspan_moment_nm[-1, :, 0])) == n_static
+    n_peak = int(np.argmax(full.midspan_moment_nm[-1, :, 0]))
     j = int(np.argmin(daf))
     fig, ax = plt.subplots(figsize=(7, 4.2))
     ax.plot(result.damping_kns_m, result.dae, "-", color="tab:blue", label="DAE (response set)")
@@ -221,7 +218,9 @@ def _plot_fig6(rs: ResponseSet, profile: RoadProfile, size: ReportSize, out: Pat
         "points": float(len(sweep)),
         "daf_at_c_hat": daf_at_c_hat,
         "force_ratio": force_ratio,
-        "peak_at_static_max": float(peak_at_static_max),
+        "x_static_peak": float(x[n_static]),
+        "x_peak": float(x[n_peak]),
+        "static_at_peak": float(static[n_peak] / full.m0_nm),
         "dae_at_c_hat": result.dae_optimal,
     }
 
@@ -318,11 +317,19 @@ def _ride_sentence(rows: list[dict[str, float | str]], sweeps: dict[str, SpeedSw
     b, t = float(body["body_change_pct"]), float(tyre["tyre_change_pct"])
     s = sweeps[str(tyre["label"])]
     soft = int((s.c_hat_kns_m < PASSIVE_KNS_M).sum())
+    rise = max(rough, key=lambda r: float(r["body_change_pct"]))
+    up = float(rise["body_change_pct"])
     text = (
-        f"* Ride: the RMS tractor-body acceleration changes by at most {b:+.1f} % ({body['label']}), "
-        + ("close to" if abs(b) <= 3.0 else "more than")
-        + " the paper's 'up to 2.0 %'. "
+        f"* Ride: the largest change of the RMS tractor-body acceleration is {b:+.1f} % ({body['label']}); "
     )
+    if up > 0:
+        text += (
+            f"the largest rise is {up:+.1f} % ({rise['label']}), "
+            + ("close to" if up <= 3.0 else "more than")
+            + " the paper's 'up to 2.0 %'. "
+        )
+    else:
+        text += "it never rises (the paper: up to 2.0 %). "
     if t > 5.0:
         text += (
             f"The RMS drive-axle tyre force, which the paper found largely unaffected, rises by up to "
@@ -416,10 +423,12 @@ def _markdown(
         f"At c_hat the DAE is {fig6['dae_at_c_hat']:.4f} and the full simulation's DAF "
         f"{fig6['daf_at_c_hat']:.4f}"
         + (
-            ": below 1. The peak moment occurs when the static moment peaks, and the axles on the deck "
-            f"then carry {100 * fig6['force_ratio']:.1f} % of their static load: the truck is unloading "
-            "the deck at that instant (tests/test_crossing.py checks such a case)."
-            if fig6["daf_at_c_hat"] < 1 and fig6["force_ratio"] < 1 and fig6["peak_at_static_max"]
+            f": below 1. When the static moment peaks (front axle at x = {fig6['x_static_peak']:.1f} m) the "
+            f"axles on the deck carry {100 * fig6['force_ratio']:.1f} % of their static load, and the "
+            f"moment's own peak comes later, at x = {fig6['x_peak']:.1f} m, where the static moment is only "
+            f"{fig6['static_at_peak']:.3f} M0: the dynamic loads and the influence line never line up to "
+            "reach M0 (tests/test_crossing.py checks such a case)."
+            if fig6["daf_at_c_hat"] < 1 and fig6["force_ratio"] < 1
             else (": below 1." if fig6["daf_at_c_hat"] < 1 else ".")
         ),
         "",

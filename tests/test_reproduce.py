@@ -98,7 +98,9 @@ def test_ride_sentence_follows_the_numbers():
         {"label": "AR1-1", "tyre_change_pct": 1.0, "body_change_pct": -1.5},
     ]
     calm = _ride_sentence(rows, {"smooth": sweep, "AR1-1": sweep})
-    assert "close to the paper" in calm and "changes by at most +1.0 %" in calm and "rises" not in calm
+    assert "never rises" in calm and "changes by at most +1.0 %" in calm and "rises by up to" not in calm
     rows[1] = {"label": "AR1-1", "tyre_change_pct": 19.0, "body_change_pct": 4.0}
     loud = _ride_sentence(rows, {"smooth": sweep, "AR1-1": sweep})
-    assert "more than the paper" in loud and "rises by up to +19.0 % (AR1-1)" in loud
+    assert "+4.0 % (AR1-1), more than the paper" in loud and "rises by up to +19.0 % (AR1-1)" in loud
+    rows[1] = {"label": "AR1-1", "tyre_change_pct": 2.0, "body_change_pct": 1.5}
+    assert "+1.5 % (AR1-1), close to the paper" in _ride_sentence(rows, {"smooth": sweep, "AR1-1": sweep})
