@@ -101,6 +101,19 @@ def settings() -> Settings:
         raise InputError(f"{field}: {err['msg']}") from None
 
 
+def serve(workers: int) -> None:
+    """``bfd serve``: migrate, seed the presets, then run the API with uvicorn."""
+    import uvicorn
+
+    if workers < 1:
+        raise InputError(f"--workers must be >= 1, got {workers}")
+    s = settings()
+    db_upgrade()
+    uvicorn.run(
+        "app.api.main:create_app", factory=True, host=s.host, port=s.port, workers=workers, log_level="info"
+    )
+
+
 def db_upgrade() -> None:
     """``bfd db upgrade``: Alembic upgrade to head, then the presets as vehicles."""
     from sqlalchemy.exc import OperationalError
@@ -156,10 +169,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     commands.add_parser(
         "worker", help="run queued precompute jobs (Dask: BFD_DASK_SCHEDULER or a LocalCluster)"
     )
+    serve_cmd = commands.add_parser(
+        "serve", help="the HTTP API on BFD_HOST:BFD_PORT (default 127.0.0.1:8000)"
+    )
+    serve_cmd.add_argument("--workers", type=int, default=1, help="uvicorn worker processes (default 1)")
     args = parser.parse_args(argv)
     try:
         if args.command == "db":
             db_upgrade()
+        elif args.command == "serve":
+            serve(args.workers)
         elif args.command == "worker":
             from workers.runner import main as worker_main
 

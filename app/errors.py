@@ -24,6 +24,10 @@ class Invalid(ServiceError):
     status = 422
 
 
+class UnsupportedMedia(ServiceError):
+    status = 415
+
+
 class NotPrecomputed(ServiceError):
     """No finished precompute covers the request; ``detail['precompute']`` says what to request."""
 

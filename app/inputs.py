@@ -87,6 +87,10 @@ class ProfileIn(BaseModel):
             raise ValueError(f"elevations must be within +/- 1 m of the reference, got {worst}")
         return values
 
+    def raw(self) -> RoadProfile:
+        """The profile as sent (its own spacing)."""
+        return RoadProfile(self.x0_m, self.dx_m, np.asarray(self.elevation_m))
+
     def to_knots(self, filter_base_m: float | None = None) -> RoadProfile:
         raw = RoadProfile(self.x0_m, self.dx_m, np.asarray(self.elevation_m))
         return prepare_profile(raw, dx_m=KNOT_SPACING_M, filter_base_m=filter_base_m)

@@ -1,0 +1,189 @@
+"""/v1/bridges: bridges, their profile versions and their precompute jobs."""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request, Response
+from pydantic import ValidationError
+
+from app.api.deps import AdminKey, ClientKey, SessionDep
+from app.api.schemas import BridgeCreate, BridgePublic, JobPublic, Page, PrecomputeIn, ProfileSummary
+from app.catalog import add_profile, create_bridge, current_profile, get_bridge, list_bridges
+from app.errors import Invalid, UnsupportedMedia
+from app.inputs import BridgeIn, ProfileIn, first_error
+from app.models import Bridge, Job, RoadProfile
+from app.physics.profiles import ProfileError, parse_csv_profile, parse_erd_profile
+from app.physics.profiles import RoadProfile as PhysicsProfile
+from app.physics.responses import ResponseError, ResponseGrid
+from app.precompute import request_precompute
+
+router = APIRouter(prefix="/v1/bridges", tags=["bridges"])
+CONTENT_TYPES = {
+    "application/json": "a Profile object",
+    "text/csv": "two columns x (m), elevation (m); a header line is allowed",
+    "application/x-erd": "a UMTRI ERD text file (first channel)",
+}
+
+
+def summary(record: RoadProfile | None) -> ProfileSummary | None:
+    if record is None:
+        return None
+    return ProfileSummary(
+        version=record.version,
+        x0_m=record.x0_m,
+        dx_m=record.dx_m,
+        n_samples=record.n_samples,
+        end_m=record.x0_m + record.dx_m * (record.n_samples - 1),
+        source=record.source,
+        created_at=record.created_at,
+    )
+
+
+def public(bridge: Bridge, profile: RoadProfile | None) -> BridgePublic:
+    return BridgePublic(
+        id=bridge.id,
+        name=bridge.name,
+        span_m=bridge.span_m,
+        first_frequency_hz=bridge.first_frequency_hz,
+        flexural_rigidity_n_m2=bridge.flexural_rigidity_n_m2,
+        mass_per_length_kg_m=bridge.mass_per_length_kg_m,
+        damping_ratio=bridge.damping_ratio,
+        n_modes=bridge.n_modes,
+        created_at=bridge.created_at,
+        profile=summary(profile),
+    )
+
+
+def job_public(job: Job) -> JobPublic:
+    return JobPublic(
+        job_id=job.id,
+        state=job.state,  # type: ignore[arg-type]
+        progress=job.progress,
+        attempts=job.attempts,
+        error=job.error,
+        response_set_id=job.set_id,
+        created_at=job.created_at,
+        started_at=job.started_at,
+        finished_at=job.finished_at,
+    )
+
+
+@router.post("", status_code=201, response_model=BridgePublic, summary="Add a bridge (and its first profile)")
+def post_bridge(body: BridgeCreate, session: SessionDep, _: AdminKey) -> BridgePublic:
+    bridge = create_bridge(session=session, data=BridgeIn(**body.model_dump(exclude={"profile"})))
+    profile = None
+    if body.profile is not None:
+        profile = add_profile(session=session, bridge_id=bridge.id, profile=body.profile.raw(), source="json")
+    return public(bridge, profile)
+
+
+@router.get("", response_model=Page[BridgePublic], summary="List bridges")
+def get_bridges(
+    session: SessionDep,
+    _: ClientKey,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> Page[BridgePublic]:
+    items, total = list_bridges(session=session, limit=limit, offset=offset)
+    return Page(
+        items=[public(b, current_profile(session=session, bridge_id=b.id)) for b in items],
+        total=total,
+        limit=limit,
+        offset=offset,
+    )
+
+
+@router.get("/{bridge_id}", response_model=BridgePublic, summary="One bridge")
+def get_one(bridge_id: str, session: SessionDep, _: ClientKey) -> BridgePublic:
+    bridge = get_bridge(session=session, bridge_id=bridge_id)
+    return public(bridge, current_profile(session=session, bridge_id=bridge_id))
+
+
+def _parse_profile(content_type: str, body: bytes) -> tuple[PhysicsProfile, str]:
+    kind = content_type.split(";")[0].strip().lower()
+    if kind in ("application/json", ""):
+        try:
+            return ProfileIn.model_validate(json.loads(body or b"null")).raw(), "json"
+        except json.JSONDecodeError as exc:
+            raise Invalid(
+                f"body: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
+            ) from None
+        except ValidationError as exc:
+            raise Invalid(f"body.{first_error(exc)}") from None
+    try:
+        text = body.decode("utf-8")
+    except UnicodeDecodeError:
+        raise Invalid("body: must be UTF-8 text") from None
+    try:
+        if kind == "text/csv":
+            return parse_csv_profile(text), "csv"
+        if kind in ("application/x-erd", "text/x-erd"):
+            return parse_erd_profile(text), "erd"
+    except ProfileError as exc:
+        raise Invalid(f"body: {exc}") from None
+    raise UnsupportedMedia(
+        f"Content-Type {kind!r} is not a profile format; use one of "
+        + "; ".join(f"{k} ({v})" for k, v in CONTENT_TYPES.items())
+    )
+
+
+@router.put(
+    "/{bridge_id}/profile",
+    response_model=ProfileSummary,
+    summary="Store a new version of the bridge's road profile",
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {"schema": {"$ref": "#/components/schemas/ProfileIn"}},
+                "text/csv": {
+                    "schema": {"type": "string"},
+                    "example": "x_m,elevation_m\n-50.0,0.0\n-49.9,0.0003\n",
+                },
+                "application/x-erd": {"schema": {"type": "string"}},
+            },
+        }
+    },
+)
+async def put_profile(bridge_id: str, request: Request, session: SessionDep, _: AdminKey) -> ProfileSummary:
+    body = await request.body()
+    profile, source = _parse_profile(request.headers.get("content-type", ""), body)
+    record = add_profile(session=session, bridge_id=bridge_id, profile=profile, source=source)
+    return summary(record)  # type: ignore[return-value]
+
+
+@router.post(
+    "/{bridge_id}/precompute",
+    status_code=202,
+    response_model=JobPublic,
+    summary="Queue the response set of a bridge and vehicle",
+    description="Returns the existing job when one for the same set is queued, running or done.",
+)
+def post_precompute(
+    bridge_id: str, body: PrecomputeIn, session: SessionDep, _: AdminKey, response: Response
+) -> JobPublic:
+    defaults = ResponseGrid()
+    n_speeds = body.n_speeds
+    if n_speeds is None:
+        # as dense as the default grid: 1.16 % between nodes
+        ratio = (defaults.speed_max_kmh / defaults.speed_min_kmh) ** (1 / (defaults.n_speeds - 1))
+        n_speeds = max(
+            2, math.ceil(math.log(body.speed_kmh.max / body.speed_kmh.min) / math.log(ratio) - 1e-9) + 1
+        )
+    try:
+        grid = ResponseGrid(
+            speed_min_kmh=body.speed_kmh.min,
+            speed_max_kmh=body.speed_kmh.max,
+            n_speeds=n_speeds,
+            damping_min_kns_m=body.damping_kns_m.min,
+            damping_max_kns_m=body.damping_kns_m.max,
+            approach_m=body.approach_m,
+        )
+    except ResponseError as exc:
+        raise Invalid(f"body: {exc}") from None
+    job = request_precompute(session=session, bridge_id=bridge_id, vehicle_id=body.vehicle_id, grid=grid)
+    response.headers["Location"] = f"/v1/jobs/{job.id}"
+    return job_public(job)

@@ -1,0 +1,186 @@
+"""/v1/bridges/{id}/optimal-damping (milliseconds, from a cached response set) and .../verify (the
+full time-domain simulation, all dampings in one batched run)."""
+
+from __future__ import annotations
+
+import numpy as np
+from fastapi import APIRouter, Request
+from scipy.optimize import minimize_scalar
+from sqlalchemy.orm import Session
+
+from app.api.cache import ResponseSetCache
+from app.api.deps import ClientKey, SessionDep
+from app.api.schemas import (
+    DaeCurve,
+    OptimalDampingIn,
+    OptimalDampingOut,
+    VerifyIn,
+    VerifyOptimum,
+    VerifyOut,
+    VerifyResult,
+)
+from app.catalog import beam, current_profile, get_bridge, get_vehicle, profile_physics, vehicle_model
+from app.errors import Invalid, NotPrecomputed
+from app.inputs import ProfileIn
+from app.physics.crossing import Crossing, CrossingResult, ProfileRoad, simulate_crossing
+from app.physics.dae import (
+    _barycentric_matrix,
+    dae_curve,
+    full_simulation,
+    histories_at_speed,
+    ramp_scale_factors,
+)
+from app.physics.profiles import RoadProfile, prepare_profile
+from app.physics.responses import ResponseError, ResponseSet
+from app.precompute import load_response_set, set_for_speed
+
+router = APIRouter(prefix="/v1/bridges", tags=["compute"])
+DEFAULT_SWEEP_KNS_M = [5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0]
+
+
+def _profile(session: Session, bridge_id: str, sent: ProfileIn | None) -> tuple[RoadProfile, int | None]:
+    if sent is not None:
+        return sent.raw(), None
+    record = current_profile(session=session, bridge_id=bridge_id)
+    if record is None:
+        raise Invalid(
+            f"profile: bridge {bridge_id!r} has no stored profile; send one in the body or "
+            f"PUT /v1/bridges/{bridge_id}/profile"
+        )
+    return profile_physics(record), record.version
+
+
+def _response_set(request: Request, session: Session, set_id: str) -> ResponseSet:
+    cache: ResponseSetCache = request.app.state.cache
+    return cache.get(set_id, lambda: load_response_set(session=session, set_id=set_id))
+
+
+@router.post(
+    "/{bridge_id}/optimal-damping",
+    response_model=OptimalDampingOut,
+    summary="The drive-axle damping that minimises the bridge's DAE, in milliseconds",
+    responses={
+        409: {"description": "no finished precompute covers the request; the body says what to request"}
+    },
+)
+def optimal_damping(
+    bridge_id: str, body: OptimalDampingIn, request: Request, session: SessionDep, _: ClientKey
+) -> OptimalDampingOut:
+    get_bridge(session=session, bridge_id=bridge_id)
+    get_vehicle(session=session, vehicle_id=body.vehicle_id)
+    profile, version = _profile(session, bridge_id, body.profile)
+    record = set_for_speed(
+        session=session, bridge_id=bridge_id, vehicle_id=body.vehicle_id, speed_kmh=body.speed_kmh
+    )
+    rs = _response_set(request, session, record.id)
+    try:
+        result = dae_curve(
+            rs,
+            profile,
+            body.speed_kmh,
+            passive_damping_kns_m=body.passive_damping_kns_m,
+            speed_uncertainty_kmh=body.speed_uncertainty_kmh,
+        )
+    except ResponseError as exc:
+        raise _as_http(exc, rs) from None
+    return OptimalDampingOut(
+        damping_kns_m=result.optimal_damping_kns_m,
+        dae=result.dae_optimal,
+        passive_damping_kns_m=result.passive_damping_kns_m,
+        dae_passive=result.dae_passive,
+        speed_kmh=result.speed_kmh,
+        speed_band_kmh=result.speed_band_kmh,
+        at_bound=result.at_bound,
+        peak_in_window=result.peak_in_window,
+        curve=DaeCurve(damping_kns_m=result.damping_kns_m.tolist(), dae=result.dae.tolist()),
+        response_set_id=record.id,
+        profile_version=version,
+    )
+
+
+def _as_http(exc: ResponseError, rs: ResponseSet) -> Exception:
+    message = str(exc)
+    g = rs.grid
+    if message.startswith(("speed band", "passive_damping")):
+        field = "speed_uncertainty_kmh" if message.startswith("speed band") else "passive_damping_kns_m"
+        if message.startswith("speed band"):
+            return NotPrecomputed(
+                f"{field}: {message}",
+                precompute={
+                    "body": {"speed_kmh": {"min": g.speed_min_kmh - 10, "max": g.speed_max_kmh + 10}}
+                },
+            )
+        return Invalid(f"{field}: {message}")
+    return Invalid(f"profile: {message}")
+
+
+@router.post(
+    "/{bridge_id}/verify",
+    response_model=VerifyOut,
+    summary="Full time-domain simulation at the given dampings, with the DAE beside each DAF",
+)
+def verify(bridge_id: str, body: VerifyIn, request: Request, session: SessionDep, _: ClientKey) -> VerifyOut:
+    bridge = get_bridge(session=session, bridge_id=bridge_id)
+    vehicle_record = get_vehicle(session=session, vehicle_id=body.vehicle_id)
+    profile, version = _profile(session, bridge_id, body.profile)
+    dampings = sorted(set(body.damping_kns_m or DEFAULT_SWEEP_KNS_M))
+    vehicle, deck = vehicle_model(vehicle_record), beam(bridge)
+    try:
+        record = set_for_speed(
+            session=session, bridge_id=bridge_id, vehicle_id=body.vehicle_id, speed_kmh=body.speed_kmh
+        )
+    except NotPrecomputed:
+        record = None
+    dae: list[float | None] = [None] * len(dampings)
+    try:
+        if record is not None:
+            rs = _response_set(request, session, record.id)
+            g = rs.grid
+
+            def run(cs: list[float]) -> CrossingResult:
+                return full_simulation(vehicle, deck, rs, profile, body.speed_kmh, cs)
+
+            sweep = run(dampings)
+            inside = [c for c in dampings if g.damping_min_kns_m <= c <= g.damping_max_kns_m]
+            if inside:
+                H = histories_at_speed(rs, ramp_scale_factors(rs, profile), body.speed_kmh)
+                values = (_barycentric_matrix(rs, inside) @ H).max(axis=1)
+                lookup = dict(zip(inside, values.tolist(), strict=True))
+                dae = [lookup.get(c) for c in dampings]
+        else:
+            knots = prepare_profile(profile, filter_base_m=None)
+            road = ProfileRoad.from_arrays(knots.x0_m, knots.dx_m, knots.elevation_m)
+            if knots.x0_m > 0 or knots.end_m < bridge.span_m - 1e-9:
+                raise Invalid(
+                    f"profile: must cover x from <= 0 m to {bridge.span_m:g} m (the deck); "
+                    f"it covers {knots.x0_m:g} m to {knots.end_m:g} m"
+                )
+            crossing = Crossing(body.speed_kmh, start_x_m=knots.x0_m)
+
+            def run(cs: list[float]) -> CrossingResult:
+                return simulate_crossing(vehicle, deck, crossing, road, np.asarray(cs) * 1e3, detail=False)
+
+            sweep = run(dampings)
+    except ResponseError as exc:
+        raise Invalid(f"profile: {exc}") from None
+    daf = sweep.daf[:, 0]
+    j = int(np.argmin(daf))
+    best_c, best = dampings[j], float(daf[j])
+    if len(dampings) > 1:
+        lo, hi = dampings[max(j - 1, 0)], dampings[min(j + 1, len(dampings) - 1)]
+        found = minimize_scalar(
+            lambda c: float(run([c]).daf[0, 0]), bounds=(lo, hi), method="bounded", options={"xatol": 0.05}
+        )
+        if found.fun < best:
+            best_c, best = float(found.x), float(found.fun)
+    return VerifyOut(
+        results=[
+            VerifyResult(damping_kns_m=c, daf=float(f), dae=d)
+            for c, f, d in zip(dampings, daf, dae, strict=True)
+        ],
+        optimum=VerifyOptimum(damping_kns_m=best_c, daf=best),
+        m0_nm=sweep.m0_nm,
+        speed_kmh=body.speed_kmh,
+        response_set_id=record.id if record is not None else None,
+        profile_version=version,
+    )

@@ -1,0 +1,55 @@
+"""Dependencies: the settings, one session per request (commit on success, rollback on error), and
+the key checks.  Permission checks live here, never in handlers."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import Depends, Header, HTTPException, Request
+from sqlalchemy.orm import Session
+
+from app.db import session_scope
+from app.keys import role_of
+from app.settings import Settings
+
+
+def get_app_settings(request: Request) -> Settings:
+    settings: Settings = request.app.state.settings
+    return settings
+
+
+SettingsDep = Annotated[Settings, Depends(get_app_settings)]
+
+
+def get_session(settings: SettingsDep) -> Iterator[Session]:
+    with session_scope(settings.database_url, settings.database_timeout_s) as session:
+        yield session
+
+
+# scope="function": commit (or roll back) before the response is sent, so a 201 means stored
+SessionDep = Annotated[Session, Depends(get_session, scope="function")]
+
+
+def _role(
+    session: SessionDep, settings: SettingsDep, x_api_key: Annotated[str | None, Header()] = None
+) -> str:
+    role = role_of(session=session, key=x_api_key, admin_key=settings.admin_api_key)
+    if role is None:
+        detail = "missing X-API-Key header" if not x_api_key else "unknown or revoked API key"
+        raise HTTPException(status_code=401, detail=detail, headers={"WWW-Authenticate": "X-API-Key"})
+    return role
+
+
+def require_client(role: Annotated[str, Depends(_role)]) -> str:
+    return role
+
+
+def require_admin(role: Annotated[str, Depends(_role)]) -> str:
+    if role != "admin":
+        raise HTTPException(status_code=403, detail="this endpoint needs an admin key")
+    return role
+
+
+ClientKey = Annotated[str, Depends(require_client)]
+AdminKey = Annotated[str, Depends(require_admin)]

@@ -1,0 +1,78 @@
+"""The FastAPI application: routers, error bodies, the response-set cache, health."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from sqlalchemy import text
+from sqlalchemy.exc import OperationalError
+
+from app.api import bridges, catalog_routes, compute
+from app.api.cache import ResponseSetCache
+from app.db import get_engine
+from app.errors import ServiceError
+from app.physics.response_codec import ResponseFormatError
+from app.settings import Settings, get_settings
+
+DESCRIPTION = """Bridge-Friendly Damping: the drive-axle damping a heavy truck should set before a
+short-span bridge so that the bridge is loaded as little as possible.  Authenticate with the
+`X-API-Key` header.  Errors are JSON `{"detail": "..."}`: 422 names the field, 404 an unknown id,
+409 says which precompute would cover the request."""
+
+
+def _field(loc: tuple[Any, ...]) -> str:
+    parts = [str(p) for p in loc]
+    return ".".join(parts) if parts else "body"
+
+
+def _validation_message(exc: RequestValidationError) -> str:
+    err = exc.errors()[0]
+    got = err.get("input")
+    shown = "" if got is None or isinstance(got, dict | list) else f" (got {str(got)[:60]})"
+    return f"{_field(tuple(err['loc']))}: {err['msg']}{shown}"
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+    app = FastAPI(title="BFD - Bridge-Friendly Damping", version="0.1.0", description=DESCRIPTION)
+    app.state.settings = settings
+    app.state.cache = ResponseSetCache(settings.cache_bytes)
+    for module in (bridges, compute, catalog_routes):
+        app.include_router(module.router)
+
+    @app.exception_handler(ServiceError)
+    async def service_error(_: Request, exc: ServiceError) -> JSONResponse:
+        return JSONResponse({"detail": exc.message, **exc.detail}, status_code=exc.status)
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()[:20]]
+        return JSONResponse({"detail": _validation_message(exc), "errors": errors}, status_code=422)
+
+    @app.exception_handler(OperationalError)
+    async def database_down(_: Request, exc: OperationalError) -> JSONResponse:
+        return JSONResponse(
+            {"detail": "the database is not reachable; try again shortly"},
+            status_code=503,
+            headers={"Retry-After": "2"},
+        )
+
+    @app.exception_handler(ResponseFormatError)
+    async def corrupted(_: Request, exc: ResponseFormatError) -> JSONResponse:
+        return JSONResponse(
+            {"detail": f"the stored response set cannot be used: {exc}; precompute it again"}, status_code=503
+        )
+
+    @app.get("/healthz", tags=["health"], summary="Liveness and database reachability (no key needed)")
+    def healthz() -> JSONResponse:
+        try:
+            with get_engine(settings.database_url, settings.database_timeout_s).connect() as connection:
+                connection.execute(text("SELECT 1"))
+        except OperationalError:
+            return JSONResponse({"status": "degraded", "database": "unreachable"}, status_code=503)
+        return JSONResponse({"status": "ok", "database": "ok"})
+
+    return app

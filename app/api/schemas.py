@@ -1,0 +1,238 @@
+"""Request and response bodies of the HTTP API (names fixed by ../shared/api-contract.md; fields
+added, never renamed).  Separate from the tables in app.models."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Generic, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from app.inputs import BridgeIn, ProfileIn
+
+T = TypeVar("T")
+Speed = Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)]
+Damping = Annotated[float, Field(ge=0.5, le=200, allow_inf_nan=False)]
+
+
+class Page(BaseModel, Generic[T]):
+    items: list[T]
+    total: int = Field(description="number of items over all pages")
+    limit: int
+    offset: int
+
+
+class BridgeCreate(BridgeIn):
+    """A bridge, optionally with its first road profile."""
+
+    profile: ProfileIn | None = None
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "name": "A12 over the Vecht",
+                    "span_m": 10.0,
+                    "first_frequency_hz": 10.0,
+                    "mass_per_length_kg_m": 17125.0,
+                    "damping_ratio": 0.015,
+                    "n_modes": 6,
+                }
+            ]
+        },
+    )
+
+
+class ProfileSummary(BaseModel):
+    version: int
+    x0_m: float
+    dx_m: float
+    n_samples: int
+    end_m: float
+    source: str
+    created_at: datetime
+
+
+class BridgePublic(BaseModel):
+    id: str
+    name: str
+    span_m: float
+    first_frequency_hz: float | None
+    flexural_rigidity_n_m2: float | None
+    mass_per_length_kg_m: float
+    damping_ratio: float
+    n_modes: int
+    created_at: datetime
+    profile: ProfileSummary | None = Field(None, description="the newest stored profile version, if any")
+
+
+class VehicleCreate(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [{"name": "light van", "preset": "sprung-mass", "parameters": {"mass_kg": 3500.0}}]
+        },
+    )
+
+    name: str = Field(min_length=1, max_length=200)
+    preset: str = Field(description="a preset id from GET /v1/vehicles (builtin items)")
+    parameters: dict[str, Annotated[float, Field(allow_inf_nan=False)]] = Field(default_factory=dict)
+
+
+class VehiclePublic(BaseModel):
+    id: str
+    name: str
+    preset: str
+    parameters: dict[str, float]
+    builtin: bool
+    created_at: datetime
+
+
+class Range(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    min: float = Field(allow_inf_nan=False)
+    max: float = Field(allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Range:
+        if not self.min < self.max:
+            raise ValueError(f"min must be < max, got {self.min} and {self.max}")
+        return self
+
+
+class PrecomputeIn(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "vehicle_id": "harris2007-5axle",
+                    "speed_kmh": {"min": 60, "max": 120},
+                    "damping_kns_m": {"min": 5, "max": 45},
+                    "approach_m": 50,
+                }
+            ]
+        },
+    )
+
+    vehicle_id: str = Field(examples=["harris2007-5axle"])
+    speed_kmh: Range = Field(default_factory=lambda: Range(min=60.0, max=120.0))
+    damping_kns_m: Range = Field(default_factory=lambda: Range(min=5.0, max=45.0))
+    approach_m: float = Field(50.0, ge=0, le=1000, allow_inf_nan=False)
+    n_speeds: int | None = Field(
+        None, ge=2, le=400, description="speed nodes; default: as dense as the default grid (1.16 % apart)"
+    )
+
+
+class JobPublic(BaseModel):
+    job_id: str
+    state: Literal["queued", "running", "done", "failed"]
+    progress: float = Field(ge=0, le=1)
+    attempts: int
+    error: str | None
+    response_set_id: str
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+
+
+class OptimalDampingIn(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [{"vehicle_id": "harris2007-5axle", "speed_kmh": 83.4}]},
+    )
+
+    vehicle_id: str
+    speed_kmh: Speed
+    profile: ProfileIn | None = Field(None, description="default: the bridge's newest stored profile")
+    speed_uncertainty_kmh: float = Field(
+        0.0, ge=0, le=50, allow_inf_nan=False, description="> 0: minimise the worst DAE over speed +/- this"
+    )
+    passive_damping_kns_m: Damping = 10.0
+
+
+class DaeCurve(BaseModel):
+    damping_kns_m: list[float]
+    dae: list[float]
+
+
+class OptimalDampingOut(BaseModel):
+    damping_kns_m: float = Field(description="c_hat, the damping that minimises the DAE")
+    dae: float = Field(description="DAE at c_hat")
+    passive_damping_kns_m: float
+    dae_passive: float
+    speed_kmh: float
+    speed_band_kmh: tuple[float, float] | None
+    at_bound: Literal["lower", "upper"] | None = Field(
+        description="the optimum is at the end of the precomputed damping range"
+    )
+    peak_in_window: bool
+    curve: DaeCurve
+    response_set_id: str
+    profile_version: int | None = Field(
+        description="the stored profile version used; null for a sent profile"
+    )
+
+
+class VerifyIn(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {"vehicle_id": "harris2007-5axle", "speed_kmh": 83.4, "damping_kns_m": [5, 10, 20, 45]}
+            ]
+        },
+    )
+
+    vehicle_id: str
+    speed_kmh: Speed
+    profile: ProfileIn | None = None
+    damping_kns_m: list[Damping] | None = Field(
+        None, min_length=1, max_length=41, description="default: 5 to 45 kNs/m every 5"
+    )
+
+
+class VerifyResult(BaseModel):
+    damping_kns_m: float
+    daf: float
+    dae: float | None = Field(description="null when no finished precompute covers the request")
+
+
+class VerifyOptimum(BaseModel):
+    damping_kns_m: float
+    daf: float
+
+
+class VerifyOut(BaseModel):
+    results: list[VerifyResult]
+    optimum: VerifyOptimum = Field(
+        description="the best full-simulation DAF, refined between the sweep's points"
+    )
+    m0_nm: float
+    speed_kmh: float
+    response_set_id: str | None
+    profile_version: int | None
+
+
+class ApiKeyCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field("client", min_length=1, max_length=200)
+    role: Literal["client", "admin"] = "client"
+
+
+class ApiKeyCreated(BaseModel):
+    key: str = Field(description="shown once; only its hash is stored")
+    id: str
+    name: str
+    role: str
+    prefix: str
+    created_at: datetime
+
+
+class ErrorOut(BaseModel):
+    detail: str
+    errors: list[dict[str, Any]] | None = None
+    precompute: dict[str, Any] | None = Field(None, description="on 409: the request that would cover this")

@@ -1,0 +1,206 @@
+"""The HTTP API in-process (FastAPI's TestClient) on SQLite and PostgreSQL: the contract's endpoints,
+keys, errors, uploads, and a precompute run by the worker end to end."""
+
+import numpy as np
+import pytest
+from distributed import Client, LocalCluster
+from fastapi.testclient import TestClient
+
+from app.api.main import create_app
+from app.physics.beam import Bridge
+from app.physics.dae import dae_curve, full_simulation
+from app.physics.presets import build_vehicle
+from app.physics.profiles import RoadProfile, synthesize_profile
+from app.settings import Settings
+from workers.runner import run
+
+ADMIN = "admin-key-for-tests-0123456789"
+PAPER = {"name": "paper", "span_m": 10.0, "first_frequency_hz": 10.0, "mass_per_length_kg_m": 17125.0}
+SMALL_GRID = {
+    "vehicle_id": "harris2007-5axle",
+    "speed_kmh": {"min": 80, "max": 82},
+    "approach_m": 10,
+    "n_speeds": 3,
+}
+
+
+def _profile_json(seed=1, x0=-12.0, length=23.0):
+    p = synthesize_profile(length, roughness="C", seed=seed, x0_m=x0)
+    return {"x0_m": p.x0_m, "dx_m": p.dx_m, "elevation_m": p.elevation_m.tolist()}
+
+
+@pytest.fixture
+def api(db_url):
+    settings = Settings(database_url=db_url, admin_api_key=ADMIN, worker_poll_s=0.05)
+    with TestClient(create_app(settings)) as client:
+        client.settings = settings
+        yield client
+
+
+@pytest.fixture(scope="module")
+def dask_client():
+    cluster = LocalCluster(processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None)
+    with Client(cluster) as c:
+        yield c
+    cluster.close()
+
+
+def admin():
+    return {"X-API-Key": ADMIN}
+
+
+def client_key(api):
+    return {"X-API-Key": api.post("/v1/api-keys", headers=admin(), json={"name": "fleet"}).json()["key"]}
+
+
+def test_health_needs_no_key_and_everything_else_does(api):
+    assert api.get("/healthz").json() == {"status": "ok", "database": "ok"}
+    assert api.get("/v1/bridges").status_code == 401
+    assert api.get("/v1/bridges", headers={"X-API-Key": "wrong"}).status_code == 401
+    key = client_key(api)
+    assert api.get("/v1/bridges", headers=key).status_code == 200
+    for method, path in (("post", "/v1/bridges"), ("post", "/v1/vehicles"), ("post", "/v1/api-keys")):
+        assert getattr(api, method)(path, headers=key, json={}).status_code == 403
+
+
+def test_bridges_are_created_listed_and_paginated(api):
+    ids = [
+        api.post("/v1/bridges", headers=admin(), json={**PAPER, "name": f"b{k}"}).json()["id"]
+        for k in range(3)
+    ]
+    key = client_key(api)
+    page = api.get("/v1/bridges?limit=2&offset=1", headers=key).json()
+    assert page["total"] == 3 and page["limit"] == 2 and [b["id"] for b in page["items"]] == ids[1:]
+    assert api.get(f"/v1/bridges/{ids[0]}", headers=key).json()["name"] == "b0"
+    assert api.get("/v1/bridges/nope", headers=key).status_code == 404
+    bad = api.post("/v1/bridges", headers=admin(), json={**PAPER, "span_m": -1})
+    assert bad.status_code == 422 and bad.json()["detail"].startswith("body.span_m:")
+
+
+def test_profile_versions_by_json_csv_and_erd(api):
+    bridge_id = api.post("/v1/bridges", headers=admin(), json=PAPER).json()["id"]
+    put = f"/v1/bridges/{bridge_id}/profile"
+    r1 = api.put(put, headers=admin(), json=_profile_json())
+    csv = "x_m,elevation_m\n" + "".join(f"{-12 + 0.25 * k:.2f},{0.001 * (k % 3):.4f}\n" for k in range(93))
+    r2 = api.put(put, headers={**admin(), "content-type": "text/csv"}, content=csv)
+    assert (r1.status_code, r2.status_code) == (200, 200)
+    assert (r1.json()["version"], r2.json()["version"], r2.json()["source"]) == (1, 2, "csv")
+    shown = api.get(f"/v1/bridges/{bridge_id}", headers=admin()).json()["profile"]
+    assert shown["version"] == 2 and shown["dx_m"] == 0.25
+    broken = api.put(put, headers={**admin(), "content-type": "text/csv"}, content="x,e\n1,0\n0.5,0\n")
+    assert broken.status_code == 422 and "increasing" in broken.json()["detail"]
+    assert api.put(put, headers={**admin(), "content-type": "image/png"}, content=b"x").status_code == 415
+    erd = api.put(put, headers={**admin(), "content-type": "application/x-erd"}, content="not an erd")
+    assert erd.status_code == 422
+
+
+def test_optimal_damping_409_then_precompute_then_answer(api, dask_client):
+    bridge_id = api.post("/v1/bridges", headers=admin(), json={**PAPER, "profile": _profile_json()}).json()[
+        "id"
+    ]
+    key = client_key(api)
+    ask = {"vehicle_id": "harris2007-5axle", "speed_kmh": 81.3}
+    missing = api.post(f"/v1/bridges/{bridge_id}/optimal-damping", headers=key, json=ask)
+    assert missing.status_code == 409
+    assert missing.json()["precompute"]["path"] == f"/v1/bridges/{bridge_id}/precompute"
+    job = api.post(f"/v1/bridges/{bridge_id}/precompute", headers=admin(), json=SMALL_GRID)
+    assert job.status_code == 202 and job.json()["state"] == "queued"
+    again = api.post(f"/v1/bridges/{bridge_id}/precompute", headers=admin(), json=SMALL_GRID)
+    assert again.json()["job_id"] == job.json()["job_id"]
+    assert api.post(f"/v1/bridges/{bridge_id}/optimal-damping", headers=key, json=ask).status_code == 409
+    run(api.settings, client=dask_client, until_idle=True)
+    state = api.get(f"/v1/jobs/{job.json()['job_id']}", headers=key).json()
+    assert (state["state"], state["progress"]) == ("done", 1.0)
+
+    answer = api.post(f"/v1/bridges/{bridge_id}/optimal-damping", headers=key, json=ask)
+    assert answer.status_code == 200, answer.json()
+    body = answer.json()
+    # the same as the engine directly on the stored set and the stored profile
+    rs = api.app.state.cache.get(body["response_set_id"], lambda: None)
+    p = _profile_json()
+    expected = dae_curve(rs, RoadProfile(p["x0_m"], p["dx_m"], np.asarray(p["elevation_m"])), 81.3)
+    assert body["damping_kns_m"] == pytest.approx(expected.optimal_damping_kns_m, abs=1e-9)
+    assert body["dae"] == pytest.approx(expected.dae_optimal, abs=1e-9)
+    assert body["passive_damping_kns_m"] == 10.0 and body["profile_version"] == 1
+    assert len(body["curve"]["dae"]) == len(body["curve"]["damping_kns_m"])
+    assert api.app.state.cache.loads == 1  # the second request below is served from memory
+    api.post(f"/v1/bridges/{bridge_id}/optimal-damping", headers=key, json=ask)
+    assert api.app.state.cache.loads == 1 and api.app.state.cache.hits >= 2
+
+    # verify: full simulation beside the DAE, the optimum refined between the sweep's points
+    v = api.post(f"/v1/bridges/{bridge_id}/verify", headers=key, json=ask).json()
+    dampings = [r["damping_kns_m"] for r in v["results"]]
+    assert dampings == [5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0]
+    direct = full_simulation(
+        build_vehicle("harris2007-5axle"),
+        Bridge(),
+        rs,
+        RoadProfile(p["x0_m"], p["dx_m"], np.asarray(p["elevation_m"])),
+        81.3,
+        dampings,
+    ).daf[:, 0]
+    np.testing.assert_allclose([r["daf"] for r in v["results"]], direct, rtol=0, atol=1e-12)
+    assert all(abs(r["dae"] - r["daf"]) < 3e-3 for r in v["results"])
+    assert v["optimum"]["daf"] <= min(r["daf"] for r in v["results"]) + 1e-12
+
+    # out of the set's range: 409 naming the range to precompute; bad speed: 422
+    far = api.post(f"/v1/bridges/{bridge_id}/optimal-damping", headers=key, json={**ask, "speed_kmh": 100})
+    assert far.status_code == 409
+    zero = api.post(f"/v1/bridges/{bridge_id}/optimal-damping", headers=key, json={**ask, "speed_kmh": 0})
+    assert zero.status_code == 422 and zero.json()["detail"].startswith("body.speed_kmh:")
+    short = api.post(
+        f"/v1/bridges/{bridge_id}/optimal-damping",
+        headers=key,
+        json={**ask, "profile": _profile_json(x0=-5.0, length=16.0)},
+    )
+    assert short.status_code == 422 and "approach" in short.json()["detail"]
+
+
+def test_unknown_vehicle_and_no_profile(api):
+    bridge_id = api.post("/v1/bridges", headers=admin(), json=PAPER).json()["id"]
+    key = client_key(api)
+    r = api.post(
+        f"/v1/bridges/{bridge_id}/optimal-damping", headers=key, json={"vehicle_id": "bus", "speed_kmh": 80}
+    )
+    assert r.status_code == 404 and "vehicle 'bus'" in r.json()["detail"]
+    r = api.post(
+        f"/v1/bridges/{bridge_id}/optimal-damping",
+        headers=key,
+        json={"vehicle_id": "harris2007-5axle", "speed_kmh": 80},
+    )
+    assert r.status_code == 422 and r.json()["detail"].startswith("profile:")
+
+
+def test_custom_vehicles(api):
+    made = api.post(
+        "/v1/vehicles",
+        headers=admin(),
+        json={"name": "light", "preset": "sprung-mass", "parameters": {"mass_kg": 3e3}},
+    )
+    assert made.status_code == 201
+    listed = api.get("/v1/vehicles?limit=100", headers=admin()).json()
+    ids = [v["id"] for v in listed["items"]]
+    assert "harris2007-5axle" in ids and made.json()["id"] in ids
+    bad = api.post(
+        "/v1/vehicles", headers=admin(), json={"name": "x", "preset": "sprung-mass", "parameters": {"n": 1}}
+    )
+    assert bad.status_code == 422 and "not a parameter" in bad.json()["detail"]
+
+
+def test_openapi_document_has_examples_and_the_contract_paths(api):
+    doc = api.get("/openapi.json").json()
+    for path in (
+        "/v1/bridges",
+        "/v1/bridges/{bridge_id}",
+        "/v1/vehicles",
+        "/v1/bridges/{bridge_id}/profile",
+        "/v1/bridges/{bridge_id}/precompute",
+        "/v1/jobs/{job_id}",
+        "/v1/bridges/{bridge_id}/optimal-damping",
+        "/v1/bridges/{bridge_id}/verify",
+        "/v1/api-keys",
+        "/healthz",
+    ):
+        assert path in doc["paths"], path
+    assert doc["components"]["schemas"]["PrecomputeIn"].get("examples")
+    assert "text/csv" in doc["paths"]["/v1/bridges/{bridge_id}/profile"]["put"]["requestBody"]["content"]
