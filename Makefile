@@ -22,8 +22,10 @@ $(BIN)/bfd: $(UV) pyproject.toml uv.lock
 
 install: $(BIN)/bfd
 
+# migrate the SQLite database, seed the paper's bridge and truck, queue their precompute, start a
+# worker and the API; prints the admin key and a curl for optimal damping
 run: install
-	$(BIN)/bfd simulate examples/paper-crossing.json
+	$(BIN)/bfd up
 
 lint: install
 	$(BIN)/ruff check app workers tests benchmarks migrations

@@ -169,6 +169,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     commands.add_parser(
         "worker", help="run queued precompute jobs (Dask: BFD_DASK_SCHEDULER or a LocalCluster)"
     )
+    commands.add_parser("seed", help="add the paper's bridge (class-B profile) and queue its precompute")
+    commands.add_parser("up", help="migrate, seed, start a worker and the API (the README's make run)")
     serve_cmd = commands.add_parser(
         "serve", help="the HTTP API on BFD_HOST:BFD_PORT (default 127.0.0.1:8000)"
     )
@@ -177,6 +179,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "db":
             db_upgrade()
+        elif args.command == "seed":
+            from app.local import seed
+
+            db_upgrade()
+            bridge_id, job_id = seed(settings())
+            print(f"bridge {bridge_id}, precompute job {job_id}")
+        elif args.command == "up":
+            from app.local import up
+
+            up()
         elif args.command == "serve":
             serve(args.workers)
         elif args.command == "worker":

@@ -1,0 +1,100 @@
+"""`bfd seed` and `bfd up`: the README's `make run` on one machine.
+
+`bfd seed` puts the paper's 10 m bridge with a synthetic ISO class-B profile into the database and
+queues its precompute with the paper's truck (idempotent).  `bfd up` makes sure there is an admin
+key (BFD_ADMIN_API_KEY, or one generated into .bfd/admin-key), migrates, seeds, starts a worker
+process and then the API, and prints the key and a `curl` that works once the job is done.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import subprocess
+import sys
+from pathlib import Path
+
+from sqlalchemy import select
+
+from app.catalog import add_profile, create_bridge
+from app.db import session_scope
+from app.inputs import BridgeIn
+from app.models import Bridge
+from app.physics.profiles import synthesize_profile
+from app.physics.responses import ResponseGrid
+from app.precompute import request_precompute
+from app.settings import Settings
+
+SEED_NAME = "paper 10 m beam (Harris, OBrien & Gonzalez)"
+SEED_BRIDGE = BridgeIn.model_validate(
+    dict(
+        name=SEED_NAME,
+        span_m=10.0,
+        first_frequency_hz=10.0,
+        mass_per_length_kg_m=17125.0,
+        damping_ratio=0.015,
+        n_modes=6,
+    )
+)
+
+
+def seed(settings: Settings) -> tuple[str, str]:
+    """The seeded bridge's id and its precompute job's id (created the first time only)."""
+    with session_scope(settings.database_url, settings.database_timeout_s) as session:
+        bridge = session.scalars(select(Bridge).where(Bridge.name == SEED_NAME)).first()
+        if bridge is None:
+            bridge = create_bridge(session=session, data=SEED_BRIDGE)
+            profile = synthesize_profile(61.0, roughness="B", seed=2026, x0_m=-50.0)
+            add_profile(session=session, bridge_id=bridge.id, profile=profile, source="synthetic ISO 8608 B")
+        job = request_precompute(
+            session=session, bridge_id=bridge.id, vehicle_id="harris2007-5axle", grid=ResponseGrid()
+        )
+        return bridge.id, job.id
+
+
+def admin_key(path: Path = Path(".bfd") / "admin-key") -> str:
+    """BFD_ADMIN_API_KEY if set, else the key in ``path`` (generated there the first time)."""
+    key = os.environ.get("BFD_ADMIN_API_KEY")
+    if key:
+        return key
+    if path.exists():
+        return path.read_text().strip()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    key = "bfd_admin_" + secrets.token_urlsafe(24)
+    path.write_text(key + "\n")
+    path.chmod(0o600)
+    return key
+
+
+def up() -> None:
+    """Migrate, seed, start a worker, print how to call the API, then serve it (Ctrl-C stops both)."""
+    import uvicorn
+
+    from app.cli import db_upgrade
+
+    key = admin_key()
+    os.environ["BFD_ADMIN_API_KEY"] = key
+    settings = Settings()
+    db_upgrade()
+    bridge_id, job_id = seed(settings)
+    worker = subprocess.Popen([sys.executable, "-m", "app.cli", "worker"], env=os.environ.copy())
+    base = f"http://{settings.host}:{settings.port}"
+    print(
+        f"""
+BFD is starting on {base} (docs: {base}/docs). A worker is computing the paper bridge's response set
+(about a minute on 2 cores).
+
+  admin key:  {key}   (saved in .bfd/admin-key)
+  job:        curl -s -H 'X-API-Key: {key}' {base}/v1/jobs/{job_id}
+  optimal damping, once the job is done:
+    curl -s -X POST {base}/v1/bridges/{bridge_id}/optimal-damping \\
+         -H 'X-API-Key: {key}' -H 'Content-Type: application/json' \\
+         -d '{{"vehicle_id": "harris2007-5axle", "speed_kmh": 83.4}}'
+""",
+        flush=True,
+    )
+    try:
+        uvicorn.run("app.api.main:create_app", factory=True, host=settings.host, port=settings.port)
+    finally:
+        worker.terminate()
+        worker.wait(timeout=30)
