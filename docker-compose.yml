@@ -1,0 +1,73 @@
+# PostgreSQL, a one-shot migration, the API, a Dask scheduler, scalable Dask workers and the job
+# runner.  Start:   BFD_ADMIN_API_KEY=$(openssl rand -hex 24) docker compose up -d
+# Scale:            docker compose up -d --scale dask-worker=4
+x-bfd: &bfd
+  build: .
+  image: bfd:latest
+  environment: &bfd-env
+    BFD_ENV: production
+    BFD_DATABASE_URL: postgresql+psycopg://bfd:bfd@db:5432/bfd
+    BFD_ADMIN_API_KEY: ${BFD_ADMIN_API_KEY:?set BFD_ADMIN_API_KEY to a secret of 16+ characters}
+
+services:
+  db:
+    image: postgres:16
+    environment:
+      POSTGRES_USER: bfd
+      POSTGRES_PASSWORD: bfd
+      POSTGRES_DB: bfd
+    volumes:
+      - pgdata:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD", "pg_isready", "-U", "bfd", "-d", "bfd"]
+      interval: 2s
+      timeout: 3s
+      retries: 30
+
+  migrate:
+    <<: *bfd
+    command: ["bfd", "db", "upgrade"]
+    restart: "no"
+    depends_on:
+      db:
+        condition: service_healthy
+
+  api:
+    <<: *bfd
+    command: ["bfd", "serve", "--workers", "2"]
+    ports:
+      - "8000:8000"
+    depends_on:
+      migrate:
+        condition: service_completed_successfully
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/healthz')"]
+      interval: 10s
+
+  scheduler:
+    <<: *bfd
+    command: ["dask", "scheduler", "--port", "8786", "--dashboard-address", ":8787"]
+    ports:
+      - "8787:8787"
+
+  dask-worker:
+    <<: *bfd
+    command: ["dask", "worker", "tcp://scheduler:8786", "--nthreads", "1", "--nworkers", "1"]
+    depends_on:
+      - scheduler
+
+  runner:
+    <<: *bfd
+    command: ["bfd", "worker"]
+    environment:
+      <<: *bfd-env
+      BFD_DASK_SCHEDULER: tcp://scheduler:8786
+    restart: unless-stopped
+    depends_on:
+      migrate:
+        condition: service_completed_successfully
+      scheduler:
+        condition: service_started
+
+volumes:
+  pgdata:
