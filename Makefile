@@ -28,8 +28,8 @@ run: install
 	$(BIN)/bfd up
 
 lint: install
-	$(BIN)/ruff check app workers tests benchmarks migrations
-	$(BIN)/ruff format --check app workers tests benchmarks migrations
+	$(BIN)/ruff check app workers tests benchmarks migrations examples
+	$(BIN)/ruff format --check app workers tests benchmarks migrations examples
 	$(BIN)/mypy
 
 test: lint
