@@ -81,6 +81,25 @@ def current_profile(*, session: Session, bridge_id: str) -> RoadProfile | None:
     ).first()
 
 
+def current_profile_ref(*, session: Session, bridge_id: str) -> tuple[str, int] | None:
+    """(id, version) of the newest profile, without its samples: profile rows never change, so a
+    caller may cache the samples by id."""
+    row = session.execute(
+        select(RoadProfile.id, RoadProfile.version)
+        .where(RoadProfile.bridge_id == bridge_id)
+        .order_by(RoadProfile.version.desc())
+        .limit(1)
+    ).first()
+    return None if row is None else (row[0], row[1])
+
+
+def get_profile(*, session: Session, profile_id: str) -> RoadProfile:
+    record = session.get(RoadProfile, profile_id)
+    if record is None:
+        raise NotFound(f"profile {profile_id!r} not found")
+    return record
+
+
 def profile_physics(record: RoadProfile) -> PhysicsProfile:
     return PhysicsProfile(record.x0_m, record.dx_m, np.frombuffer(record.elevation, dtype="<f8"))
 

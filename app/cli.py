@@ -109,8 +109,9 @@ def serve(workers: int) -> None:
         raise InputError(f"--workers must be >= 1, got {workers}")
     s = settings()
     db_upgrade()
+    # no access log: it costs more per request than the database lookups (errors are still logged)
     uvicorn.run(
-        "app.api.main:create_app", factory=True, host=s.host, port=s.port, workers=workers, log_level="info"
+        "app.api.main:create_app", factory=True, host=s.host, port=s.port, workers=workers, access_log=False
     )
 
 

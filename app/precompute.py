@@ -11,7 +11,7 @@ import hashlib
 import json
 from dataclasses import dataclass
 from datetime import timedelta
-from typing import Any
+from typing import Any, NoReturn
 
 from sqlalchemy import func, or_, select, update
 from sqlalchemy.exc import IntegrityError
@@ -267,6 +267,31 @@ def covering_sets(*, session: Session, bridge_id: str, vehicle_id: str) -> list[
     )
 
 
+def covering_ranges(*, session: Session, bridge_id: str, vehicle_id: str) -> list[tuple[str, float, float]]:
+    """(set id, lowest, highest speed) of the complete sets, newest first: one query, no row
+    objects (the hot path of optimal-damping)."""
+    rows = session.execute(
+        select(ResponseSetRecord.id, ResponseSetRecord.grid)
+        .where(
+            ResponseSetRecord.bridge_id == bridge_id,
+            ResponseSetRecord.vehicle_id == vehicle_id,
+            ResponseSetRecord.complete,
+        )
+        .order_by(ResponseSetRecord.completed_at.desc())
+    )
+    return [(str(i), float(g["speed_min_kmh"]), float(g["speed_max_kmh"])) for i, g in rows]
+
+
+def pick_set(
+    ranges: list[tuple[str, float, float]], bridge_id: str, vehicle_id: str, speed_kmh: float
+) -> str:
+    """The newest of ``covering_ranges`` that covers the speed, or NotPrecomputed."""
+    for set_id, lo, hi in ranges:
+        if lo - 1e-9 <= speed_kmh <= hi + 1e-9:
+            return set_id
+    _not_precomputed(bridge_id, vehicle_id, speed_kmh)
+
+
 def set_for_speed(
     *, session: Session, bridge_id: str, vehicle_id: str, speed_kmh: float
 ) -> ResponseSetRecord:
@@ -275,6 +300,10 @@ def set_for_speed(
         grid = record.grid
         if grid["speed_min_kmh"] - 1e-9 <= speed_kmh <= grid["speed_max_kmh"] + 1e-9:
             return record
+    _not_precomputed(bridge_id, vehicle_id, speed_kmh)
+
+
+def _not_precomputed(bridge_id: str, vehicle_id: str, speed_kmh: float) -> NoReturn:
     lo = min(60.0, speed_kmh)
     hi = max(120.0, speed_kmh)
     raise NotPrecomputed(

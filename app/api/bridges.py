@@ -152,6 +152,7 @@ async def put_profile(bridge_id: str, request: Request, session: SessionDep, _: 
     body = await request.body()
     profile, source = _parse_profile(request.headers.get("content-type", ""), body)
     record = add_profile(session=session, bridge_id=bridge_id, profile=profile, source=source)
+    request.app.state.lookups.forget(("profile", bridge_id))  # this process uses it at once
     return summary(record)  # type: ignore[return-value]
 
 

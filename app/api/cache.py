@@ -4,6 +4,7 @@ so a hot bridge never re-reads the database."""
 from __future__ import annotations
 
 import threading
+import time
 from collections import OrderedDict
 from collections.abc import Callable
 
@@ -46,3 +47,52 @@ class ResponseSetCache:
                     self._sets.popitem(last=False)
                 self._loading.pop(set_id, None)
             return rs
+
+
+class LruCache:
+    """A small thread-safe least-recently-used map, bounded in entries (for immutable rows)."""
+
+    def __init__(self, max_items: int) -> None:
+        self.max_items = max_items
+        self._items: OrderedDict[str, object] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: str, load: Callable[[], object]) -> object:
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                return self._items[key]
+        value = load()
+        with self._lock:
+            self._items[key] = value
+            while len(self._items) > self.max_items:
+                self._items.popitem(last=False)
+        return value
+
+
+class TtlCache:
+    """Values remembered for ``ttl_s`` seconds: for lookups whose answer changes rarely and may be
+    a moment late (the newest profile version, the complete sets of a bridge and vehicle)."""
+
+    def __init__(self, ttl_s: float, max_items: int = 4096) -> None:
+        self.ttl_s = ttl_s
+        self.max_items = max_items
+        self._items: dict[object, tuple[float, object]] = {}
+        self._lock = threading.Lock()
+
+    def get(self, key: object, load: Callable[[], object]) -> object:
+        now = time.monotonic()
+        with self._lock:
+            hit = self._items.get(key)
+            if hit is not None and hit[0] > now:
+                return hit[1]
+        value = load()
+        with self._lock:
+            if len(self._items) >= self.max_items:
+                self._items.clear()
+            self._items[key] = (now + self.ttl_s, value)
+        return value
+
+    def forget(self, key: object) -> None:
+        with self._lock:
+            self._items.pop(key, None)

@@ -3,12 +3,17 @@ full time-domain simulation, all dampings in one batched run)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
+
+import anyio
+import anyio.to_thread
 import numpy as np
 from fastapi import APIRouter, Request
 from scipy.optimize import minimize_scalar
 from sqlalchemy.orm import Session
 
-from app.api.cache import ResponseSetCache
+from app.api.cache import LruCache, ResponseSetCache, TtlCache
 from app.api.deps import ClientKey, SessionDep
 from app.api.schemas import (
     DaeCurve,
@@ -19,7 +24,15 @@ from app.api.schemas import (
     VerifyOut,
     VerifyResult,
 )
-from app.catalog import beam, current_profile, get_bridge, get_vehicle, profile_physics, vehicle_model
+from app.catalog import (
+    beam,
+    current_profile_ref,
+    get_bridge,
+    get_profile,
+    get_vehicle,
+    profile_physics,
+    vehicle_model,
+)
 from app.errors import Invalid, NotPrecomputed
 from app.inputs import ProfileIn
 from app.physics.crossing import Crossing, CrossingResult, ProfileRoad, simulate_crossing
@@ -32,22 +45,59 @@ from app.physics.dae import (
 )
 from app.physics.profiles import RoadProfile, prepare_profile
 from app.physics.responses import ResponseError, ResponseSet
-from app.precompute import load_response_set, set_for_speed
+from app.precompute import covering_ranges, load_response_set, pick_set, set_for_speed
 
 router = APIRouter(prefix="/v1/bridges", tags=["compute"])
+T = TypeVar("T")
+# how long a process may keep answering from the previous newest profile version or set list
+LOOKUP_TTL_S = 2.0
 DEFAULT_SWEEP_KNS_M = [5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0]
 
 
-def _profile(session: Session, bridge_id: str, sent: ProfileIn | None) -> tuple[RoadProfile, int | None]:
+def _profile(
+    request: Request, session: Session, bridge_id: str, vehicle_id: str, sent: ProfileIn | None
+) -> tuple[RoadProfile, int | None]:
+    """The profile sent, or the bridge's newest stored version.  Its samples are cached by row id
+    (profile rows never change: an upload is a new row); which row is newest is remembered for
+    `LOOKUP_TTL_S` (the uploading process forgets it at once)."""
     if sent is not None:
         return sent.raw(), None
-    record = current_profile(session=session, bridge_id=bridge_id)
-    if record is None:
+    lookups: TtlCache = request.app.state.lookups
+    ref = lookups.get(
+        ("profile", bridge_id), lambda: current_profile_ref(session=session, bridge_id=bridge_id)
+    )
+    if ref is None:
+        lookups.forget(("profile", bridge_id))
+        get_bridge(session=session, bridge_id=bridge_id)  # unknown ids are 404s first
+        get_vehicle(session=session, vehicle_id=vehicle_id)
         raise Invalid(
             f"profile: bridge {bridge_id!r} has no stored profile; send one in the body or "
             f"PUT /v1/bridges/{bridge_id}/profile"
         )
-    return profile_physics(record), record.version
+    profile_id, version = cast(tuple[str, int], ref)
+    cache: LruCache = request.app.state.profiles
+    profile = cache.get(
+        profile_id, lambda: profile_physics(get_profile(session=session, profile_id=profile_id))
+    )
+    assert isinstance(profile, RoadProfile)
+    return profile, version
+
+
+def _set_id(request: Request, session: Session, bridge_id: str, vehicle_id: str, speed_kmh: float) -> str:
+    """The newest complete set covering the speed; the sets of a bridge and vehicle are remembered
+    for `LOOKUP_TTL_S`, so a new set is used within that time (and never half of one)."""
+    lookups: TtlCache = request.app.state.lookups
+    ranges = lookups.get(
+        ("sets", bridge_id, vehicle_id),
+        lambda: covering_ranges(session=session, bridge_id=bridge_id, vehicle_id=vehicle_id),
+    )
+    try:
+        return pick_set(ranges, bridge_id, vehicle_id, speed_kmh)  # type: ignore[arg-type]
+    except NotPrecomputed:
+        lookups.forget(("sets", bridge_id, vehicle_id))
+        get_bridge(session=session, bridge_id=bridge_id)  # an unknown id is a 404, not a 409
+        get_vehicle(session=session, vehicle_id=vehicle_id)
+        raise
 
 
 def _response_set(request: Request, session: Session, set_id: str) -> ResponseSet:
@@ -63,16 +113,30 @@ def _response_set(request: Request, session: Session, set_id: str) -> ResponseSe
         409: {"description": "no finished precompute covers the request; the body says what to request"}
     },
 )
-def optimal_damping(
+async def optimal_damping(
     bridge_id: str, body: OptimalDampingIn, request: Request, session: SessionDep, _: ClientKey
 ) -> OptimalDampingOut:
-    get_bridge(session=session, bridge_id=bridge_id)
-    get_vehicle(session=session, vehicle_id=body.vehicle_id)
-    profile, version = _profile(session, bridge_id, body.profile)
-    record = set_for_speed(
-        session=session, bridge_id=bridge_id, vehicle_id=body.vehicle_id, speed_kmh=body.speed_kmh
-    )
-    rs = _response_set(request, session, record.id)
+    return await _one_at_a_time(request, "optimal", _optimal_damping, bridge_id, body, request, session)
+
+
+async def _one_at_a_time(request: Request, name: str, fn: Callable[..., T], *args: Any) -> T:
+    """Run ``fn`` in a worker thread, one call of each kind at a time per process: numpy work in
+    concurrent threads of one process only shares a core and lengthens every request (measured:
+    p50 16 ms at 240 requests/s with the default 40 threads, see benchmarks/README.md); queued
+    requests wait for the thread instead.  Verify runs under its own limit, so a 2 s simulation
+    never holds up optimal-damping in the same process."""
+    limiters: dict[str, anyio.CapacityLimiter] = request.app.state.limiters
+    if name not in limiters:
+        limiters[name] = anyio.CapacityLimiter(1)
+    return await anyio.to_thread.run_sync(fn, *args, limiter=limiters[name])
+
+
+def _optimal_damping(
+    bridge_id: str, body: OptimalDampingIn, request: Request, session: Session
+) -> OptimalDampingOut:
+    profile, version = _profile(request, session, bridge_id, body.vehicle_id, body.profile)
+    set_id = _set_id(request, session, bridge_id, body.vehicle_id, body.speed_kmh)
+    rs = _response_set(request, session, set_id)
     try:
         result = dae_curve(
             rs,
@@ -93,7 +157,7 @@ def optimal_damping(
         at_bound=result.at_bound,
         peak_in_window=result.peak_in_window,
         curve=DaeCurve(damping_kns_m=result.damping_kns_m.tolist(), dae=result.dae.tolist()),
-        response_set_id=record.id,
+        response_set_id=set_id,
         profile_version=version,
     )
 
@@ -119,10 +183,16 @@ def _as_http(exc: ResponseError, rs: ResponseSet) -> Exception:
     response_model=VerifyOut,
     summary="Full time-domain simulation at the given dampings, with the DAE beside each DAF",
 )
-def verify(bridge_id: str, body: VerifyIn, request: Request, session: SessionDep, _: ClientKey) -> VerifyOut:
+async def verify(
+    bridge_id: str, body: VerifyIn, request: Request, session: SessionDep, _: ClientKey
+) -> VerifyOut:
+    return await _one_at_a_time(request, "verify", _verify, bridge_id, body, request, session)
+
+
+def _verify(bridge_id: str, body: VerifyIn, request: Request, session: Session) -> VerifyOut:
     bridge = get_bridge(session=session, bridge_id=bridge_id)
     vehicle_record = get_vehicle(session=session, vehicle_id=body.vehicle_id)
-    profile, version = _profile(session, bridge_id, body.profile)
+    profile, version = _profile(request, session, bridge_id, body.vehicle_id, body.profile)
     dampings = sorted(set(body.damping_kns_m or DEFAULT_SWEEP_KNS_M))
     vehicle, deck = vehicle_model(vehicle_record), beam(bridge)
     try:

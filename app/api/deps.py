@@ -3,6 +3,7 @@ the key checks.  Permission checks live here, never in handlers."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from typing import Annotated
 
@@ -10,7 +11,7 @@ from fastapi import Depends, Header, HTTPException, Request
 from sqlalchemy.orm import Session
 
 from app.db import session_scope
-from app.keys import role_of
+from app.keys import hash_key, role_of
 from app.settings import Settings
 
 
@@ -31,10 +32,26 @@ def get_session(settings: SettingsDep) -> Iterator[Session]:
 SessionDep = Annotated[Session, Depends(get_session, scope="function")]
 
 
+# a key's role is remembered this long, so a hot client does not cost a query per request; a
+# revoked key stops working within this time
+KEY_CACHE_S = 10.0
+
+
 def _role(
-    session: SessionDep, settings: SettingsDep, x_api_key: Annotated[str | None, Header()] = None
+    request: Request,
+    session: SessionDep,
+    settings: SettingsDep,
+    x_api_key: Annotated[str | None, Header()] = None,
 ) -> str:
+    known: dict[str, tuple[str, float]] = request.app.state.keys
+    digest = hash_key(x_api_key) if x_api_key else ""
+    now = time.monotonic()
+    hit = known.get(digest)
+    if hit is not None and hit[1] > now:
+        return hit[0]
     role = role_of(session=session, key=x_api_key, admin_key=settings.admin_api_key)
+    if role is not None:
+        known[digest] = (role, now + KEY_CACHE_S)
     if role is None:
         detail = "missing X-API-Key header" if not x_api_key else "unknown or revoked API key"
         raise HTTPException(status_code=401, detail=detail, headers={"WWW-Authenticate": "X-API-Key"})

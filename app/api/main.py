@@ -11,7 +11,8 @@ from sqlalchemy import text
 from sqlalchemy.exc import OperationalError
 
 from app.api import bridges, catalog_routes, compute
-from app.api.cache import ResponseSetCache
+from app.api.cache import LruCache, ResponseSetCache, TtlCache
+from app.api.compute import LOOKUP_TTL_S
 from app.db import get_engine
 from app.errors import ServiceError
 from app.physics.response_codec import ResponseFormatError
@@ -40,6 +41,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="BFD - Bridge-Friendly Damping", version="0.1.0", description=DESCRIPTION)
     app.state.settings = settings
     app.state.cache = ResponseSetCache(settings.cache_bytes)
+    app.state.profiles = LruCache(256)
+    app.state.lookups = TtlCache(LOOKUP_TTL_S)
+    app.state.limiters = {}  # per kind of compute request: see app.api.compute
+    app.state.keys = {}  # key hash -> (role, expiry): see app.api.deps
     for module in (bridges, compute, catalog_routes):
         app.include_router(module.router)
 
