@@ -138,8 +138,8 @@ def main() -> None:
         body = {"vehicle_id": "harris2007-5axle", "speed_kmh": 83.4}
         paced, flat = tmp / "paced.lua", tmp / "flat.lua"
         # each connection pauses between requests so that together they offer about --rate
-        # requests/s (wrk's delay hook; the 5 ms taken off is about one request's latency)
-        pause_ms = max(0, round(1000 * args.connections / args.rate) - 5)
+        # requests/s (wrk's delay hook; the 7 ms taken off is a little more than one latency)
+        pause_ms = max(0, round(1000 * args.connections / args.rate) - 7)
         paced.write_text(LUA % {"key": key, "path": path, "seed": 1, "delay_ms": pause_ms})
         flat.write_text(LUA % {"key": key, "path": path, "seed": 2, "delay_ms": 0})
         first = time.perf_counter()

@@ -14,7 +14,7 @@ from scipy.optimize import minimize_scalar
 from sqlalchemy.orm import Session
 
 from app.api.cache import LruCache, ResponseSetCache, TtlCache
-from app.api.deps import ClientKey, SessionDep
+from app.api.deps import ClientKey, SettingsDep
 from app.api.schemas import (
     DaeCurve,
     OptimalDampingIn,
@@ -33,6 +33,7 @@ from app.catalog import (
     profile_physics,
     vehicle_model,
 )
+from app.db import session_scope
 from app.errors import Invalid, NotPrecomputed
 from app.inputs import ProfileIn
 from app.physics.crossing import Crossing, CrossingResult, ProfileRoad, simulate_crossing
@@ -46,6 +47,7 @@ from app.physics.dae import (
 from app.physics.profiles import RoadProfile, prepare_profile
 from app.physics.responses import ResponseError, ResponseSet
 from app.precompute import covering_ranges, load_response_set, pick_set, set_for_speed
+from app.settings import Settings
 
 router = APIRouter(prefix="/v1/bridges", tags=["compute"])
 T = TypeVar("T")
@@ -114,9 +116,21 @@ def _response_set(request: Request, session: Session, set_id: str) -> ResponseSe
     },
 )
 async def optimal_damping(
-    bridge_id: str, body: OptimalDampingIn, request: Request, session: SessionDep, _: ClientKey
+    bridge_id: str, body: OptimalDampingIn, request: Request, settings: SettingsDep, _: ClientKey
 ) -> OptimalDampingOut:
-    return await _one_at_a_time(request, "optimal", _optimal_damping, bridge_id, body, request, session)
+    compute = _in_session(settings, _optimal_damping)
+    return await _one_at_a_time(request, "optimal", compute, bridge_id, body, request)
+
+
+def _in_session(settings: Settings, fn: Callable[..., T]) -> Callable[..., T]:
+    """``fn(*args, session)`` inside one unit of work, opened in the compute thread itself (the
+    session dependency would cost a thread hop of its own)."""
+
+    def run(*args: Any) -> T:
+        with session_scope(settings.database_url, settings.database_timeout_s) as session:
+            return fn(*args, session)
+
+    return run
 
 
 async def _one_at_a_time(request: Request, name: str, fn: Callable[..., T], *args: Any) -> T:
@@ -184,9 +198,9 @@ def _as_http(exc: ResponseError, rs: ResponseSet) -> Exception:
     summary="Full time-domain simulation at the given dampings, with the DAE beside each DAF",
 )
 async def verify(
-    bridge_id: str, body: VerifyIn, request: Request, session: SessionDep, _: ClientKey
+    bridge_id: str, body: VerifyIn, request: Request, settings: SettingsDep, _: ClientKey
 ) -> VerifyOut:
-    return await _one_at_a_time(request, "verify", _verify, bridge_id, body, request, session)
+    return await _one_at_a_time(request, "verify", _in_session(settings, _verify), bridge_id, body, request)
 
 
 def _verify(bridge_id: str, body: VerifyIn, request: Request, session: Session) -> VerifyOut:

@@ -7,6 +7,7 @@ import time
 from collections.abc import Iterator
 from typing import Annotated
 
+import anyio.to_thread
 from fastapi import Depends, Header, HTTPException, Request
 from sqlalchemy.orm import Session
 
@@ -37,32 +38,35 @@ SessionDep = Annotated[Session, Depends(get_session, scope="function")]
 KEY_CACHE_S = 10.0
 
 
-def _role(
-    request: Request,
-    session: SessionDep,
-    settings: SettingsDep,
-    x_api_key: Annotated[str | None, Header()] = None,
+async def _role(
+    request: Request, settings: SettingsDep, x_api_key: Annotated[str | None, Header()] = None
 ) -> str:
+    """The key's role.  Async, and without a session of its own unless the role is not
+    remembered: the hot path then needs no thread hop and no query."""
     known: dict[str, tuple[str, float]] = request.app.state.keys
     digest = hash_key(x_api_key) if x_api_key else ""
     now = time.monotonic()
     hit = known.get(digest)
     if hit is not None and hit[1] > now:
         return hit[0]
-    role = role_of(session=session, key=x_api_key, admin_key=settings.admin_api_key)
-    if role is not None:
-        known[digest] = (role, now + KEY_CACHE_S)
+
+    def lookup() -> str | None:
+        with session_scope(settings.database_url, settings.database_timeout_s) as session:
+            return role_of(session=session, key=x_api_key, admin_key=settings.admin_api_key)
+
+    role = await anyio.to_thread.run_sync(lookup)
     if role is None:
         detail = "missing X-API-Key header" if not x_api_key else "unknown or revoked API key"
         raise HTTPException(status_code=401, detail=detail, headers={"WWW-Authenticate": "X-API-Key"})
+    known[digest] = (role, now + KEY_CACHE_S)
     return role
 
 
-def require_client(role: Annotated[str, Depends(_role)]) -> str:
+async def require_client(role: Annotated[str, Depends(_role)]) -> str:
     return role
 
 
-def require_admin(role: Annotated[str, Depends(_role)]) -> str:
+async def require_admin(role: Annotated[str, Depends(_role)]) -> str:
     if role != "admin":
         raise HTTPException(status_code=403, detail="this endpoint needs an admin key")
     return role
