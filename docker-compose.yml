@@ -53,6 +53,11 @@ services:
   dask-worker:
     <<: *bfd
     command: ["dask", "worker", "tcp://scheduler:8786", "--nthreads", "1", "--nworkers", "1"]
+    environment:
+      <<: *bfd-env
+      # keep freed memory (Dask's default trims it at once: 1.6x slower blocks; workers/runner.py)
+      DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__MALLOC_TRIM_THRESHOLD_: "2147483648"
+      DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__MALLOC_MMAP_THRESHOLD_: "2147483648"
     depends_on:
       - scheduler
 

@@ -24,17 +24,27 @@ from app.precompute import BlockTask, block_tasks, claim_job, fail_job, finish_j
 from app.settings import Settings
 
 log = logging.getLogger("bfd.worker")
+# Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, so glibc hands freed memory back to
+# the OS at once; a block allocates and frees the same large arrays thousands of times, and paying
+# the page faults every time made it 1.6x slower (2.8 s against 1.73 s per block, measured).  Keep
+# the memory instead: a worker's footprint stays at its peak (a few hundred MB).
+WORKER_MALLOC = {
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 2**31,
+    "distributed.nanny.pre-spawn-environ.MALLOC_MMAP_THRESHOLD_": 2**31,
+}
 
 
 def make_client(settings: Settings) -> Any:
     """A Dask client: on the scheduler at ``BFD_DASK_SCHEDULER``, else on a LocalCluster of
     ``BFD_DASK_WORKERS`` single-threaded worker processes."""
+    import dask
     from distributed import Client, LocalCluster
 
     if settings.dask_scheduler:
         return Client(settings.dask_scheduler)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")  # inherited by the worker processes
+    dask.config.set(WORKER_MALLOC)
     cluster = LocalCluster(
         n_workers=settings.dask_workers, threads_per_worker=1, processes=True, dashboard_address=None
     )
