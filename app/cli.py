@@ -109,9 +109,17 @@ def serve(workers: int) -> None:
         raise InputError(f"--workers must be >= 1, got {workers}")
     s = settings()
     db_upgrade()
-    # no access log: it costs more per request than the database lookups (errors are still logged)
+    # no access log: it costs more per request than the database lookups (errors are still logged);
+    # no proxy-header rewriting (BFD is not behind a proxy by default) and no Server header
     uvicorn.run(
-        "app.api.main:create_app", factory=True, host=s.host, port=s.port, workers=workers, access_log=False
+        "app.api.main:create_app",
+        factory=True,
+        host=s.host,
+        port=s.port,
+        workers=workers,
+        access_log=False,
+        proxy_headers=False,
+        server_header=False,
     )
 
 
