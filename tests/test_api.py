@@ -71,7 +71,9 @@ def test_bridges_are_created_listed_and_paginated(api):
     key = client_key(api)
     page = api.get("/v1/bridges?limit=2&offset=1", headers=key).json()
     assert page["total"] == 3 and page["limit"] == 2 and [b["id"] for b in page["items"]] == ids[1:]
-    assert api.get(f"/v1/bridges/{ids[0]}", headers=key).json()["name"] == "b0"
+    one = api.get(f"/v1/bridges/{ids[0]}", headers=key).json()
+    assert one["name"] == "b0"
+    assert one["created_at"].endswith(("Z", "+00:00"))  # UTC on SQLite as on PostgreSQL
     assert api.get("/v1/bridges/nope", headers=key).status_code == 404
     bad = api.post("/v1/bridges", headers=admin(), json={**PAPER, "span_m": -1})
     assert bad.status_code == 422 and bad.json()["detail"].startswith("body.span_m:")

@@ -3,14 +3,24 @@ added, never renamed).  Separate from the tables in app.models."""
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from app.inputs import BridgeIn, ProfileIn
 
 T = TypeVar("T")
+
+
+def _utc(value: Any) -> Any:
+    # SQLite hands back naive datetimes (stored as UTC); PostgreSQL aware ones: show both the same
+    if isinstance(value, datetime) and value.tzinfo is None:
+        return value.replace(tzinfo=UTC)
+    return value
+
+
+Timestamp = Annotated[datetime, BeforeValidator(_utc)]
 Speed = Annotated[float, Field(gt=0, le=300, allow_inf_nan=False)]
 Damping = Annotated[float, Field(ge=0.5, le=200, allow_inf_nan=False)]
 
@@ -51,7 +61,7 @@ class ProfileSummary(BaseModel):
     n_samples: int
     end_m: float
     source: str
-    created_at: datetime
+    created_at: Timestamp
 
 
 class BridgePublic(BaseModel):
@@ -63,7 +73,7 @@ class BridgePublic(BaseModel):
     mass_per_length_kg_m: float
     damping_ratio: float
     n_modes: int
-    created_at: datetime
+    created_at: Timestamp
     profile: ProfileSummary | None = Field(None, description="the newest stored profile version, if any")
 
 
@@ -86,7 +96,7 @@ class VehiclePublic(BaseModel):
     preset: str
     parameters: dict[str, float]
     builtin: bool
-    created_at: datetime
+    created_at: Timestamp
 
 
 class Range(BaseModel):
@@ -133,9 +143,9 @@ class JobPublic(BaseModel):
     attempts: int
     error: str | None
     response_set_id: str
-    created_at: datetime
-    started_at: datetime | None
-    finished_at: datetime | None
+    created_at: Timestamp
+    started_at: Timestamp | None
+    finished_at: Timestamp | None
 
 
 class OptimalDampingIn(BaseModel):
@@ -229,7 +239,7 @@ class ApiKeyCreated(BaseModel):
     name: str
     role: str
     prefix: str
-    created_at: datetime
+    created_at: Timestamp
 
 
 class ErrorOut(BaseModel):
