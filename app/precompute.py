@@ -27,7 +27,7 @@ from app.physics.response_codec import (
     response_set_from_header,
     set_header,
 )
-from app.physics.responses import ResponseError, ResponseGrid, ResponseSet, empty_response_set, fingerprint
+from app.physics.responses import ResponseError, ResponseGrid, ResponseSet, empty_response_set
 
 
 @dataclass(frozen=True)
@@ -252,21 +252,6 @@ def load_response_set(*, session: Session, set_id: str) -> ResponseSet:
     return rs
 
 
-def covering_sets(*, session: Session, bridge_id: str, vehicle_id: str) -> list[ResponseSetRecord]:
-    """Complete sets of the bridge and vehicle, newest first."""
-    return list(
-        session.scalars(
-            select(ResponseSetRecord)
-            .where(
-                ResponseSetRecord.bridge_id == bridge_id,
-                ResponseSetRecord.vehicle_id == vehicle_id,
-                ResponseSetRecord.complete,
-            )
-            .order_by(ResponseSetRecord.completed_at.desc())
-        )
-    )
-
-
 def covering_ranges(*, session: Session, bridge_id: str, vehicle_id: str) -> list[tuple[str, float, float]]:
     """(set id, lowest, highest speed) of the complete sets, newest first: one query, no row
     objects (the hot path of optimal-damping)."""
@@ -292,15 +277,10 @@ def pick_set(
     _not_precomputed(bridge_id, vehicle_id, speed_kmh)
 
 
-def set_for_speed(
-    *, session: Session, bridge_id: str, vehicle_id: str, speed_kmh: float
-) -> ResponseSetRecord:
-    """The newest complete set covering the speed, or NotPrecomputed saying what to request."""
-    for record in covering_sets(session=session, bridge_id=bridge_id, vehicle_id=vehicle_id):
-        grid = record.grid
-        if grid["speed_min_kmh"] - 1e-9 <= speed_kmh <= grid["speed_max_kmh"] + 1e-9:
-            return record
-    _not_precomputed(bridge_id, vehicle_id, speed_kmh)
+def set_for_speed(*, session: Session, bridge_id: str, vehicle_id: str, speed_kmh: float) -> str:
+    """The id of the newest complete set covering the speed, or NotPrecomputed saying what to request."""
+    ranges = covering_ranges(session=session, bridge_id=bridge_id, vehicle_id=vehicle_id)
+    return pick_set(ranges, bridge_id, vehicle_id, speed_kmh)
 
 
 def _not_precomputed(bridge_id: str, vehicle_id: str, speed_kmh: float) -> NoReturn:
@@ -315,10 +295,3 @@ def _not_precomputed(bridge_id: str, vehicle_id: str, speed_kmh: float) -> NoRet
             "body": {"vehicle_id": vehicle_id, "speed_kmh": {"min": lo, "max": hi}},
         },
     )
-
-
-def model_matches(record: ResponseSetRecord, *, session: Session) -> bool:
-    """Whether the set was computed for the bridge and vehicle as they are stored now."""
-    bridge = get_bridge(session=session, bridge_id=record.bridge_id)
-    vehicle = get_vehicle(session=session, vehicle_id=record.vehicle_id)
-    return fingerprint(vehicle_model(vehicle), beam(bridge)) == record.model_fingerprint

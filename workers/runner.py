@@ -26,7 +26,8 @@ from app.settings import Settings
 log = logging.getLogger("bfd.worker")
 # Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, so glibc hands freed memory back to
 # the OS at once; a block allocates and frees the same large arrays thousands of times, and paying
-# the page faults every time made it 1.6x slower (2.8 s against 1.73 s per block, measured).  Keep
+# the page faults every time made the default precompute on one Dask worker take 179.5 s instead
+# of 109.4 s (benchmarks/precompute_e2e.py, before and after this setting).  Keep
 # the memory instead: a worker's footprint stays at its peak (a few hundred MB).
 WORKER_MALLOC = {
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 2**31,

@@ -46,7 +46,7 @@ from app.physics.dae import (
 )
 from app.physics.profiles import RoadProfile, prepare_profile
 from app.physics.responses import ResponseError, ResponseSet
-from app.precompute import covering_ranges, load_response_set, pick_set, set_for_speed
+from app.precompute import covering_ranges, load_response_set, pick_set
 from app.settings import Settings
 
 router = APIRouter(prefix="/v1/bridges", tags=["compute"])
@@ -210,15 +210,13 @@ def _verify(bridge_id: str, body: VerifyIn, request: Request, session: Session) 
     dampings = sorted(set(body.damping_kns_m or DEFAULT_SWEEP_KNS_M))
     vehicle, deck = vehicle_model(vehicle_record), beam(bridge)
     try:
-        record = set_for_speed(
-            session=session, bridge_id=bridge_id, vehicle_id=body.vehicle_id, speed_kmh=body.speed_kmh
-        )
+        set_id: str | None = _set_id(request, session, bridge_id, body.vehicle_id, body.speed_kmh)
     except NotPrecomputed:
-        record = None
+        set_id = None
     dae: list[float | None] = [None] * len(dampings)
     try:
-        if record is not None:
-            rs = _response_set(request, session, record.id)
+        if set_id is not None:
+            rs = _response_set(request, session, set_id)
             g = rs.grid
 
             def run(cs: list[float]) -> CrossingResult:
@@ -265,6 +263,6 @@ def _verify(bridge_id: str, body: VerifyIn, request: Request, session: Session) 
         optimum=VerifyOptimum(damping_kns_m=best_c, daf=best),
         m0_nm=sweep.m0_nm,
         speed_kmh=body.speed_kmh,
-        response_set_id=record.id if record is not None else None,
+        response_set_id=set_id,
         profile_version=version,
     )
