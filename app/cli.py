@@ -197,10 +197,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             bridge_id, job_id = seed(settings())
             print(f"bridge {bridge_id}, precompute job {job_id}")
         elif args.command == "up":
-            from app.local import up
+            from app.local import KeyFileError, up
 
             settings()  # production without BFD_ADMIN_API_KEY stops here, before a key is made up
-            up()
+            try:
+                up()
+            except KeyFileError as exc:
+                raise InputError(str(exc)) from None
         elif args.command == "serve":
             serve(args.workers)
         elif args.command == "worker":

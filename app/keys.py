@@ -14,9 +14,18 @@ from app.models import ApiKey, utcnow
 
 ROLES = ("client", "admin")
 
+# SHA-256 of keys that were published and must never be accepted again, whatever the configuration.
+# The first: the admin key that commit ac22b3a put into git as .bfd/admin-key (every clone of the
+# repository served it until it was removed).
+BURNED_KEY_SHA256 = frozenset({"387704ae76adbd719fde00f9db4ea85ab9d7f4027ea2b178efea8129ec798a00"})
+
 
 def hash_key(key: str) -> str:
     return hashlib.sha256(key.encode()).hexdigest()
+
+
+def is_burned(key: str) -> bool:
+    return hash_key(key) in BURNED_KEY_SHA256
 
 
 def new_key() -> str:
@@ -34,7 +43,7 @@ def create_key(*, session: Session, name: str, role: str) -> tuple[ApiKey, str]:
 
 def role_of(*, session: Session, key: str | None, admin_key: str | None) -> str | None:
     """``"admin"``, ``"client"`` or None (unknown, revoked or missing key)."""
-    if not key:
+    if not key or is_burned(key):
         return None
     if admin_key is not None and hmac.compare_digest(key.encode(), admin_key.encode()):
         return "admin"

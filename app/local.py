@@ -20,6 +20,7 @@ from sqlalchemy import select
 from app.catalog import add_profile, create_bridge
 from app.db import session_scope
 from app.inputs import BridgeIn
+from app.keys import is_burned
 from app.models import Bridge
 from app.physics.profiles import synthesize_profile
 from app.physics.responses import ResponseGrid
@@ -53,17 +54,45 @@ def seed(settings: Settings) -> tuple[str, str]:
         return bridge.id, job.id
 
 
+class KeyFileError(Exception):
+    """A key file `bfd up` will not use; the message is one line, for the terminal."""
+
+
+def _tracked_by_git(path: Path) -> bool:
+    try:
+        out = subprocess.run(
+            ["git", "ls-files", "--error-unmatch", path.name],
+            cwd=path.parent,
+            capture_output=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.TimeoutExpired):  # no git: nothing can track it
+        return False
+    return out.returncode == 0
+
+
 def admin_key(path: Path = Path(".bfd") / "admin-key") -> str:
-    """BFD_ADMIN_API_KEY if set, else the key in ``path`` (generated there the first time)."""
+    """BFD_ADMIN_API_KEY if set, else the key in ``path``, generated there (mode 0600) the first
+    time.  A key file that git tracks, that others may read or that holds a burned key is refused:
+    each of those means the key is, or may be, known to someone else."""
     key = os.environ.get("BFD_ADMIN_API_KEY")
     if key:
         return key
     if path.exists():
-        return path.read_text().strip()
-    path.parent.mkdir(parents=True, exist_ok=True)
+        if _tracked_by_git(path):
+            raise KeyFileError(f"{path} is tracked by git, so the key is public: git rm it and run again")
+        if path.stat().st_mode & 0o077:
+            raise KeyFileError(f"{path} can be read by others: chmod 600 it, or delete it for a new key")
+        key = path.read_text().strip()
+        if is_burned(key):
+            raise KeyFileError(f"{path} holds a published (burned) key: delete it for a new key")
+        return key
+    path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
     key = "bfd_admin_" + secrets.token_urlsafe(24)
-    path.write_text(key + "\n")
-    path.chmod(0o600)
+    # created with mode 0600 (O_EXCL: never through a planted file or symlink), not chmod-ed after
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(key + "\n")
     return key
 
 
@@ -82,10 +111,11 @@ def up() -> None:
     import uvicorn
 
     from app.cli import db_upgrade
+    from app.cli import settings as checked_settings
 
     key = admin_key()
     os.environ["BFD_ADMIN_API_KEY"] = key
-    settings = Settings()
+    settings = checked_settings()  # a short key in the file: one line naming the variable
     db_upgrade()
     bridge_id, job_id = seed(settings)
     worker = subprocess.Popen(

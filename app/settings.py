@@ -8,6 +8,8 @@ from typing import Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from app.keys import is_burned
+
 
 class Settings(BaseSettings):
     """Every knob of the service; the README lists them with their defaults."""
@@ -55,6 +57,8 @@ class Settings(BaseSettings):
             raise ValueError("BFD_ADMIN_API_KEY must be set when BFD_ENV=production")
         if self.admin_api_key is not None and len(self.admin_api_key) < 16:
             raise ValueError("BFD_ADMIN_API_KEY must be at least 16 characters")
+        if self.admin_api_key is not None and is_burned(self.admin_api_key):
+            raise ValueError("BFD_ADMIN_API_KEY is a published (burned) key; generate a new one")
         return self
 
 
