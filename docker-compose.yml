@@ -1,20 +1,25 @@
 # PostgreSQL, a one-shot migration, the API, a Dask scheduler, scalable Dask workers and the job
-# runner.  Start:   BFD_ADMIN_API_KEY=$(openssl rand -hex 24) docker compose up -d
+# runner.  Start (both secrets are required; the password goes into a URL, so keep it URL-safe):
+#   POSTGRES_PASSWORD=$(openssl rand -hex 24) BFD_ADMIN_API_KEY=$(openssl rand -hex 24) docker compose up -d
 # Scale:            docker compose up -d --scale dask-worker=4
+# The Dask scheduler and workers run whatever code is submitted to them, so they get neither the
+# database URL nor the admin key, and the Dask dashboard is reachable from this host only.
 x-bfd: &bfd
   build: .
   image: bfd:latest
-  environment: &bfd-env
-    BFD_ENV: production
-    BFD_DATABASE_URL: postgresql+psycopg://bfd:bfd@db:5432/bfd
-    BFD_ADMIN_API_KEY: ${BFD_ADMIN_API_KEY:?set BFD_ADMIN_API_KEY to a secret of 16+ characters}
+
+# only for the services that need the database and the key: migrate, api, runner
+x-bfd-env: &bfd-env
+  BFD_ENV: production
+  BFD_DATABASE_URL: postgresql+psycopg://bfd:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@db:5432/bfd
+  BFD_ADMIN_API_KEY: ${BFD_ADMIN_API_KEY:?set BFD_ADMIN_API_KEY to a secret of 16+ characters}
 
 services:
   db:
     image: postgres:16
     environment:
       POSTGRES_USER: bfd
-      POSTGRES_PASSWORD: bfd
+      POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}
       POSTGRES_DB: bfd
     volumes:
       - pgdata:/var/lib/postgresql/data
@@ -27,6 +32,7 @@ services:
   migrate:
     <<: *bfd
     command: ["bfd", "db", "upgrade"]
+    environment: *bfd-env
     restart: "no"
     depends_on:
       db:
@@ -35,6 +41,7 @@ services:
   api:
     <<: *bfd
     command: ["bfd", "serve", "--workers", "2"]
+    environment: *bfd-env
     ports:
       - "8000:8000"
     depends_on:
@@ -48,13 +55,12 @@ services:
     <<: *bfd
     command: ["dask", "scheduler", "--port", "8786", "--dashboard-address", ":8787"]
     ports:
-      - "8787:8787"
+      - "127.0.0.1:8787:8787"
 
   dask-worker:
     <<: *bfd
     command: ["dask", "worker", "tcp://scheduler:8786", "--nthreads", "1", "--nworkers", "1"]
     environment:
-      <<: *bfd-env
       # keep freed memory (Dask's default trims it at once: 1.6x slower blocks; workers/runner.py)
       DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__MALLOC_TRIM_THRESHOLD_: "2147483648"
       DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON__MALLOC_MMAP_THRESHOLD_: "2147483648"

@@ -6,8 +6,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from sqlalchemy import func, select
-from sqlalchemy.orm import Session
+from sqlalchemy import func, select, update
+from sqlalchemy.orm import Session, defer
 
 from app.errors import Invalid, NotFound
 from app.inputs import BridgeIn
@@ -55,8 +55,10 @@ def beam(bridge: Bridge) -> BeamBridge:
 
 
 def add_profile(*, session: Session, bridge_id: str, profile: PhysicsProfile, source: str) -> RoadProfile:
-    """A new version of the bridge's profile (nothing is overwritten)."""
-    get_bridge(session=session, bridge_id=bridge_id)
+    """A new version of the bridge's profile (nothing is overwritten).  Uploads to one bridge run
+    one after another (`_lock_bridge`): at the same time they would read the same newest version
+    and collide on the unique (bridge_id, version)."""
+    _lock_bridge(session, bridge_id)
     latest = session.scalar(select(func.max(RoadProfile.version)).where(RoadProfile.bridge_id == bridge_id))
     record = RoadProfile(
         bridge_id=bridge_id,
@@ -72,13 +74,55 @@ def add_profile(*, session: Session, bridge_id: str, profile: PhysicsProfile, so
     return record
 
 
+def _lock_bridge(session: Session, bridge_id: str) -> None:
+    """Hold the bridge's row until the transaction ends (NotFound if there is none).
+
+    A no-op UPDATE rather than SELECT ... FOR UPDATE: on PostgreSQL it locks the row (FOR NO KEY
+    UPDATE, so inserts that refer to the bridge go on), and on SQLite, which has no row locks, it
+    takes the database's write lock before this transaction reads anything.  That order matters:
+    a SQLite transaction that has read cannot wait for the write lock (it gets "database is
+    locked" at once), one that has not waits up to the busy timeout.
+    """
+    locked = session.execute(
+        update(Bridge)
+        .where(Bridge.id == bridge_id)
+        .values(name=Bridge.name)
+        .execution_options(synchronize_session=False)
+    )
+    if locked.rowcount != 1:  # type: ignore[attr-defined]
+        raise NotFound(f"bridge {bridge_id!r} not found")
+
+
 def current_profile(*, session: Session, bridge_id: str) -> RoadProfile | None:
+    """The newest version's summary columns: its samples (up to 8 MB) are not loaded."""
     return session.scalars(
         select(RoadProfile)
+        .options(defer(RoadProfile.elevation))
         .where(RoadProfile.bridge_id == bridge_id)
         .order_by(RoadProfile.version.desc())
         .limit(1)
     ).first()
+
+
+def current_profiles(*, session: Session, bridge_ids: list[str]) -> dict[str, RoadProfile]:
+    """`current_profile` of each bridge (those with a profile), in one query."""
+    if not bridge_ids:
+        return {}
+    newest = (
+        select(RoadProfile.bridge_id, func.max(RoadProfile.version).label("version"))
+        .where(RoadProfile.bridge_id.in_(bridge_ids))
+        .group_by(RoadProfile.bridge_id)
+        .subquery()
+    )
+    records = session.scalars(
+        select(RoadProfile)
+        .options(defer(RoadProfile.elevation))
+        .join(
+            newest,
+            (RoadProfile.bridge_id == newest.c.bridge_id) & (RoadProfile.version == newest.c.version),
+        )
+    )
+    return {r.bridge_id: r for r in records}
 
 
 def current_profile_ref(*, session: Session, bridge_id: str) -> tuple[str, int] | None:

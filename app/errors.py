@@ -8,14 +8,19 @@ from typing import Any
 class ServiceError(Exception):
     status = 400
 
-    def __init__(self, message: str, **detail: Any) -> None:
+    def __init__(self, message: str, *, headers: dict[str, str] | None = None, **detail: Any) -> None:
         super().__init__(message)
         self.message = message
+        self.headers = headers or {}
         self.detail = detail
 
 
 class NotFound(ServiceError):
     status = 404
+
+
+class Forbidden(ServiceError):
+    status = 403
 
 
 class Invalid(ServiceError):

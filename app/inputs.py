@@ -11,7 +11,13 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from app.physics.beam import Bridge
 from app.physics.presets import PRESETS, build_vehicle
-from app.physics.profiles import KNOT_SPACING_M, RoadProfile, prepare_profile
+from app.physics.profiles import (
+    KNOT_SPACING_M,
+    MAX_PROFILE_SAMPLES,
+    RoadProfile,
+    check_elevations,
+    prepare_profile,
+)
 from app.physics.vehicle import VehicleModel
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -96,15 +102,12 @@ class ProfileIn(BaseModel):
 
     x0_m: float = Field(allow_inf_nan=False, examples=[-50.0])
     dx_m: float = Field(gt=0, le=10, allow_inf_nan=False, examples=[0.1])
-    # 10 km every 10 mm
-    elevation_m: list[FiniteFloat] = Field(min_length=2, max_length=1_000_000)
+    elevation_m: list[FiniteFloat] = Field(min_length=2, max_length=MAX_PROFILE_SAMPLES)
 
     @field_validator("elevation_m")
     @classmethod
     def _plausible(cls, values: list[float]) -> list[float]:
-        worst = max(values, key=abs)
-        if abs(worst) > 1.0:
-            raise ValueError(f"elevations must be within +/- 1 m of the reference, got {worst}")
+        check_elevations(values, lambda i: f"sample {i}")  # as the CSV and ERD readers do
         return values
 
     @model_validator(mode="after")

@@ -167,3 +167,8 @@ class ApiKey(Base):
     prefix: Mapped[str] = mapped_column(String(12))
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     revoked_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    # updated when a process looks the key up, so at most every KEY_CACHE_S per process
+    last_used_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    expires_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    # admin-role keys: `app.keys.issuer_of` the environment's admin key that created them
+    issuer: Mapped[str | None] = mapped_column(String(16), nullable=True)

@@ -18,8 +18,9 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.catalog import beam, get_bridge, get_vehicle, vehicle_model
-from app.errors import Invalid, NotFound, NotPrecomputed
+from app.errors import Invalid, NotFound, NotPrecomputed, ServiceError
 from app.models import Job, ResponseBlockRecord, ResponseSetRecord, utcnow
+from app.physics.beam import Bridge as BeamBridge
 from app.physics.response_codec import (
     ResponseFormatError,
     check_block_fits,
@@ -27,7 +28,17 @@ from app.physics.response_codec import (
     response_set_from_header,
     set_header,
 )
-from app.physics.responses import ResponseError, ResponseGrid, ResponseSet, empty_response_set
+from app.physics.responses import (
+    ResponseError,
+    ResponseGrid,
+    ResponseSet,
+    block_nbytes,
+    block_peak_bytes,
+    block_products,
+    empty_response_set,
+)
+from app.physics.vehicle import VehicleModel
+from app.settings import Settings
 
 
 @dataclass(frozen=True)
@@ -42,15 +53,127 @@ class BlockTask:
     grid: dict[str, Any]
 
 
+# A stored block's bytes beyond its int16 payload (app.physics.response_codec): the 43-byte prefix
+# and about 210 bytes of header JSON (249 in all for the small test grid).
+_BLOCK_HEADER_BYTES = 256
+# `block_products` per second on one core, and a block's fixed cost: a default-grid block took
+# 0.87 s on one core here (1.7e9 products/s), and the 61 blocks 109.4 s on one Dask worker
+# (benchmarks/precompute_e2e.py, quoted in workers/runner.py: 1.8 s each); seven grids and bridges
+# ran at 0.6e9 .. 1.9e9 products/s.  This rate gives the default set 96 s.
+_PRODUCTS_PER_S = 1.0e9
+_BLOCK_FIXED_S = 0.1
+
+
+@dataclass(frozen=True)
+class SetEstimate:
+    """What a response set costs, from its layout alone (before anything is computed)."""
+
+    n_blocks: int
+    block_bytes: int  # decoded, as the API holds it (float32)
+    block_stored_bytes: int  # encoded as the workers store it (int16)
+    block_peak_bytes: int  # memory of computing one block
+    block_cpu_s: float  # one block on one core
+
+    @property
+    def set_bytes(self) -> int:
+        return self.n_blocks * self.block_bytes
+
+    @property
+    def set_stored_bytes(self) -> int:
+        return self.n_blocks * self.block_stored_bytes
+
+    @property
+    def cpu_s(self) -> float:
+        return self.n_blocks * self.block_cpu_s
+
+
+def estimate_set(vehicle: VehicleModel, bridge: BeamBridge, rs: ResponseSet) -> SetEstimate:
+    """The cost of computing, storing and holding ``rs`` (checked against real blocks in the tests)."""
+    lay, grid = rs.layout, rs.grid
+    n_d = grid.n_dampings
+    # int16 codec: a float32 scale per (damping, column), int16 moments, float32 entry states
+    payload = n_d * (4 * lay.n_columns + 2 * lay.n_rows * lay.n_columns + 4 * lay.n_ramps * lay.n_state)
+    return SetEstimate(
+        n_blocks=grid.n_speeds,
+        block_bytes=block_nbytes(lay, grid),
+        block_stored_bytes=_BLOCK_HEADER_BYTES + payload,
+        block_peak_bytes=block_peak_bytes(vehicle, bridge, lay, grid),
+        block_cpu_s=_BLOCK_FIXED_S + block_products(vehicle, bridge, lay, grid) / _PRODUCTS_PER_S,
+    )
+
+
+@dataclass(frozen=True)
+class PrecomputeBudget:
+    """The most one precompute request may cost; beyond it the request is refused (422)."""
+
+    max_set_bytes: int
+    max_block_bytes: int
+    max_cpu_s: float
+    # the API's response-set cache: a larger set could never be held, only loaded again and again
+    cache_bytes: int
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> PrecomputeBudget:
+        return cls(
+            max_set_bytes=settings.precompute_max_set_bytes,
+            max_block_bytes=settings.precompute_max_block_bytes,
+            max_cpu_s=settings.precompute_max_cpu_s,
+            cache_bytes=settings.cache_bytes,
+        )
+
+
+def _mib(n_bytes: float) -> str:
+    return f"{n_bytes / 2**20:.0f} MiB" if n_bytes < 2**30 else f"{n_bytes / 2**30:.1f} GiB"
+
+
+def check_budget(estimate: SetEstimate, budget: PrecomputeBudget) -> None:
+    """Invalid (422) naming the request's fields that make the set too costly.  Every block spans
+    the approach and the deck at the time step of the slowest speed, so speed_kmh.min and
+    approach_m size a block; the speed nodes (n_speeds, by default from the speed_kmh range) count
+    them.  The damping range does not change the size (always the grid's n_dampings nodes)."""
+    e, n = estimate, estimate.n_blocks
+    smaller_block = "raise speed_kmh.min (slower speeds need more time steps) or shorten approach_m"
+    fewer = f"lower n_speeds (here {n}) or narrow speed_kmh, {smaller_block}"
+    if e.block_peak_bytes > budget.max_block_bytes:
+        raise Invalid(
+            f"body: computing one block of this set needs about {_mib(e.block_peak_bytes)} of memory, "
+            f"above the budget of {_mib(budget.max_block_bytes)} (BFD_PRECOMPUTE_MAX_BLOCK_BYTES): "
+            + smaller_block
+        )
+    for limit, what in (
+        (budget.max_set_bytes, "the budget of {} (BFD_PRECOMPUTE_MAX_SET_BYTES)"),
+        (budget.cache_bytes, "the API's response-set cache of {} (BFD_CACHE_BYTES), which must hold it"),
+    ):
+        if e.set_bytes > limit:
+            raise Invalid(
+                f"body: the set would hold {_mib(e.set_bytes)} ({n} speed nodes of "
+                f"{_mib(e.block_bytes)}), above {what.format(_mib(limit))}: {fewer}"
+            )
+    if e.cpu_s > budget.max_cpu_s:
+        raise Invalid(
+            f"body: the set would take about {e.cpu_s:.0f} s of compute ({n} blocks of "
+            f"{e.block_cpu_s:.1f} s on one core), above the budget of {budget.max_cpu_s:.0f} s "
+            f"(BFD_PRECOMPUTE_MAX_CPU_S): {fewer}"
+        )
+
+
 def request_key(bridge_id: str, vehicle_id: str, grid: ResponseGrid) -> str:
     payload = json.dumps([bridge_id, vehicle_id, grid.as_dict()], sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()
 
 
-def request_precompute(*, session: Session, bridge_id: str, vehicle_id: str, grid: ResponseGrid) -> Job:
+def request_precompute(
+    *,
+    session: Session,
+    bridge_id: str,
+    vehicle_id: str,
+    grid: ResponseGrid,
+    budget: PrecomputeBudget | None = None,
+) -> Job:
     """The job for this response set: the queued or running one if there is one (also when two
     requests race: a partial unique index admits one), the finished one if the set is complete,
-    else a new queued job with an empty set."""
+    else a new queued job with an empty set.  A new set costing more than ``budget`` is refused
+    (`check_budget`) before anything is queued."""
     bridge = get_bridge(session=session, bridge_id=bridge_id)
     vehicle = get_vehicle(session=session, vehicle_id=vehicle_id)
     key = request_key(bridge_id, vehicle_id, grid)
@@ -62,6 +185,8 @@ def request_precompute(*, session: Session, bridge_id: str, vehicle_id: str, gri
         rs = empty_response_set(model, deck, grid)
     except (ResponseError, ValueError) as exc:
         raise Invalid(str(exc)) from None
+    if budget is not None:
+        check_budget(estimate_set(model, deck, rs), budget)
     record = ResponseSetRecord(
         bridge_id=bridge_id,
         vehicle_id=vehicle_id,
@@ -234,18 +359,38 @@ def release_job(*, session: Session, job_id: str) -> None:
     )
 
 
-def fail_job(*, session: Session, job_id: str, error: str) -> None:
+def fail_job(*, session: Session, job_id: str, speed_index: int | None, reason: str) -> None:
+    """Mark the job failed.  Its error is shown to client keys, so it says only which block failed
+    and ``reason`` (the caller's words, never an exception's text, which can hold database URLs
+    and worker addresses: that detail belongs in the worker's log), and the job id to quote."""
     job = get_job(session=session, job_id=job_id)
+    record = session.get(ResponseSetRecord, job.set_id)
+    assert record is not None
+    where = "a block" if speed_index is None else f"block {speed_index + 1} of {record.n_blocks}"
+    error = f"{where} {reason}; quote job {job_id} to an administrator (the details are in the worker's log)"
     now = utcnow()
-    job.state, job.error, job.finished_at, job.heartbeat_at = "failed", error[:4000], now, now
+    job.state, job.error, job.finished_at, job.heartbeat_at = "failed", error, now, now
 
 
-def load_response_set(*, session: Session, set_id: str) -> ResponseSet:
-    """Decode a complete set from its blocks; a block that fails its checksum is refused."""
+class SetTooLarge(ServiceError):
+    """A stored set larger than the API may hold (made before the budget, or the budget lowered)."""
+
+    status = 503
+
+
+def load_response_set(*, session: Session, set_id: str, max_bytes: int | None = None) -> ResponseSet:
+    """Decode a complete set from its blocks; a block that fails its checksum is refused, and a
+    set over ``max_bytes`` decoded is refused before any block is read."""
     record = session.get(ResponseSetRecord, set_id)
     if record is None:
         raise NotFound(f"response set {set_id!r} not found")
     rs = response_set_from_header(json.loads(record.header))
+    nbytes = block_nbytes(rs.layout, rs.grid) * rs.grid.n_speeds
+    if max_bytes is not None and nbytes > max_bytes:
+        raise SetTooLarge(
+            f"response set {set_id} holds {_mib(nbytes)}, more than the API's cache of "
+            f"{_mib(max_bytes)} (BFD_CACHE_BYTES): raise it, or precompute a set over fewer speeds"
+        )
     for block_record in session.scalars(
         select(ResponseBlockRecord)
         .where(ResponseBlockRecord.set_id == set_id)

@@ -29,18 +29,42 @@ class Settings(BaseSettings):
     job_lease_s: float = Field(default=120.0, gt=0)
     worker_poll_s: float = Field(default=1.0, gt=0)
     cache_bytes: int = Field(default=2 * 2**30, ge=0)
+    # a precompute request is refused (422) when its estimate exceeds these (app.precompute
+    # check_budget) or the cache: the decoded set (the default grid's is 347 MiB), the memory of
+    # computing one block (the default's 130 MiB) and the whole set on one core (the default's ~100 s)
+    precompute_max_set_bytes: int = Field(default=2**30, ge=0)
+    precompute_max_block_bytes: int = Field(default=512 * 2**20, ge=0)
+    precompute_max_cpu_s: float = Field(default=1800.0, gt=0)
     database_timeout_s: float = Field(default=5.0, gt=0)
     # per API key and process; 0 turns the limit off
     rate_limit_per_s: float = Field(default=200.0, ge=0)
     rate_limit_burst: int = Field(default=400, ge=1)
-    # 1 000 000 elevations (the most a profile may have) at full float precision fit in 32 MiB
+    # profile uploads (admin): 1 000 000 elevations (the most a profile may have) at full float
+    # precision fit in 32 MiB
     max_body_bytes: int = Field(default=32 * 2**20, ge=1024)
+    # every other endpoint; a profile sent with a query (a few hundred metres) needs ~20 kB
+    max_json_body_bytes: int = Field(default=2**20, ge=1024)
     # comma-separated origins allowed by CORS; empty: no CORS headers at all
     cors_origins: str = ""
+    # comma-separated addresses of TLS-terminating proxies whose X-Forwarded-For is believed
+    trusted_proxies: str = ""
+    # compute admission, per API process: the longest a request waits for its turn (then 503)
+    query_deadline_s: float = Field(default=2.0, gt=0, le=600)
+    verify_deadline_s: float = Field(default=30.0, gt=0, le=3600)
+    # requests waiting for their turn, all keys together (then 503) and per key (then 429)
+    query_queue: int = Field(default=64, ge=1, le=100_000)
+    query_queue_per_key: int = Field(default=32, ge=1, le=100_000)
+    verify_queue: int = Field(default=8, ge=1, le=10_000)
+    # full simulations run in this many low-priority processes per API process
+    verify_processes: int = Field(default=1, ge=1, le=64)
 
     @property
     def cors_origin_list(self) -> list[str]:
         return [o.strip() for o in self.cors_origins.split(",") if o.strip()]
+
+    @property
+    def trusted_proxy_list(self) -> list[str]:
+        return [a.strip() for a in self.trusted_proxies.split(",") if a.strip()]
 
     @field_validator("database_url")
     @classmethod

@@ -179,18 +179,32 @@ def main() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def summary(label: str, out: str) -> None:
+def figures(out: str) -> dict[str, str]:
+    """wrk's --latency output: percentiles, rate, request and error counts."""
+
     def pct(p: str) -> str:
         m = re.search(rf"^\s+{p}%\s+(\S+)", out, re.M)
         return m.group(1) if m else "?"
 
     rate = re.search(r"Requests/sec:\s+(\S+)", out)
     errors = re.search(r"Non-2xx or 3xx responses: (\d+)", out)
+    total = re.search(r"(\d+) requests in", out)
     socket_errors = re.search(r"Socket errors: (.+)", out)
+    return {
+        "p50": pct("50"),
+        "p99": pct("99"),
+        "rate": rate.group(1) if rate else "?",
+        "requests": total.group(1) if total else "?",
+        "non2xx": errors.group(1) if errors else "0",
+        "socket_errors": socket_errors.group(1) if socket_errors else "none",
+    }
+
+
+def summary(label: str, out: str) -> None:
+    f = figures(out)
     print(
-        f"{label}: p50 {pct('50')}, p99 {pct('99')}, {rate.group(1) if rate else '?'} requests/s, "
-        f"non-2xx {errors.group(1) if errors else 0}, "
-        f"socket errors: {socket_errors.group(1) if socket_errors else 'none'}"
+        f"{label}: p50 {f['p50']}, p99 {f['p99']}, {f['rate']} requests/s, "
+        f"non-2xx {f['non2xx']}, socket errors: {f['socket_errors']}"
     )
 
 

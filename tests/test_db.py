@@ -16,7 +16,7 @@ from app.catalog import add_profile, create_bridge, create_vehicle, current_prof
 from app.db import get_engine, session_scope
 from app.errors import Invalid, NotFound, NotPrecomputed
 from app.inputs import BridgeIn
-from app.migrate import current_revision, upgrade
+from app.migrate import current_revision, head_revision, upgrade
 from app.models import Base, Job, RoadProfile, utcnow
 from app.physics.profiles import RoadProfile as PhysicsProfile
 from app.physics.responses import ResponseGrid
@@ -28,7 +28,7 @@ GRID = ResponseGrid(speed_min_kmh=80.0, speed_max_kmh=82.0, n_speeds=3, n_dampin
 
 def test_migrations_build_exactly_the_models(empty_db_url):
     upgrade(empty_db_url)
-    assert current_revision(empty_db_url) == "0001"
+    assert current_revision(empty_db_url) == head_revision() == "0002"
     with get_engine(empty_db_url).connect() as connection:
         diff = compare_metadata(MigrationContext.configure(connection), Base.metadata)
     assert diff == [], diff
@@ -47,7 +47,7 @@ def test_bfd_db_upgrade_from_another_directory(tmp_path):
             text=True,
         )
         assert out.returncode == 0, out.stderr
-    assert current_revision(url) == "0001"
+    assert current_revision(url) == head_revision()
 
 
 def _bridge(url):

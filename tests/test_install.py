@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from app.migrate import head_revision
+
 ROOT = Path(__file__).resolve().parents[1]
 UV = ROOT / ".tools" / "bin" / "uv"
 
@@ -34,7 +36,7 @@ def test_installed_package_migrates_from_anywhere(tmp_path):
         [str(venv / "bin" / "bfd"), "db", "upgrade"], cwd=work, env=run_env, capture_output=True, text=True
     )
     assert out.returncode == 0, out.stderr
-    assert "revision 0001" in out.stdout
+    assert f"revision {head_revision()}" in out.stdout
     where = subprocess.run(
         [
             str(venv / "bin" / "python"),

@@ -12,7 +12,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.api.main import create_app
-from app.keys import BURNED_KEY_SHA256, hash_key, new_key, role_of
+from app.keys import BURNED_KEY_SHA256, authenticate, hash_key, new_key
 from app.local import KeyFileError, admin_key
 from app.settings import Settings
 
@@ -83,7 +83,7 @@ def test_the_burned_key_is_refused_everywhere(burned_key, db_url, tmp_path):
         assert burned_key not in out.stderr + out.stdout
     assert not (tmp_path / "x.sqlite3").exists()
     # even configured past the settings' check, the key gives no role
-    assert role_of(session=None, key=burned_key, admin_key=burned_key) is None  # type: ignore[arg-type]
+    assert authenticate(session=None, key=burned_key, admin_key=burned_key) is None  # type: ignore[arg-type]
     # as a request's key: 401 on every operation of the OpenAPI document
     with TestClient(create_app(Settings(database_url=db_url, admin_api_key=ADMIN))) as api:
         operations = api.get("/openapi.json").json()["paths"]

@@ -54,6 +54,8 @@ def test_client_keys_reach_no_admin_endpoint(db_url):
                 ("PUT", "/v1/bridges/{bridge_id}/profile"),
                 ("POST", "/v1/bridges/{bridge_id}/precompute"),
                 ("POST", "/v1/api-keys"),
+                ("GET", "/v1/api-keys"),
+                ("DELETE", "/v1/api-keys/{key_id}"),
             ]
         )
         # and the admin key passes every one of them

@@ -143,7 +143,8 @@ def test_a_failing_block_is_retried_then_fails_the_job(db_url, client):
     run(_settings(db_url, block_retries=2), client=client, until_idle=True, compute=broken)
     state, _, error, blocks, _ = _stored(db_url, job_id)
     assert state == "failed"
-    assert "speed node 2" in error and "solver blew up" in error
+    # clients see which block failed and how often it was tried, not the exception's text (issue 10)
+    assert "block 3 of 3 failed after 3 attempts" in error and "solver blew up" not in error
     assert CALLS.count(2) == 3  # the first try and two retries
     assert len(blocks) <= 2  # what finished before the failure is kept
 

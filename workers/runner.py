@@ -2,7 +2,8 @@
 
 A job is split into one task per missing block (speed node).  Tasks run on a Dask LocalCluster by
 default, or on the scheduler at ``BFD_DASK_SCHEDULER``; Dask retries a failing task
-``BFD_BLOCK_RETRIES`` times, after which the job fails with the task's error.  Each finished block
+``BFD_BLOCK_RETRIES`` times, after which the job fails: its public error says which block failed
+and how in a few words, the exception and its traceback go to this worker's log.  Each finished block
 is stored at once, so a worker killed mid-job loses at most the blocks in flight: the next worker
 to claim the job (after its lease expires) computes only the blocks that are missing.
 """
@@ -17,9 +18,10 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import OperationalError, SQLAlchemyError
 
 from app.db import session_scope
+from app.physics.response_codec import ResponseFormatError
 from app.precompute import (
     BlockTask,
     block_tasks,
@@ -123,16 +125,33 @@ def run_job(
     except Exception as exc:  # a task that failed after its retries, or a block that did not decode
         for pending in futures:
             pending.cancel()
-        node = "?" if task is None else task.speed_index
-        message = f"speed node {node}: {type(exc).__name__}: {exc}"
-        log.error("job %s failed: %s", job_id, message)
+        node = None if task is None else task.speed_index
+        log.error("job %s failed at speed node %s", job_id, "?" if node is None else node, exc_info=True)
+        reason = failure_reason(exc, attempts=settings.block_retries + 1)
         with session_scope(url, timeout) as session:
-            fail_job(session=session, job_id=job_id, error=message)
+            fail_job(session=session, job_id=job_id, speed_index=node, reason=reason)
         return "failed"
     with session_scope(url, timeout) as session:
         finish_job(session=session, job_id=job_id)
     log.info("job %s done", job_id)
     return "done"
+
+
+def failure_reason(exc: Exception, attempts: int) -> str:
+    """How a block failed, in words fit for any client key: the exception's type decides, its
+    text (a database URL, a Dask worker's address) is never shown."""
+    from distributed import KilledWorker
+    from distributed.comm.core import CommClosedError
+
+    if isinstance(exc, KilledWorker):
+        return "failed: the Dask workers computing it died"
+    if isinstance(exc, CommClosedError):
+        return "failed: the connection to the Dask scheduler was lost"
+    if isinstance(exc, SQLAlchemyError):
+        return "was computed but could not be stored: database error"
+    if isinstance(exc, ResponseFormatError):
+        return "failed: the computed block could not be read back"
+    return f"failed after {attempts} attempts: computation error"
 
 
 def claim_next(settings: Settings, name: str) -> str | None:

@@ -6,19 +6,29 @@ import json
 import math
 from typing import Annotated
 
+import anyio.to_thread
 from fastapi import APIRouter, Query, Request, Response
 from pydantic import ValidationError
+from sqlalchemy.orm import Session
 
-from app.api.deps import AdminKey, ClientKey, SessionDep
+from app.api.deps import AdminKey, ClientKey, LargeBody, SessionDep, SettingsDep, in_session
+from app.api.pool import OffloadPool
 from app.api.schemas import BridgeCreate, BridgePublic, JobPublic, Page, PathId, PrecomputeIn, ProfileSummary
-from app.catalog import add_profile, create_bridge, current_profile, get_bridge, list_bridges
+from app.catalog import (
+    add_profile,
+    create_bridge,
+    current_profile,
+    current_profiles,
+    get_bridge,
+    list_bridges,
+)
 from app.errors import Invalid, UnsupportedMedia
 from app.inputs import BridgeIn, ProfileIn, check_extent, first_error
 from app.models import Bridge, Job, RoadProfile
 from app.physics.profiles import ProfileError, parse_csv_profile, parse_erd_profile
 from app.physics.profiles import RoadProfile as PhysicsProfile
 from app.physics.responses import ResponseError, ResponseGrid
-from app.precompute import request_precompute
+from app.precompute import PrecomputeBudget, request_precompute
 
 router = APIRouter(prefix="/v1/bridges", tags=["bridges"])
 CONTENT_TYPES = {
@@ -88,8 +98,9 @@ def get_bridges(
     offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
 ) -> Page[BridgePublic]:
     items, total = list_bridges(session=session, limit=limit, offset=offset)
+    profiles = current_profiles(session=session, bridge_ids=[b.id for b in items])
     return Page(
-        items=[public(b, current_profile(session=session, bridge_id=b.id)) for b in items],
+        items=[public(b, profiles.get(b.id)) for b in items],
         total=total,
         limit=limit,
         offset=offset,
@@ -102,6 +113,8 @@ def get_one(bridge_id: PathId, session: SessionDep, _: ClientKey) -> BridgePubli
     return public(bridge, current_profile(session=session, bridge_id=bridge_id))
 
 
+# below this a body is parsed in a thread of the API process (~5 ms of JSON at most)
+PARSE_IN_PROCESS_BYTES = 256 * 1024
 TEXT_PARSERS = {
     "text/csv": (parse_csv_profile, "csv"),
     "application/x-erd": (parse_erd_profile, "erd"),
@@ -156,15 +169,29 @@ def _parse_profile(content_type: str, body: bytes) -> tuple[PhysicsProfile, str]
             },
         }
     },
+    dependencies=[LargeBody],
 )
 async def put_profile(
-    bridge_id: PathId, request: Request, session: SessionDep, _: AdminKey
+    bridge_id: PathId, request: Request, settings: SettingsDep, _: AdminKey
 ) -> ProfileSummary:
+    # the only route with bodies up to BFD_MAX_BODY_BYTES: read here, parsed in another process
+    # (app.api.pool) when large, and stored from a thread, so a 32 MiB upload never holds the
+    # event loop up; a small one is parsed in the thread (a few ms, less than the hand-over)
     body = await request.body()
-    profile, source = _parse_profile(request.headers.get("content-type", ""), body)
-    record = add_profile(session=session, bridge_id=bridge_id, profile=profile, source=source)
+    content_type = request.headers.get("content-type", "")
+    parsed = None
+    if len(body) > PARSE_IN_PROCESS_BYTES:
+        pool: OffloadPool = request.app.state.pool
+        parsed = await pool.run(_parse_profile, content_type, body)
+
+    def store(session: Session) -> ProfileSummary:
+        profile, source = parsed or _parse_profile(content_type, body)
+        record = add_profile(session=session, bridge_id=bridge_id, profile=profile, source=source)
+        return summary(record)  # type: ignore[return-value]
+
+    stored = await anyio.to_thread.run_sync(in_session(settings, store))
     request.app.state.lookups.forget(("profile", bridge_id))  # this process uses it at once
-    return summary(record)  # type: ignore[return-value]
+    return stored
 
 
 @router.post(
@@ -175,7 +202,12 @@ async def put_profile(
     description="Returns the existing job when one for the same set is queued, running or done.",
 )
 def post_precompute(
-    bridge_id: PathId, body: PrecomputeIn, session: SessionDep, _: AdminKey, response: Response
+    bridge_id: PathId,
+    body: PrecomputeIn,
+    session: SessionDep,
+    settings: SettingsDep,
+    _: AdminKey,
+    response: Response,
 ) -> JobPublic:
     defaults = ResponseGrid()
     n_speeds = body.n_speeds
@@ -196,6 +228,12 @@ def post_precompute(
         )
     except ResponseError as exc:
         raise Invalid(f"body: {exc}") from None
-    job = request_precompute(session=session, bridge_id=bridge_id, vehicle_id=body.vehicle_id, grid=grid)
+    job = request_precompute(
+        session=session,
+        bridge_id=bridge_id,
+        vehicle_id=body.vehicle_id,
+        grid=grid,
+        budget=PrecomputeBudget.from_settings(settings),
+    )
     response.headers["Location"] = f"/v1/jobs/{job.id}"
     return job_public(job)

@@ -4,18 +4,19 @@ full time-domain simulation, all dampings in one batched run)."""
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
-from typing import Any, TypeVar, cast
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from typing import cast
 
-import anyio
 import anyio.to_thread
-import numpy as np
-from fastapi import APIRouter, Request
-from scipy.optimize import minimize_scalar
+from fastapi import APIRouter, Depends, HTTPException, Request
 from sqlalchemy.orm import Session
 
+from app.api.admission import Lane
 from app.api.cache import LruCache, ResponseSetCache, TtlCache
-from app.api.deps import ClientKey, SettingsDep
+from app.api.deps import ClientKey, SettingsDep, Weighs, in_session
+from app.api.limits import retry_after_header
+from app.api.pool import OffloadPool
 from app.api.schemas import (
     DaeCurve,
     ErrorOut,
@@ -36,26 +37,32 @@ from app.catalog import (
     profile_physics,
     vehicle_model,
 )
-from app.db import session_scope
 from app.errors import Invalid, NotPrecomputed
 from app.inputs import ProfileIn
-from app.physics.crossing import Crossing, CrossingResult, ProfileRoad, simulate_crossing
+from app.keys import Principal
+from app.physics.beam import Bridge
+from app.physics.crossing import Crossing, ProfileRoad
 from app.physics.dae import (
     _barycentric_matrix,
     dae_curve,
-    full_simulation,
     histories_at_speed,
     ramp_scale_factors,
+    simulation_inputs,
 )
 from app.physics.profiles import ProfileError, RoadProfile, prepare_profile
 from app.physics.response_codec import ResponseFormatError
 from app.physics.responses import ResponseError, ResponseSet
+from app.physics.vehicle import VehicleModel
+from app.physics.verify import sweep_daf
 from app.precompute import CorruptedSet, covering_ranges, load_response_set, pick_set, withdraw_set
 from app.settings import Settings
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/bridges", tags=["compute"])
-T = TypeVar("T")
+# what a request takes from its key's rate bucket, in plain-query units of CPU (measured: a plain
+# query ~3 ms, a robust one ~40 ms, a verify 0.6-2.3 s on 2 cores)
+ROBUST_QUERY_TOKENS = 10.0
+VERIFY_TOKENS = 50.0
 # how long a process may keep answering from the previous newest profile version or set list
 LOOKUP_TTL_S = 2.0
 MAX_SIMULATED_APPROACH_M = 1000.0
@@ -113,7 +120,9 @@ def _response_set(request: Request, session: Session, set_id: str) -> ResponseSe
     block deleted, the set marked incomplete), logged, and the request answered 503."""
     cache: ResponseSetCache = request.app.state.cache
     try:
-        return cache.get(set_id, lambda: load_response_set(session=session, set_id=set_id))
+        return cache.get(
+            set_id, lambda: load_response_set(session=session, set_id=set_id, max_bytes=cache.max_bytes)
+        )
     except CorruptedSet as exc:
         log.error("withdrawing a corrupted response set: %s", exc)
         session.rollback()
@@ -121,6 +130,59 @@ def _response_set(request: Request, session: Session, set_id: str) -> ResponseSe
         session.commit()
         request.app.state.lookups.clear()
         raise ResponseFormatError(f"{exc}; the set is withdrawn: request its precompute again") from None
+
+
+def lanes(settings: Settings) -> dict[str, Lane]:
+    """The compute lanes of one API process.  Queries run one at a time: numpy work in concurrent
+    threads of one process only shares a core and lengthens every request (measured: p50 16 ms at
+    240 requests/s with 40 threads, see benchmarks/README.md).  Verify has its own slots (the
+    simulation processes), so a simulation never holds up a query, and one request per key in
+    progress or waiting."""
+    return {
+        "query": Lane(
+            "optimal-damping",
+            slots=1,
+            max_waiting=settings.query_queue,
+            max_per_key=settings.query_queue_per_key,
+            deadline_s=settings.query_deadline_s,
+        ),
+        "verify": Lane(
+            "verify",
+            slots=settings.verify_processes,
+            max_waiting=settings.verify_queue,
+            max_per_key=1,
+            deadline_s=settings.verify_deadline_s,
+            retry_after_s=2,
+        ),
+    }
+
+
+def _fair_key(principal: Principal) -> str:
+    return principal.key_id or "admin"
+
+
+def _gone(request: Request) -> Callable[[], Awaitable[None]]:
+    """Returns once the client has disconnected (the body is read by now, so the next message is
+    the disconnect, or the end of the response)."""
+
+    async def wait() -> None:
+        while (await request.receive())["type"] != "http.disconnect":
+            pass
+
+    return wait
+
+
+def _charge(request: Request, tokens: float) -> None:
+    """Take more from the key's bucket once the body says what the request costs."""
+    settings: Settings = request.app.state.settings
+    wait = request.app.state.rate.retry_after_s(request.state.bucket, tokens)
+    if wait > 0:
+        raise HTTPException(
+            status_code=429,
+            detail=f"rate limit of {settings.rate_limit_per_s:g} requests/s exceeded (a robust query "
+            f"counts {tokens + 1:g}); retry in {wait:.2f} s",
+            headers={"Retry-After": retry_after_header(wait)},
+        )
 
 
 @router.post(
@@ -135,33 +197,15 @@ def _response_set(request: Request, session: Session, set_id: str) -> ResponseSe
     },
 )
 async def optimal_damping(
-    bridge_id: PathId, body: OptimalDampingIn, request: Request, settings: SettingsDep, _: ClientKey
+    bridge_id: PathId, body: OptimalDampingIn, request: Request, settings: SettingsDep, principal: ClientKey
 ) -> OptimalDampingOut:
-    compute = _in_session(settings, _optimal_damping)
-    return await _one_at_a_time(request, "optimal", compute, bridge_id, body, request)
-
-
-def _in_session(settings: Settings, fn: Callable[..., T]) -> Callable[..., T]:
-    """``fn(*args, session)`` inside one unit of work, opened in the compute thread itself (the
-    session dependency would cost a thread hop of its own)."""
-
-    def run(*args: Any) -> T:
-        with session_scope(settings.database_url, settings.database_timeout_s) as session:
-            return fn(*args, session)
-
-    return run
-
-
-async def _one_at_a_time(request: Request, name: str, fn: Callable[..., T], *args: Any) -> T:
-    """Run ``fn`` in a worker thread, one call of each kind at a time per process: numpy work in
-    concurrent threads of one process only shares a core and lengthens every request (measured:
-    p50 16 ms at 240 requests/s with the default 40 threads, see benchmarks/README.md); queued
-    requests wait for the thread instead.  Verify runs under its own limit, so a 2 s simulation
-    never holds up optimal-damping in the same process."""
-    limiters: dict[str, anyio.CapacityLimiter] = request.app.state.limiters
-    if name not in limiters:
-        limiters[name] = anyio.CapacityLimiter(1)
-    return await anyio.to_thread.run_sync(fn, *args, limiter=limiters[name])
+    if body.speed_uncertainty_kmh > 0:
+        _charge(request, ROBUST_QUERY_TOKENS - 1)
+    lane: Lane = request.app.state.lanes["query"]
+    async with lane.turn(_fair_key(principal), _gone(request)):
+        return await anyio.to_thread.run_sync(
+            in_session(settings, _optimal_damping), bridge_id, body, request
+        )
 
 
 def _optimal_damping(
@@ -215,14 +259,46 @@ def _as_http(exc: ResponseError, rs: ResponseSet) -> Exception:
     "/{bridge_id}/verify",
     response_model=VerifyOut,
     summary="Full time-domain simulation at the given dampings, with the DAE beside each DAF",
+    description="At most one verify per key is in progress or waiting in each API process (429 "
+    "past it); a verify counts as 50 requests against the key's rate limit.",
+    dependencies=[Depends(Weighs(VERIFY_TOKENS))],
 )
 async def verify(
-    bridge_id: PathId, body: VerifyIn, request: Request, settings: SettingsDep, _: ClientKey
+    bridge_id: PathId, body: VerifyIn, request: Request, settings: SettingsDep, principal: ClientKey
 ) -> VerifyOut:
-    return await _one_at_a_time(request, "verify", _in_session(settings, _verify), bridge_id, body, request)
+    lane: Lane = request.app.state.lanes["verify"]
+    pool: OffloadPool = request.app.state.pool
+    async with lane.turn(_fair_key(principal), _gone(request)):
+        plan = await anyio.to_thread.run_sync(in_session(settings, _verify_plan), bridge_id, body, request)
+        sweep = await pool.run(sweep_daf, plan.vehicle, plan.bridge, plan.crossing, plan.road, plan.dampings)
+    return VerifyOut(
+        results=[
+            VerifyResult(damping_kns_m=c, daf=f, dae=d)
+            for c, f, d in zip(sweep.damping_kns_m, sweep.daf, plan.dae, strict=True)
+        ],
+        optimum=VerifyOptimum(damping_kns_m=sweep.optimal_damping_kns_m, daf=sweep.optimal_daf),
+        m0_nm=sweep.m0_nm,
+        speed_kmh=body.speed_kmh,
+        response_set_id=plan.set_id,
+        profile_version=plan.profile_version,
+    )
 
 
-def _verify(bridge_id: str, body: VerifyIn, request: Request, session: Session) -> VerifyOut:
+@dataclass(frozen=True)
+class _VerifyPlan:
+    """What the simulation process needs, and the DAE beside each damping (None outside the set)."""
+
+    vehicle: VehicleModel
+    bridge: Bridge
+    crossing: Crossing
+    road: ProfileRoad
+    dampings: list[float]
+    dae: list[float | None]
+    set_id: str | None
+    profile_version: int | None
+
+
+def _verify_plan(bridge_id: str, body: VerifyIn, request: Request, session: Session) -> _VerifyPlan:
     bridge = get_bridge(session=session, bridge_id=bridge_id)
     vehicle_record = get_vehicle(session=session, vehicle_id=body.vehicle_id)
     profile, version = _profile(request, session, bridge_id, body.vehicle_id, body.profile)
@@ -237,11 +313,7 @@ def _verify(bridge_id: str, body: VerifyIn, request: Request, session: Session) 
         if set_id is not None:
             rs = _response_set(request, session, set_id)
             g = rs.grid
-
-            def run(cs: list[float]) -> CrossingResult:
-                return full_simulation(vehicle, deck, rs, profile, body.speed_kmh, cs)
-
-            sweep = run(dampings)
+            crossing, road = simulation_inputs(vehicle, deck, rs, profile, body.speed_kmh)
             inside = [c for c in dampings if g.damping_min_kns_m <= c <= g.damping_max_kns_m]
             if inside:
                 H = histories_at_speed(rs, ramp_scale_factors(rs, profile), body.speed_kmh)
@@ -264,31 +336,6 @@ def _verify(bridge_id: str, body: VerifyIn, request: Request, session: Session) 
                     "is accepted"
                 )
             crossing = Crossing(body.speed_kmh, start_x_m=knots.x0_m)
-
-            def run(cs: list[float]) -> CrossingResult:
-                return simulate_crossing(vehicle, deck, crossing, road, np.asarray(cs) * 1e3, detail=False)
-
-            sweep = run(dampings)
     except (ResponseError, ProfileError) as exc:
         raise Invalid(f"profile: {exc}") from None
-    daf = sweep.daf[:, 0]
-    j = int(np.argmin(daf))
-    best_c, best = dampings[j], float(daf[j])
-    if len(dampings) > 1:
-        lo, hi = dampings[max(j - 1, 0)], dampings[min(j + 1, len(dampings) - 1)]
-        found = minimize_scalar(
-            lambda c: float(run([c]).daf[0, 0]), bounds=(lo, hi), method="bounded", options={"xatol": 0.05}
-        )
-        if found.fun < best:
-            best_c, best = float(found.x), float(found.fun)
-    return VerifyOut(
-        results=[
-            VerifyResult(damping_kns_m=c, daf=float(f), dae=d)
-            for c, f, d in zip(dampings, daf, dae, strict=True)
-        ],
-        optimum=VerifyOptimum(damping_kns_m=best_c, daf=best),
-        m0_nm=sweep.m0_nm,
-        speed_kmh=body.speed_kmh,
-        response_set_id=set_id,
-        profile_version=version,
-    )
+    return _VerifyPlan(vehicle, deck, crossing, road, dampings, dae, set_id, version)

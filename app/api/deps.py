@@ -1,20 +1,22 @@
 """Dependencies: the settings, one session per request (commit on success, rollback on error), and
-the key checks.  Permission checks live here, never in handlers."""
+what a route requires of its caller.  The key checks themselves run earlier, in the gate
+(app.api.gate), from the headers alone; these dependencies declare a route's needs (the gate reads
+them off the route) and hand the handler the caller the gate admitted."""
 
 from __future__ import annotations
 
-import time
-from collections.abc import Iterator
-from typing import Annotated
+from collections.abc import Callable, Iterator
+from typing import Annotated, Any, TypeVar
 
-import anyio.to_thread
-from fastapi import Depends, Header, HTTPException, Request
+from fastapi import Depends, HTTPException, Request
+from fastapi.security import APIKeyHeader
 from sqlalchemy.orm import Session
 
-from app.api.limits import retry_after_header
 from app.db import session_scope
-from app.keys import hash_key, role_of
+from app.keys import Principal
 from app.settings import Settings
+
+T = TypeVar("T")
 
 
 def get_app_settings(request: Request) -> Settings:
@@ -34,59 +36,59 @@ def get_session(settings: SettingsDep) -> Iterator[Session]:
 SessionDep = Annotated[Session, Depends(get_session, scope="function")]
 
 
-# a key's role is remembered this long, so a hot client does not cost a query per request; a
-# revoked key stops working within this time
-KEY_CACHE_S = 10.0
+def in_session(settings: Settings, fn: Callable[..., T]) -> Callable[..., T]:
+    """``fn(*args, session)`` inside one unit of work, opened in the thread that runs it (for
+    work handed to a thread by an async handler; the session dependency would open it in another)."""
 
-
-async def _role(
-    request: Request, settings: SettingsDep, x_api_key: Annotated[str | None, Header()] = None
-) -> str:
-    """The key's role.  Async, and without a session of its own unless the role is not
-    remembered: the hot path then needs no thread hop and no query."""
-    known: dict[str, tuple[str, float]] = request.app.state.keys
-    digest = hash_key(x_api_key) if x_api_key else ""
-    now = time.monotonic()
-    hit = known.get(digest)
-    if hit is not None and hit[1] > now:
-        _throttle(request, settings, digest)
-        return hit[0]
-    # a key not remembered costs a query: such lookups are limited per client address, so
-    # guessing keys is throttled like using one
-    _throttle(request, settings, f"address:{request.client.host if request.client else '?'}")
-
-    def lookup() -> str | None:
+    def run(*args: Any) -> T:
         with session_scope(settings.database_url, settings.database_timeout_s) as session:
-            return role_of(session=session, key=x_api_key, admin_key=settings.admin_api_key)
+            return fn(*args, session)
 
-    role = await anyio.to_thread.run_sync(lookup)
-    if role is None:
-        detail = "missing X-API-Key header" if not x_api_key else "unknown or revoked API key"
-        raise HTTPException(status_code=401, detail=detail, headers={"WWW-Authenticate": "X-API-Key"})
-    known[digest] = (role, now + KEY_CACHE_S)
-    _throttle(request, settings, digest)
-    return role
+    return run
 
 
-def _throttle(request: Request, settings: Settings, bucket: str) -> None:
-    wait = request.app.state.rate.retry_after_s(bucket)
-    if wait > 0:
-        raise HTTPException(
-            status_code=429,
-            detail=f"rate limit of {settings.rate_limit_per_s:g} requests/s exceeded; retry in {wait:.2f} s",
-            headers={"Retry-After": retry_after_header(wait)},
-        )
+# async, all of them: a sync dependency would cost a thread hop per request
+# in the OpenAPI document only (auto_error off): the gate has checked the key before routing
+_key_header = APIKeyHeader(name="X-API-Key", auto_error=False)
 
 
-async def require_client(role: Annotated[str, Depends(_role)]) -> str:
-    return role
+def _admitted(request: Request) -> Principal:
+    principal = getattr(request.state, "principal", None)
+    if principal is None:  # only if the gate is not in front of this app
+        raise HTTPException(status_code=401, detail="missing X-API-Key header")
+    assert isinstance(principal, Principal)
+    return principal
 
 
-async def require_admin(role: Annotated[str, Depends(_role)]) -> str:
-    if role != "admin":
+async def require_client(
+    request: Request, _: Annotated[str | None, Depends(_key_header)] = None
+) -> Principal:
+    return _admitted(request)
+
+
+async def require_admin(request: Request, _: Annotated[str | None, Depends(_key_header)] = None) -> Principal:
+    principal = _admitted(request)
+    if principal.role != "admin":
         raise HTTPException(status_code=403, detail="this endpoint needs an admin key")
-    return role
+    return principal
 
 
-ClientKey = Annotated[str, Depends(require_client)]
-AdminKey = Annotated[str, Depends(require_admin)]
+async def allow_large_body() -> None:
+    """Declares that a route takes bodies up to BFD_MAX_BODY_BYTES (profile uploads); every
+    other route is held to BFD_MAX_JSON_BODY_BYTES."""
+
+
+class Weighs:
+    """Declares what a request to a route takes from its key's rate bucket, in plain-query units
+    (a verify costs as much CPU as hundreds of queries)."""
+
+    def __init__(self, tokens: float) -> None:
+        self.tokens = tokens
+
+    async def __call__(self) -> None:
+        return None
+
+
+ClientKey = Annotated[Principal, Depends(require_client)]
+AdminKey = Annotated[Principal, Depends(require_admin)]
+LargeBody = Depends(allow_large_body)

@@ -8,6 +8,8 @@ import re
 import signal
 import threading
 import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -18,11 +20,15 @@ from fastapi.responses import JSONResponse, Response
 from sqlalchemy import text
 from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
 from app.api import bridges, catalog_routes, compute
+from app.api.admission import ClientGone
 from app.api.cache import LruCache, ResponseSetCache, TtlCache
-from app.api.compute import LOOKUP_TTL_S
-from app.api.limits import BodyLimit, RateLimiter
+from app.api.compute import LOOKUP_TTL_S, lanes
+from app.api.gate import KEY_CACHE_S, Gate, KeyCache
+from app.api.limits import RateLimiter
+from app.api.pool import offload_pool
 from app.api.schemas import ErrorOut, HealthOut
 from app.db import get_engine
 from app.errors import ServiceError
@@ -56,11 +62,13 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
         401: "missing or unknown X-API-Key",
         403: "a client key on an admin endpoint",
         404: "unknown id",
-        413: "request body over BFD_MAX_BODY_BYTES",
+        413: "request body over the endpoint's limit (BFD_MAX_JSON_BODY_BYTES; profile uploads: "
+        "BFD_MAX_BODY_BYTES)",
         415: "a profile upload in an unknown format",
         422: "invalid input: `detail` names the field and the reason",
-        429: "over the key's rate limit: see Retry-After",
-        503: "the database is unreachable (see Retry-After), or a stored response set failed its checks",
+        429: "over the key's rate limit, or the key has as many requests waiting as it may: see Retry-After",
+        503: "the database is unreachable, or the compute queue is full or its wait over the deadline "
+        "(see Retry-After), or a stored response set failed its checks",
     }.items()
 }
 
@@ -101,20 +109,31 @@ def create_supervised_app() -> FastAPI:
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
+    pool = offload_pool(settings.verify_processes)
+
+    @asynccontextmanager
+    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        pool.warm()  # its processes import numpy and the physics while the server starts
+        yield
+
     app = FastAPI(
         title="BFD - Bridge-Friendly Damping",
         version="0.1.0",
         description=DESCRIPTION,
         responses=ERROR_RESPONSES,
+        lifespan=lifespan,
     )
     app.state.settings = settings
     app.state.cache = ResponseSetCache(settings.cache_bytes)
     app.state.profiles = LruCache(256)
     app.state.lookups = TtlCache(LOOKUP_TTL_S)
-    app.state.limiters = {}  # per kind of compute request: see app.api.compute
-    app.state.keys = {}  # key hash -> (role, expiry): see app.api.deps
+    app.state.lanes = lanes(settings)
+    app.state.pool = pool
+    app.state.keys = KeyCache(KEY_CACHE_S)
     app.state.rate = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
-    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    # outermost last: proxy headers give the gate the real client, CORS answers preflights and
+    # labels the gate's refusals too
+    app.add_middleware(Gate, api=app, routers=[m.router for m in (bridges, compute, catalog_routes)])
     if settings.cors_origin_list:
         app.add_middleware(
             CORSMiddleware,
@@ -122,12 +141,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             allow_methods=["GET", "POST", "PUT", "DELETE"],
             allow_headers=["X-API-Key", "Content-Type"],
         )
+    if settings.trusted_proxy_list:
+        app.add_middleware(ProxyHeadersMiddleware, trusted_hosts=settings.trusted_proxy_list)
     for module in (bridges, compute, catalog_routes):
         app.include_router(module.router)
 
     @app.exception_handler(ServiceError)
     async def service_error(_: Request, exc: ServiceError) -> JSONResponse:
-        return JSONResponse({"detail": exc.message, **exc.detail}, status_code=exc.status)
+        return JSONResponse(
+            {"detail": exc.message, **exc.detail}, status_code=exc.status, headers=exc.headers
+        )
+
+    @app.exception_handler(ClientGone)
+    async def client_gone(_: Request, exc: ClientGone) -> Response:
+        return Response(status_code=499)  # nginx's "client closed request": nobody reads it
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> Response:

@@ -3,7 +3,7 @@ added, never renamed).  Separate from the tables in app.models."""
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from fastapi import Path
@@ -245,19 +245,54 @@ class VerifyOut(BaseModel):
 
 
 class ApiKeyCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
+    model_config = ConfigDict(
+        extra="forbid",
+        strict=True,
+        json_schema_extra={"examples": [{"name": "fleet-backend", "role": "client", "ttl_s": 7776000}]},
+    )
 
     name: Name = "client"
-    role: Literal["client", "admin"] = "client"
+    role: Literal["client", "admin"] = Field(
+        "client", description="admin-role keys are made only with the environment's admin key"
+    )
+    # not strict: a JSON body holds the time as a string
+    expires_at: datetime | None = Field(
+        None, strict=False, description="RFC 3339 with a time zone, in the future"
+    )
+    ttl_s: int | None = Field(None, ge=60, le=10 * 365 * 86400, description="expires this long from now")
+
+    @model_validator(mode="after")
+    def _one_expiry(self) -> ApiKeyCreate:
+        if self.expires_at is not None and self.ttl_s is not None:
+            raise ValueError("give expires_at or ttl_s, not both")
+        if self.expires_at is not None:
+            if self.expires_at.tzinfo is None:
+                raise ValueError("expires_at must carry a time zone, e.g. 2027-01-31T00:00:00Z")
+            if self.expires_at <= datetime.now(UTC):
+                raise ValueError(f"expires_at must be in the future, got {self.expires_at.isoformat()}")
+        return self
+
+    def expiry(self) -> datetime | None:
+        if self.ttl_s is not None:
+            return datetime.now(UTC) + timedelta(seconds=self.ttl_s)
+        return self.expires_at
 
 
-class ApiKeyCreated(BaseModel):
-    key: str = Field(description="shown once; only its hash is stored")
+class ApiKeyPublic(BaseModel):
+    """A key's record: never the key or its hash."""
+
     id: str
     name: str
     role: str
-    prefix: str
+    prefix: str = Field(description="the key's first characters, to recognise it")
     created_at: Timestamp
+    last_used_at: Timestamp | None = Field(description="updated at most every 10 s per API process")
+    expires_at: Timestamp | None
+    revoked_at: Timestamp | None
+
+
+class ApiKeyCreated(ApiKeyPublic):
+    key: str = Field(description="shown once; only its hash is stored")
 
 
 class ErrorOut(BaseModel):

@@ -28,7 +28,13 @@ from typing import Literal
 import numpy as np
 
 from app.physics.beam import Bridge
-from app.physics.crossing import KNOT_SPACING_M, CrossingResult, ProfileRoad, simulate_crossing
+from app.physics.crossing import (
+    KNOT_SPACING_M,
+    Crossing,
+    CrossingResult,
+    ProfileRoad,
+    simulate_crossing,
+)
 from app.physics.profiles import RoadProfile, unit_ramp_coefficients
 from app.physics.responses import ResponseError, ResponseSet, fingerprint
 from app.physics.vehicle import VehicleModel
@@ -369,6 +375,30 @@ def dae_curve(
     )
 
 
+def simulation_inputs(
+    vehicle: VehicleModel,
+    bridge: Bridge,
+    rs: ResponseSet,
+    profile: RoadProfile,
+    speed_kmh: float,
+    *,
+    moment_form: Literal["mode-acceleration", "paper"] | None = None,
+) -> tuple[Crossing, ProfileRoad]:
+    """The crossing and road of the full time-domain simulation that the set's DAE stands for: the
+    same knots (the profile interpolated at them, flat after the deck), start, and time steps.
+    ``moment_form`` overrides the set's (to compare the paper's (12) with (12'))."""
+    if fingerprint(vehicle, bridge) != rs.model_fingerprint:
+        raise ResponseError("the response set was computed for a different vehicle or bridge")
+    ramp_scale_factors(rs, profile)  # the same coverage check and message as the DAE
+    road = ProfileRoad.from_arrays(
+        float(rs.layout.ramp_x_m[0]), KNOT_SPACING_M, _knot_elevations(rs, profile)
+    )
+    crossing = dataclasses.replace(
+        rs.grid.crossing(speed_kmh), moment_form=moment_form or rs.grid.moment_form
+    )
+    return crossing, road
+
+
 def full_simulation(
     vehicle: VehicleModel,
     bridge: Bridge,
@@ -380,17 +410,7 @@ def full_simulation(
     detail: bool = False,
     moment_form: Literal["mode-acceleration", "paper"] | None = None,
 ) -> CrossingResult:
-    """The full time-domain simulation that the set's DAE stands for: the same knots (the profile
-    interpolated at them, flat after the deck), start, and time steps; all dampings in one run.
-    ``moment_form`` overrides the set's (to compare the paper's (12) with (12'))."""
-    if fingerprint(vehicle, bridge) != rs.model_fingerprint:
-        raise ResponseError("the response set was computed for a different vehicle or bridge")
-    ramp_scale_factors(rs, profile)  # the same coverage check and message as the DAE
-    road = ProfileRoad.from_arrays(
-        float(rs.layout.ramp_x_m[0]), KNOT_SPACING_M, _knot_elevations(rs, profile)
-    )
+    """`simulation_inputs` simulated, all dampings in one run."""
+    crossing, road = simulation_inputs(vehicle, bridge, rs, profile, speed_kmh, moment_form=moment_form)
     dampings = np.asarray(damping_kns_m, dtype=float) * 1e3
-    crossing = dataclasses.replace(
-        rs.grid.crossing(speed_kmh), moment_form=moment_form or rs.grid.moment_form
-    )
     return simulate_crossing(vehicle, bridge, crossing, road, dampings, detail=detail)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import numbers
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,6 +54,8 @@ _MAX_SYNTHESIS_SAMPLES = 2**24
 # Elevations are relative to a datum near the road surface; beyond this they are absolute levels
 # or the wrong unit.
 _MAX_ABS_ELEVATION_M = 1.0
+MAX_PROFILE_SAMPLES = 1_000_000
+"""Most samples an uploaded or sent profile may have, in any format (10 km every 10 mm)."""
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -76,6 +79,44 @@ def _finite(value: float, name: str) -> float:
     ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
     _require(ok and math.isfinite(value), f"{name} must be a finite number, got {value!r}")
     return float(value)
+
+
+def check_elevations(elevation_m: npt.ArrayLike, where: Callable[[int], str]) -> None:
+    """The elevation rule of every profile format (JSON, CSV, ERD): ``|elevation| <= 1 m``.
+
+    ``where(i)`` names sample i in the message (a CSV or ERD line, a JSON index).  Larger values are
+    absolute levels or the wrong unit.
+    """
+    e = np.asarray(elevation_m, dtype=np.float64)
+    bad = np.flatnonzero(~(np.abs(e) <= _MAX_ABS_ELEVATION_M))
+    if bad.size:
+        i = int(bad[0])
+        raise ProfileError(
+            f"{where(i)}: elevation {float(e[i])} m is absurd for a road profile "
+            f"(|elevation| must be <= {_MAX_ABS_ELEVATION_M:g} m): give metres relative to a "
+            "datum near the road, not absolute levels or millimetres"
+        )
+
+
+def check_sample_count(n_samples: int, what: str) -> None:
+    """ProfileError if a profile would have more than `MAX_PROFILE_SAMPLES` samples."""
+    _require(
+        n_samples <= MAX_PROFILE_SAMPLES,
+        f"{what}: {n_samples} samples; at most {MAX_PROFILE_SAMPLES} are accepted",
+    )
+
+
+def _uniform_count(span_m: float, dx_m: float, what: str) -> int:
+    """Knots ``0, dx, ..`` up to ``span_m`` (to 1e-9 of a spacing), refused above
+    `MAX_PROFILE_SAMPLES` before anything is allocated: a tiny spacing would otherwise ask for
+    petabytes (and an overflowing ratio for an infinite count)."""
+    steps = float(span_m) / float(dx_m) + 1e-9  # Python floats: an overflow is inf, not a warning
+    _require(
+        steps < MAX_PROFILE_SAMPLES,
+        f"{what}: {span_m:g} m at a spacing of {dx_m:g} m needs {steps:.3g} samples; at most "
+        f"{MAX_PROFILE_SAMPLES} are accepted (a coarser spacing or a shorter profile)",
+    )
+    return math.floor(steps) + 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -411,7 +452,7 @@ def resample(profile: RoadProfile, dx_m: float = KNOT_SPACING_M) -> RoadProfile:
     if abs(dx - profile.dx_m) <= 1e-12 * profile.dx_m:
         return profile
     span = profile.end_m - profile.x0_m
-    count = math.floor(span / dx + 1e-9) + 1
+    count = _uniform_count(span, dx, "dx_m")
     _require(
         count >= 2,
         f"dx_m must be at most the profile length {span} m to leave 2 samples, got {dx}",
@@ -448,6 +489,7 @@ def profile_from_samples(x_m: npt.ArrayLike, elevation_m: npt.ArrayLike) -> Road
         f"x_m and elevation_m must have the same length, got {x.size} and {e.size}",
     )
     _require(x.size >= 2, f"x_m must have at least 2 samples, got {x.size}")
+    check_sample_count(x.size, "x_m")
     for name, values in (("x_m", x), ("elevation_m", e)):
         bad = np.flatnonzero(~np.isfinite(values))
         if bad.size:
@@ -463,7 +505,7 @@ def profile_from_samples(x_m: npt.ArrayLike, elevation_m: npt.ArrayLike) -> Road
     if np.max(np.abs(step - spacing)) <= 1e-9 * spacing:
         # The end-to-end mean spacing is the better estimate of a uniform grid's dx.
         return RoadProfile(x0_m=x[0], dx_m=(x[-1] - x[0]) / (x.size - 1), elevation_m=e)
-    count = math.floor((x[-1] - x[0]) / spacing + 1e-9) + 1
+    count = _uniform_count(x[-1] - x[0], spacing, "x_m (uneven, resampled at its median spacing)")
     x_new = x[0] + spacing * np.arange(count, dtype=np.float64)
     return RoadProfile(x0_m=x[0], dx_m=spacing, elevation_m=np.interp(x_new, x, e))
 
@@ -627,8 +669,8 @@ def parse_csv_profile(text: str) -> RoadProfile:
 
     Fields are separated by commas, semicolons (then a decimal comma is accepted) or whitespace.
     ``#`` starts a comment; empty lines are skipped; the first data line may be a header (any
-    non-numeric line). Every value must be finite, x strictly increasing, and |elevation| <= 1 m
-    (larger values are absolute levels or the wrong unit).
+    non-numeric line). Every value must be finite, x strictly increasing, |elevation| <= 1 m
+    (`check_elevations`), and there may be at most `MAX_PROFILE_SAMPLES` rows.
 
     Returns
     -------
@@ -662,17 +704,17 @@ def parse_csv_profile(text: str) -> RoadProfile:
         for name, value in zip(("x", "elevation"), values, strict=True):
             if not math.isfinite(value):
                 raise ProfileError(f"csv line {number}: {name} must be a finite number, got {value}")
-        if abs(values[1]) > _MAX_ABS_ELEVATION_M:
-            raise ProfileError(
-                f"csv line {number}: elevation {values[1]} m is absurd for a road profile "
-                f"(|elevation| must be <= {_MAX_ABS_ELEVATION_M} m): give metres relative to a "
-                "datum near the road, not absolute levels or millimetres"
-            )
+        _require(
+            len(rows) < MAX_PROFILE_SAMPLES,
+            f"csv line {number}: more than {MAX_PROFILE_SAMPLES} data rows; at most "
+            f"{MAX_PROFILE_SAMPLES} samples are accepted",
+        )
         line_numbers.append(number)
         rows.append(values)
     _require(len(rows) > 0, "csv: no data rows; expected lines 'x, elevation' in metres")
     _require(len(rows) >= 2, f"csv: at least 2 data points are needed, got {len(rows)}")
     data = np.array(rows, dtype=np.float64)
+    check_elevations(data[:, 1], lambda i: f"csv line {line_numbers[i]}")
     bad = np.flatnonzero(np.diff(data[:, 0]) <= 0)
     if bad.size:
         i = bad[0] + 1
@@ -749,9 +791,9 @@ def parse_erd_profile(text: str) -> RoadProfile:
     Raises
     ------
     ProfileError
-        A missing identifier or END, a non-numeric or non-positive count or interval, a missing
-        or unknown unit, a non-numeric datum (with its line), or a value count that does not
-        match NCHAN x NPTS.
+        A missing identifier or END, a non-numeric or non-positive count or interval, more than
+        `MAX_PROFILE_SAMPLES` records, a missing or unknown unit, a non-numeric datum or an
+        elevation beyond +-1 m (with its line), or a value count that does not match NCHAN x NPTS.
     """
     lines = text.splitlines()
     _require(bool(lines) and bool(text.strip()), "erd: the file is empty")
@@ -779,6 +821,7 @@ def parse_erd_profile(text: str) -> RoadProfile:
 
     n_channels = count(0, "channel count NCHAN")
     n_records = count(1, "record count NPTS")
+    check_sample_count(n_records, "erd line 2: field 2 (record count NPTS)")
     try:
         interval = float(fields[5])
     except ValueError:
@@ -829,9 +872,6 @@ def parse_erd_profile(text: str) -> RoadProfile:
     if bad_values.size:
         i = bad_values[0]
         raise ProfileError(f"erd line {token_lines[i]}: values must be finite, got {tokens[i]!r}")
-    records = values.reshape(n_records, n_channels)
-    return RoadProfile(
-        x0_m=0.0,
-        dx_m=interval * x_unit_m,
-        elevation_m=records[:, 0] * elevation_unit_m,
-    )
+    elevation = values.reshape(n_records, n_channels)[:, 0] * elevation_unit_m
+    check_elevations(elevation, lambda i: f"erd line {token_lines[i * n_channels]}")
+    return RoadProfile(x0_m=0.0, dx_m=interval * x_unit_m, elevation_m=elevation)

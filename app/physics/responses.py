@@ -57,6 +57,7 @@ from app.physics.crossing import (
     CoupledSystem,
     Crossing,
     TimeGrid,
+    _chunk_steps,
     base_transition,
     run_approach,
     run_deck,
@@ -363,6 +364,41 @@ def compute_block(
     run_deck(system, tg, road, base, start_state, sink, moment_form=grid.moment_form)
     moment = sink["moment"][layout.row_steps].transpose(1, 0, 2) / m0
     return ResponseBlock(speed_index, speed, moment.astype(np.float32), entry.astype(np.float32))
+
+
+def block_nbytes(layout: ResponseLayout, grid: ResponseGrid) -> int:
+    """Bytes of one decoded block: its float32 ``moment`` and ``entry`` (see `ResponseBlock`)."""
+    per_damping = layout.n_rows * layout.n_columns + layout.n_ramps * layout.n_state
+    return 4 * grid.n_dampings * per_damping
+
+
+# What `compute_block` holds at its peak, as a sum of its arrays: the deck run's float64 moment and
+# deflection histories over every step, the approach's state history, and the larger of the row
+# selection at the end (two float64 copies) and one chunk's temporaries in `run_deck` (about five
+# arrays of a chunk's state history).  Measured with tracemalloc on seven grids and bridges (the
+# default grid's 127 MiB; slower speeds, a 300 m approach, a 40 m span, 20 modes, 12 dampings):
+# within -2 % .. +6 % of the real peak.
+_CHUNK_TEMPORARIES = 5
+
+
+def block_peak_bytes(
+    vehicle: VehicleModel, bridge: Bridge, layout: ResponseLayout, grid: ResponseGrid
+) -> int:
+    """Peak memory of computing one block with `compute_block`, bytes (an estimate)."""
+    n_d, n_cols = grid.n_dampings, layout.n_columns
+    n_state = 2 * (vehicle.n_dof + bridge.n_modes)
+    histories = 2 * 8 * (layout.n_steps + 1) * n_d * n_cols
+    approach = 8 * (layout.n_entry + 1) * n_d * layout.n_state
+    selection = 2 * 8 * layout.n_rows * n_d * n_cols
+    chunk = _CHUNK_TEMPORARIES * 8 * (_chunk_steps(n_d, n_state, n_cols) + 1) * n_d * n_state * n_cols
+    return histories + approach + max(selection, chunk)
+
+
+def block_products(vehicle: VehicleModel, bridge: Bridge, layout: ResponseLayout, grid: ResponseGrid) -> int:
+    """The work of one block in multiply-adds of its deck run's state products, ``(2n)^2`` per step,
+    damping and column: the bulk of its time (the approach runs one column of the vehicle alone)."""
+    n_state = 2 * (vehicle.n_dof + bridge.n_modes)
+    return (layout.n_steps - layout.n_entry) * grid.n_dampings * layout.n_columns * n_state**2
 
 
 def _check_same_positions(tg: TimeGrid, layout: ResponseLayout) -> None:

@@ -1,0 +1,249 @@
+"""The gate in front of routing: every request is authenticated, rate-limited and held to its
+route's body limit from its headers alone, before a byte of its body is read.  (FastAPI reads and
+parses a JSON body before any dependency runs, so a key check in a dependency comes too late: a
+client with no key could make the server parse 32 MiB of nested JSON.)
+
+What a route needs is read off its own dependencies (`require_client`, `require_admin`,
+`allow_large_body`, `Weighs`), so the route declares it once and the gate enforces it first."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import anyio.to_thread
+from fastapi import APIRouter, FastAPI
+from fastapi.dependencies.models import Dependant
+from fastapi.routing import APIRoute
+from sqlalchemy.exc import OperationalError
+from starlette.exceptions import HTTPException
+from starlette.routing import Match
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from app.api.deps import Weighs, allow_large_body, require_admin, require_client
+from app.api.limits import RateLimiter, retry_after_header
+from app.db import session_scope
+from app.keys import Principal, authenticate, hash_key
+from app.settings import Settings
+
+# a key's principal is remembered this long, so a hot client costs no query per request; a revoked
+# key is refused at once by the process that revoked it and within this time by every other one
+KEY_CACHE_S = 10.0
+
+
+Refusal = tuple[int, str, dict[str, str]]  # status, detail, headers
+
+
+@dataclass(frozen=True)
+class RoutePolicy:
+    access: Literal["public", "client", "admin"]
+    max_body_bytes: int
+    cost: float  # tokens taken from the key's bucket
+
+
+class KeyCache:
+    """Principals of recently seen keys by key hash, each until the earlier of ``ttl_s`` from its
+    lookup and the key's expiry; bounded, least recently seen first out."""
+
+    def __init__(self, ttl_s: float, clock: Callable[[], float] = time.monotonic, max_items: int = 10_000):
+        self.ttl_s = ttl_s
+        self.clock = clock
+        self.max_items = max_items
+        self._items: OrderedDict[str, tuple[Principal, float]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, digest: str) -> Principal | None:
+        with self._lock:
+            hit = self._items.get(digest)
+            if hit is None:
+                return None
+            if hit[1] <= self.clock():
+                del self._items[digest]
+                return None
+            self._items.move_to_end(digest)
+            return hit[0]
+
+    def put(self, digest: str, principal: Principal) -> None:
+        now = self.clock()
+        until = now + self.ttl_s
+        if principal.expires_at is not None:
+            until = min(until, now + (principal.expires_at.timestamp() - time.time()))
+        with self._lock:
+            self._items[digest] = (principal, until)
+            self._items.move_to_end(digest)
+            while len(self._items) > self.max_items:
+                self._items.popitem(last=False)
+
+    def forget_key(self, key_id: str) -> None:
+        with self._lock:
+            for digest in [d for d, (p, _) in self._items.items() if p.key_id == key_id]:
+                del self._items[digest]
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+
+
+def _calls(dependant: Dependant) -> Iterator[Any]:
+    for dep in dependant.dependencies:
+        yield dep.call
+        yield from _calls(dep)
+
+
+def route_policy(route: APIRoute, settings: Settings) -> RoutePolicy:
+    calls = list(_calls(route.dependant))
+    access: Literal["public", "client", "admin"] = (
+        "admin" if require_admin in calls else "client" if require_client in calls else "public"
+    )
+    large = allow_large_body in calls
+    cost = next((c.tokens for c in calls if isinstance(c, Weighs)), 1.0)
+    return RoutePolicy(access, settings.max_body_bytes if large else settings.max_json_body_bytes, cost)
+
+
+class BodyTooLarge(HTTPException):
+    """An HTTPException, so the body parsers let it through (FastAPI turns other errors raised
+    while reading a body into a 400) and the app renders it like any other error."""
+
+    def __init__(self, max_bytes: int) -> None:
+        super().__init__(413, _too_large(max_bytes))
+
+
+def _too_large(max_bytes: int) -> str:
+    return f"request body over this endpoint's limit of {max_bytes} bytes"
+
+
+async def _answer(send: Send, status: int, detail: str, headers: dict[str, str] | None = None) -> None:
+    body = json.dumps({"detail": detail}).encode()
+    raw = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]
+    # the body was not read: ask the client to close rather than send the rest into this
+    # connection (uvicorn closes it after a response that left a body unread)
+    raw.append((b"connection", b"close"))
+    raw += [(k.lower().encode(), v.encode()) for k, v in (headers or {}).items()]
+    await send({"type": "http.response.start", "status": status, "headers": raw})
+    await send({"type": "http.response.body", "body": body})
+
+
+class Gate:
+    """Pure ASGI middleware.  Order of refusals: 401 (no or unknown key), 429 (over the key's
+    budget, or for unknown keys the address's), 403 (a client key on an admin route), 413 (a body
+    over the route's limit: at once from Content-Length, or as soon as a chunked body passes it)."""
+
+    def __init__(self, app: ASGIApp, api: FastAPI, routers: list[APIRouter]) -> None:
+        self.app = app
+        self.api = api
+        # the routers' own routes (their paths carry their prefixes), read at each request, so
+        # the gate sees routes added after it was built
+        self.routers = routers
+        self._policies: dict[int, RoutePolicy] = {}
+
+    @property
+    def settings(self) -> Settings:
+        settings: Settings = self.api.state.settings
+        return settings
+
+    def _policy(self, scope: Scope) -> RoutePolicy:
+        for route in (r for router in self.routers for r in router.routes):
+            if isinstance(route, APIRoute) and route.matches(scope)[0] is Match.FULL:
+                policy = self._policies.get(id(route))
+                if policy is None:
+                    policy = self._policies[id(route)] = route_policy(route, self.settings)
+                return policy
+        # docs, the schema, unknown paths, wrong methods: nothing behind them reads a body
+        return RoutePolicy("public", self.settings.max_json_body_bytes, 1.0)
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        policy = self._policy(scope)
+        if policy.access != "public":
+            refusal = await self._admit(scope, policy)
+            if refusal is not None:
+                await _answer(send, *refusal)
+                return
+        await self._limited(scope, receive, send, policy.max_body_bytes)
+
+    async def _admit(self, scope: Scope, policy: RoutePolicy) -> Refusal | None:
+        state = self.api.state
+        headers = dict(scope["headers"])
+        raw_key = headers.get(b"x-api-key")
+        key = raw_key.decode("latin-1") if raw_key else None
+        challenge = {"WWW-Authenticate": "X-API-Key"}
+        if not key:
+            return 401, "missing X-API-Key header", challenge
+        digest = hash_key(key)
+        principal = state.keys.get(digest)
+        if principal is None:
+            # a key not remembered costs a query: such lookups are limited per client address,
+            # so guessing keys is throttled like using one
+            address = scope["client"][0] if scope.get("client") else "?"
+            refusal = self._throttle(state.rate, f"address:{address}", 1.0)
+            if refusal is not None:
+                return refusal
+            settings = self.settings
+
+            def lookup() -> Principal | None:
+                with session_scope(settings.database_url, settings.database_timeout_s) as session:
+                    return authenticate(session=session, key=key, admin_key=settings.admin_api_key)
+
+            try:
+                principal = await anyio.to_thread.run_sync(lookup)
+            except OperationalError:
+                return 503, "the database is not reachable; try again shortly", {"Retry-After": "2"}
+            if principal is None:
+                return 401, "unknown, revoked or expired API key", challenge
+            state.keys.put(digest, principal)
+        refusal = self._throttle(state.rate, digest, policy.cost)
+        if refusal is not None:
+            return refusal
+        if policy.access == "admin" and principal.role != "admin":
+            return 403, "this endpoint needs an admin key", {}
+        scope.setdefault("state", {})
+        scope["state"]["principal"] = principal
+        scope["state"]["bucket"] = digest
+        return None
+
+    def _throttle(
+        self, rate: RateLimiter, bucket: str, cost: float
+    ) -> tuple[int, str, dict[str, str]] | None:
+        wait = rate.retry_after_s(bucket, cost)
+        if wait <= 0:
+            return None
+        return (
+            429,
+            f"rate limit of {self.settings.rate_limit_per_s:g} requests/s exceeded; retry in {wait:.2f} s",
+            {"Retry-After": retry_after_header(wait)},
+        )
+
+    async def _limited(self, scope: Scope, receive: Receive, send: Send, max_bytes: int) -> None:
+        declared = dict(scope["headers"]).get(b"content-length")
+        if declared is not None and (not declared.isdigit() or int(declared) > max_bytes):
+            await _answer(send, 413, _too_large(max_bytes))
+            return
+        seen = 0
+        started = False
+
+        async def counting_receive() -> Message:
+            nonlocal seen
+            message = await receive()
+            seen += len(message.get("body", b""))
+            if seen > max_bytes:
+                raise BodyTooLarge(max_bytes)
+            return message
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, counting_receive, tracking_send)
+        except BodyTooLarge:
+            if started:
+                raise
+            await _answer(send, 413, _too_large(max_bytes))

@@ -1,0 +1,95 @@
+"""CPU-heavy work that would hold the GIL runs in a pool of low-priority processes beside the API
+process: full simulations (verify) and the parsing of large profile uploads.  In a thread of the
+API process, a verify's Python time-step loop, or json.loads of a 32 MiB body (0.4 s in one C call
+that never lets go of the GIL), would stall the event loop and the queries' thread; in a process of
+its own at a lower scheduling priority it takes only the CPU that queries leave
+(benchmarks/abuse.py measures a key's query latency while another key floods verify)."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import multiprocessing
+import os
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any, TypeVar
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+NICENESS = 10
+
+
+def _start_worker(parent: int) -> None:
+    """In each pool process: a lower priority, one BLAS thread, and an end when the API process
+    ends, however it ends (uvicorn re-raises SIGTERM after its shutdown, so the executor's exit
+    handler never runs: seen, pool processes left running after their server had gone)."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    os.nice(NICENESS)
+
+    # the parent's pid comes from the parent: a pool process still starting up when its parent
+    # died would read the reaper's pid from getppid() and wait for it for ever (seen)
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="bfd-parent-watch", daemon=True).start()
+
+
+def _ready() -> int:
+    import app.api.bridges
+    import app.physics.verify  # noqa: F401  (numpy and scipy, before the first verify)
+
+    return os.getpid()
+
+
+class OffloadPool:
+    """Started on first use (most test apps never need it); its processes end with this one."""
+
+    def __init__(self, processes: int) -> None:
+        self.processes = processes
+        self._executor: ProcessPoolExecutor | None = None
+        self._lock = threading.Lock()
+
+    def _pool(self) -> ProcessPoolExecutor:
+        with self._lock:
+            if self._executor is None:
+                # spawn: never fork a process that runs threads (the event loop's, the queries')
+                self._executor = ProcessPoolExecutor(
+                    self.processes,
+                    mp_context=multiprocessing.get_context("spawn"),
+                    initializer=_start_worker,
+                    initargs=(os.getpid(),),
+                )
+                for _ in range(self.processes):
+                    self._executor.submit(_ready)
+            return self._executor
+
+    def warm(self) -> None:
+        self._pool()
+
+    async def run(self, fn: Callable[..., T], *args: Any) -> T:
+        executor = self._pool()
+        try:
+            return await asyncio.wrap_future(executor.submit(fn, *args))
+        except BrokenProcessPool:
+            # a pool process died (killed, out of memory): a new pool, and this request once more
+            log.error("an offload process died; starting a new pool")
+            with self._lock:
+                if self._executor is executor:
+                    self._executor = None
+            executor.shutdown(wait=False, cancel_futures=True)
+            return await asyncio.wrap_future(self._pool().submit(fn, *args))
+
+
+_pools: dict[int, OffloadPool] = {}
+
+
+def offload_pool(processes: int) -> OffloadPool:
+    """One pool per API process (apps made in one process, as in the tests, share it)."""
+    return _pools.setdefault(processes, OffloadPool(processes))

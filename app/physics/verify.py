@@ -1,0 +1,58 @@
+"""Verify: the full time-domain simulation at a sweep of dampings (one batched run), and the
+minimum of the DAF refined between the sweep's neighbours of its best point.  Pure numerics, run
+in a separate process by the API (app.api.pool), so everything here is picklable."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from app.physics.beam import Bridge
+from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
+from app.physics.vehicle import VehicleModel
+
+# the refinement stops when c is known to this (DAF changes by ~1e-4 over it near a minimum)
+REFINE_XTOL_KNS_M = 0.05
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    damping_kns_m: tuple[float, ...]
+    daf: tuple[float, ...]
+    m0_nm: float
+    optimal_damping_kns_m: float
+    optimal_daf: float
+
+
+def sweep_daf(
+    vehicle: VehicleModel,
+    bridge: Bridge,
+    crossing: Crossing,
+    road: ProfileRoad | None,
+    damping_kns_m: list[float],
+) -> SweepResult:
+    """DAF (notes eq. 13) at each damping of the sweep (sorted, distinct), and the optimum: the
+    sweep's best point, or a better one found by bounded Brent minimisation between its two
+    neighbours (the DAF need not be unimodal over the whole range, but is smooth near a minimum)."""
+    dampings = sorted(set(damping_kns_m))
+
+    def run(cs: list[float]) -> tuple[np.ndarray, float]:
+        result = simulate_crossing(vehicle, bridge, crossing, road, np.asarray(cs) * 1e3, detail=False)
+        return result.daf[:, 0], result.m0_nm
+
+    daf, m0_nm = run(dampings)
+    j = int(np.argmin(daf))
+    best_c, best = dampings[j], float(daf[j])
+    if len(dampings) > 1:
+        lo, hi = dampings[max(j - 1, 0)], dampings[min(j + 1, len(dampings) - 1)]
+        found = minimize_scalar(
+            lambda c: float(run([c])[0][0]),
+            bounds=(lo, hi),
+            method="bounded",
+            options={"xatol": REFINE_XTOL_KNS_M},
+        )
+        if found.fun < best:
+            best_c, best = float(found.x), float(found.fun)
+    return SweepResult(tuple(dampings), tuple(map(float, daf)), m0_nm, best_c, best)

@@ -1,0 +1,143 @@
+"""Floods against a live server (issue 10, items 2 and 3): clients without a key sending 30 MiB
+bodies in a loop, and a key flooding verify, must not stop /healthz or another key's queries.
+The latency bound (200 ms at p99) is far above the unloaded figures (a few ms) so a slow machine
+passes; the behaviour it guards against took seconds per request (a body parsed before the key
+check: ~8 s of event loop for 32 MiB of nested JSON)."""
+
+import socket
+import statistics
+import threading
+import time
+
+import httpx
+import pytest
+from conftest import LIVE_ADMIN, LiveServer, seed_small_set
+
+from app.catalog import ensure_presets
+from app.db import session_scope
+from app.migrate import upgrade
+
+MiB = 2**20
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("floods")
+    url = f"sqlite:///{tmp / 'bfd.sqlite3'}"
+    upgrade(url)
+    with session_scope(url) as session:
+        ensure_presets(session=session)
+    bridge_id = seed_small_set(url)
+    live = LiveServer(url, tmp / "server.log").start()
+    try:
+        yield live, bridge_id
+    finally:
+        live.stop()
+
+
+def _rss_kib(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
+
+
+def _flood_without_key(port: int, path: str, stop: threading.Event, sent: list[int]) -> None:
+    body = (b"[" + b"[]," * (30 * MiB // 3))[: 30 * MiB]
+    head = (
+        f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+        f"Content-Length: {len(body)}\r\n\r\n"
+    ).encode()
+    while not stop.is_set():
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
+                s.sendall(head)
+                s.sendall(body)  # the server answers and hangs up long before this ends
+                s.recv(4096)
+        except OSError:
+            pass
+        sent[0] += 1
+
+
+def _p99_ms(times: list[float]) -> float:
+    return 1000 * statistics.quantiles(times, n=100)[98]
+
+
+def _timed(client: httpx.Client, n: int, request) -> list[float]:
+    times = []
+    for _ in range(n):
+        t = time.perf_counter()
+        r = request(client)
+        times.append(time.perf_counter() - t)
+        assert r.status_code == 200, r.text
+        time.sleep(0.01)
+    return times
+
+
+def test_clients_without_a_key_sending_30_mib_bodies_stop_nothing(server):
+    live, bridge_id = server
+    key = httpx.post(
+        f"{live.base}/v1/api-keys", headers={"X-API-Key": LIVE_ADMIN}, json={"name": "fleet"}
+    ).json()["key"]
+    body = {"vehicle_id": "harris2007-5axle", "speed_kmh": 81.0}
+    query = f"/v1/bridges/{bridge_id}/optimal-damping"
+    with httpx.Client(base_url=live.base, headers={"X-API-Key": key}, timeout=30) as client:
+        assert client.post(query, json=body).status_code == 200  # loaded once
+        _timed(client, 20, lambda c: c.get("/healthz"))
+        before = _rss_kib(live.process.pid)
+        stop, sent = threading.Event(), [0]
+        flooders = [
+            threading.Thread(target=_flood_without_key, args=(live.port, query, stop, sent)) for _ in range(4)
+        ]
+        for t in flooders:
+            t.start()
+        try:
+            time.sleep(0.5)
+            health = _timed(client, 100, lambda c: c.get("/healthz"))
+            queries = _timed(client, 100, lambda c: c.post(query, json=body))
+            during = _rss_kib(live.process.pid)
+        finally:
+            stop.set()
+            for t in flooders:
+                t.join(timeout=30)
+    assert sent[0] >= 20, "the flood never got going"
+    assert _p99_ms(health) < 200 and _p99_ms(queries) < 200, (_p99_ms(health), _p99_ms(queries))
+    # no body was kept: 4 x 30 MiB in flight would show as 120 MiB or more
+    assert during - before < 40 * 1024, (before, during)
+    assert "Traceback" not in live.log()
+
+
+def test_one_verify_per_key_at_a_time_and_other_keys_still_served(server):
+    live, bridge_id = server
+
+    def new_key(name):
+        r = httpx.post(f"{live.base}/v1/api-keys", headers={"X-API-Key": LIVE_ADMIN}, json={"name": name})
+        return r.json()["key"]
+
+    flooder, other = new_key("flooder"), new_key("other")
+    url = f"{live.base}/v1/bridges/{bridge_id}/verify"
+    body = {"vehicle_id": "harris2007-5axle", "speed_kmh": 81.0}
+    barrier = threading.Barrier(7, timeout=30)
+    results: dict[str, list] = {"flooder": [], "other": []}
+
+    def send(who, key):
+        with httpx.Client(timeout=120) as http:
+            barrier.wait()
+            r = http.post(url, headers={"X-API-Key": key}, json=body)
+            results[who].append((r.status_code, r.headers.get("retry-after"), r.json()))
+
+    threads = [threading.Thread(target=send, args=("flooder", flooder)) for _ in range(6)]
+    threads.append(threading.Thread(target=send, args=("other", other)))
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=180)
+    codes = sorted(c for c, _, _ in results["flooder"])
+    # one runs, the rest arrive while it is in progress (six verifies are 300 of the key's 400
+    # tokens, so none is refused for its rate); those refused say when to come back and why
+    assert codes.count(200) >= 1 and codes.count(429) >= 3, codes
+    assert set(codes) <= {200, 429}
+    refused = [(h, b) for c, h, b in results["flooder"] if c == 429]
+    assert all(h is not None and int(h) >= 1 for h, _ in refused)
+    assert all("in progress or waiting" in b["detail"] for _, b in refused)
+    # the other key was not refused for the flooder's requests, and got a real answer
+    [(code, _, answer)] = results["other"]
+    assert code == 200 and len(answer["results"]) == 9

@@ -1,0 +1,235 @@
+"""The gate (issue 10, item 2): a request is authenticated, rate-limited and held to its route's
+body limit from its headers alone, before a byte of its body is read.  Called as raw ASGI, so the
+test sees exactly how often the app asked for the body."""
+
+import asyncio
+import json
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from app.api.main import create_app
+from app.settings import Settings
+
+ADMIN = "admin-key-for-gate-tests-0123456"
+MiB = 2**20
+
+
+class Exchange:
+    """One request through the ASGI app: the status, the body, and how many body reads it took."""
+
+    def __init__(self, app, method, path, headers, body=b"", chunk=64 * 1024, declare_length=True):
+        self.app, self.method, self.path = app, method, path
+        self.headers = {k.lower(): v for k, v in headers.items()}
+        if declare_length:
+            self.headers["content-length"] = str(len(body))
+        self.chunks = [body[i : i + chunk] for i in range(0, len(body), chunk)] or [b""]
+        self.reads = 0
+        self.status = None
+        self.sent = b""
+
+    async def _receive(self):
+        self.reads += 1
+        if self.chunks:
+            part = self.chunks.pop(0)
+            return {"type": "http.request", "body": part, "more_body": bool(self.chunks)}
+        await asyncio.sleep(3600)  # the client waits for the answer
+
+    async def _send(self, message):
+        if message["type"] == "http.response.start":
+            self.status = message["status"]
+        elif message["type"] == "http.response.body":
+            self.sent += message.get("body", b"")
+
+    def run(self) -> "Exchange":
+        scope = {
+            "type": "http",
+            "asgi": {"version": "3.0"},
+            "http_version": "1.1",
+            "method": self.method,
+            "scheme": "http",
+            "path": self.path,
+            "raw_path": self.path.encode(),
+            "query_string": b"",
+            "root_path": "",
+            "headers": [(k.encode(), v.encode()) for k, v in self.headers.items()],
+            "client": ("203.0.113.7", 40000),
+            "server": ("testserver", 80),
+        }
+        asyncio.run(asyncio.wait_for(self.app(scope, self._receive, self._send), 60))
+        return self
+
+    @property
+    def detail(self) -> str:
+        return json.loads(self.sent)["detail"]
+
+
+@pytest.fixture
+def app(db_url):
+    return create_app(Settings(database_url=db_url, admin_api_key=ADMIN, rate_limit_per_s=0))
+
+
+@pytest.fixture
+def client_key(app):
+    with TestClient(app) as api:
+        r = api.post("/v1/api-keys", headers={"X-API-Key": ADMIN}, json={"name": "c"})
+        assert r.status_code == 201
+        return r.json()["key"]
+
+
+NESTED = b"[" + b"[]," * (10 * MiB // 3) + b"[]]"  # the costliest JSON to parse per byte
+
+
+@pytest.mark.parametrize(
+    "path", ["/v1/bridges/br_0123/optimal-damping", "/v1/bridges", "/v1/bridges/br_0123/profile"]
+)
+def test_no_key_or_an_unknown_one_is_refused_before_the_body_is_read(app, path):
+    method = "PUT" if path.endswith("profile") else "POST"
+    for headers in ({}, {"X-API-Key": "bfd_not-a-key-at-all"}):
+        ex = Exchange(app, method, path, {"content-type": "application/json", **headers}, NESTED).run()
+        assert ex.status == 401 and ex.reads == 0, (headers, ex.status, ex.reads)
+        assert "X-API-Key" in ex.detail or "unknown" in ex.detail
+    # chunked (no Content-Length) is no way round it
+    ex = Exchange(app, method, path, {}, NESTED, declare_length=False).run()
+    assert ex.status == 401 and ex.reads == 0
+
+
+def test_a_client_key_on_an_admin_route_is_refused_before_the_body_is_read(app, client_key):
+    ex = Exchange(
+        app,
+        "PUT",
+        "/v1/bridges/br_0123/profile",
+        {"x-api-key": client_key, "content-type": "text/csv"},
+        NESTED,
+    ).run()
+    assert ex.status == 403 and ex.reads == 0 and "admin" in ex.detail
+
+
+def test_json_routes_take_small_bodies_and_only_profile_uploads_large_ones(app, client_key, db_url):
+    two_mib = b" " * (2 * MiB)
+    small = app.state.settings.max_json_body_bytes
+    assert small == MiB
+    # declared: refused from the header
+    ex = Exchange(
+        app, "POST", "/v1/bridges/br_0123/optimal-damping", {"x-api-key": client_key}, two_mib
+    ).run()
+    assert ex.status == 413 and ex.reads == 0 and str(small) in ex.detail
+    # chunked: refused as soon as the count passes the limit, not after the whole body
+    ex = Exchange(
+        app,
+        "POST",
+        "/v1/bridges/br_0123/optimal-damping",
+        {"x-api-key": client_key},
+        two_mib,
+        declare_length=False,
+    ).run()
+    assert ex.status == 413 and ex.reads == small // (64 * 1024) + 1
+    # an admin's bridge (with or without a first profile) is a JSON route too
+    ex = Exchange(app, "POST", "/v1/bridges", {"x-api-key": ADMIN}, two_mib).run()
+    assert ex.status == 413 and ex.reads == 0
+    # a 2 MiB CSV profile is an upload: read, parsed and stored
+    with TestClient(app) as api:
+        bridge = api.post(
+            "/v1/bridges",
+            headers={"X-API-Key": ADMIN},
+            json={"name": "b", "span_m": 10.0, "first_frequency_hz": 10.0, "mass_per_length_kg_m": 17125.0},
+        ).json()["id"]
+        n = 120_000
+        z = np.random.default_rng(3).normal(0, 1e-3, n)
+        csv = "x_m,elevation_m\n" + "".join(f"{-50 + 0.004 * i:.3f},{z[i]:.9f}\n" for i in range(n))
+        assert len(csv) > 2 * MiB
+        r = api.put(
+            f"/v1/bridges/{bridge}/profile",
+            headers={"X-API-Key": ADMIN, "Content-Type": "text/csv"},
+            content=csv.encode(),
+        )
+        assert r.status_code == 200, r.text
+        assert r.json()["n_samples"] > 0 and r.json()["x0_m"] == pytest.approx(-50.0)
+        # over the large limit: refused from the header
+        big = app.state.settings.max_body_bytes
+        ex = Exchange(
+            app, "PUT", f"/v1/bridges/{bridge}/profile", {"x-api-key": ADMIN}, b" " * (big + 1)
+        ).run()
+        assert ex.status == 413 and ex.reads == 0 and str(big) in ex.detail
+
+
+def test_the_rate_limit_is_applied_before_the_body_is_read(db_url, client_key):
+    app = create_app(
+        Settings(database_url=db_url, admin_api_key=ADMIN, rate_limit_per_s=1, rate_limit_burst=2)
+    )
+    app.state.rate.clock = lambda: 1000.0  # time stands still: no token comes back
+    headers = {"x-api-key": client_key, "content-type": "application/json"}
+    statuses = []
+    for _ in range(3):
+        ex = Exchange(app, "POST", "/v1/bridges/br_0123/optimal-damping", headers, NESTED).run()
+        statuses.append((ex.status, ex.reads))
+    # two pass the gate (then their bodies are read and refused as too large for the route),
+    # the third is over the key's budget and never read
+    assert statuses[:2] == [(413, 0), (413, 0)]
+    assert statuses[2] == (429, 0)
+
+
+def test_public_paths_need_no_key_and_read_no_body(app):
+    for path in ("/healthz", "/openapi.json", "/docs"):
+        ex = Exchange(app, "GET", path, {}).run()
+        assert ex.status == 200, path
+    # an unknown path is a 404, not a 401, and its body is not read either; a large one is
+    # refused from its header like any other
+    ex = Exchange(app, "POST", "/v1/nothing-here", {}, b"[]" * 100).run()
+    assert ex.status == 404 and ex.reads == 0
+    ex = Exchange(app, "POST", "/v1/nothing-here", {}, NESTED).run()
+    assert ex.status == 413 and ex.reads == 0
+
+
+@pytest.mark.parametrize("trusted", [True, False])
+def test_behind_a_trusted_proxy_unknown_keys_are_throttled_per_forwarded_client(db_url, trusted):
+    proxy = "203.0.113.7"  # Exchange's peer address
+    app = create_app(
+        Settings(
+            database_url=db_url,
+            admin_api_key=ADMIN,
+            rate_limit_per_s=1,
+            rate_limit_burst=2,
+            trusted_proxies=proxy if trusted else "",
+        )
+    )
+    app.state.rate.clock = lambda: 1000.0
+
+    def guess(client: str) -> int:
+        headers = {"x-api-key": "bfd_guess", "x-forwarded-for": client}
+        return Exchange(app, "GET", "/v1/bridges", headers).run().status
+
+    first = [guess("198.51.100.1") for _ in range(3)]
+    other = guess("198.51.100.2")
+    assert first == [401, 401, 429]
+    # through a trusted proxy each client has its own bucket; otherwise the header is not believed
+    # and every request counts against the proxy's address
+    assert other == (401 if trusted else 429)
+
+
+def test_requests_weigh_what_they_cost_against_the_keys_budget(db_url, client_key):
+    """A verify counts as 50 plain requests, a robust query as 10 (app.api.compute)."""
+    app = create_app(
+        Settings(database_url=db_url, admin_api_key=ADMIN, rate_limit_per_s=1, rate_limit_burst=60)
+    )
+    app.state.rate.clock = lambda: 1000.0
+    headers = {"X-API-Key": client_key}
+    ask = {"vehicle_id": "harris2007-5axle", "speed_kmh": 81.0}
+    with TestClient(app) as api:
+        # a verify takes 50 of the 60 tokens (the unknown bridge is then a 404)...
+        assert api.post("/v1/bridges/br_0123/verify", headers=headers, json=ask).status_code == 404
+        # ... so a second does not fit, while a plain query still does
+        second = api.post("/v1/bridges/br_0123/verify", headers=headers, json=ask)
+        assert second.status_code == 429 and second.headers["Retry-After"] == "40"
+        query = api.post("/v1/bridges/br_0123/optimal-damping", headers=headers, json=ask)
+        assert query.status_code == 404  # 9 tokens left
+        robust = api.post(
+            "/v1/bridges/br_0123/optimal-damping", headers=headers, json={**ask, "speed_uncertainty_kmh": 3.0}
+        )
+        assert robust.status_code == 429 and "robust" in robust.json()["detail"]
+        for _ in range(8):  # the 8 plain ones that are left
+            assert (
+                api.post("/v1/bridges/br_0123/optimal-damping", headers=headers, json=ask).status_code == 404
+            )
+        assert api.post("/v1/bridges/br_0123/optimal-damping", headers=headers, json=ask).status_code == 429
