@@ -39,6 +39,9 @@ class Settings(BaseSettings):
     # per API key and process; 0 turns the limit off
     rate_limit_per_s: float = Field(default=200.0, ge=0)
     rate_limit_burst: int = Field(default=400, ge=1)
+    # a 429 is held back this long at most (never past its Retry-After), so a client that retries
+    # at once costs little; 0 answers at once
+    rate_limit_hold_s: float = Field(default=1.0, ge=0, le=30)
     # profile uploads (admin): 1 000 000 elevations (the most a profile may have) at full float
     # precision fit in 32 MiB
     max_body_bytes: int = Field(default=32 * 2**20, ge=1024)

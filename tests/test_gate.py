@@ -233,3 +233,30 @@ def test_requests_weigh_what_they_cost_against_the_keys_budget(db_url, client_ke
                 api.post("/v1/bridges/br_0123/optimal-damping", headers=headers, json=ask).status_code == 404
             )
         assert api.post("/v1/bridges/br_0123/optimal-damping", headers=headers, json=ask).status_code == 429
+
+
+def test_a_429_is_held_back_but_never_past_its_retry_after(db_url, client_key):
+    """A client that retries at once on many connections costs one answer per hold, not
+    thousands a second (benchmarks/abuse.py)."""
+    import time
+
+    def timed_refusal(rate_per_s, hold_s):
+        app = create_app(
+            Settings(
+                database_url=db_url,
+                admin_api_key=ADMIN,
+                rate_limit_per_s=rate_per_s,
+                rate_limit_burst=1,
+                rate_limit_hold_s=hold_s,
+            )
+        )
+        app.state.rate.clock = lambda: 1000.0
+        assert Exchange(app, "GET", "/v1/bridges", {"x-api-key": client_key}).run().status == 200
+        t = time.monotonic()
+        ex = Exchange(app, "GET", "/v1/bridges", {"x-api-key": client_key}).run()
+        return ex.status, time.monotonic() - t
+
+    status, took = timed_refusal(rate_per_s=0.1, hold_s=0.3)  # Retry-After 10 s: held 0.3 s
+    assert status == 429 and took >= 0.3
+    status, took = timed_refusal(rate_per_s=100.0, hold_s=20.0)  # the next token in 10 ms
+    assert status == 429 and took < 5.0

@@ -114,15 +114,17 @@ def test_keys_are_never_logged(db_url, caplog):
 
 
 def test_rate_limit_per_key_answers_429_with_retry_after(db_url):
-    # 0.2/s: a token every 5 s, so a stall of the test machine cannot refill one in between
-    with _client(db_url, rate_limit_per_s=0.2, rate_limit_burst=3) as api:
+    # 0.2/s: a token every 5 s; the limiter's clock stands still, so no token comes back
+    with _client(db_url, rate_limit_per_s=0.2, rate_limit_burst=3, rate_limit_hold_s=0) as api:
+        api.app.state.rate.clock = lambda: 1000.0
         a, b = _new_key(api), _new_key(api)
         codes = [api.get("/v1/bridges", headers={"X-API-Key": a}).status_code for _ in range(5)]
         assert codes[:3] == [200, 200, 200] and codes[3:] == [429, 429]
         refused = api.get("/v1/bridges", headers={"X-API-Key": a})
         assert refused.headers["Retry-After"] == "5" and "rate limit" in refused.json()["detail"]
         assert api.get("/v1/bridges", headers={"X-API-Key": b}).status_code == 200  # per key
-    with _client(db_url, rate_limit_per_s=0.2, rate_limit_burst=3) as api:
+    with _client(db_url, rate_limit_per_s=0.2, rate_limit_burst=3, rate_limit_hold_s=0) as api:
+        api.app.state.rate.clock = lambda: 1000.0
         # guessing keys (or sending none) is throttled too, per client address
         guesses = [api.get("/v1/bridges", headers={"X-API-Key": f"guess-{k}"}).status_code for k in range(5)]
         assert guesses == [401, 401, 401, 429, 429]

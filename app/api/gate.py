@@ -8,13 +8,14 @@ What a route needs is read off its own dependencies (`require_client`, `require_
 
 from __future__ import annotations
 
+import asyncio
 import json
 import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import anyio.to_thread
 from fastapi import APIRouter, FastAPI
@@ -34,9 +35,15 @@ from app.settings import Settings
 # a key's principal is remembered this long, so a hot client costs no query per request; a revoked
 # key is refused at once by the process that revoked it and within this time by every other one
 KEY_CACHE_S = 10.0
+# refusals held back at once per process (each an idle coroutine and an open connection)
+MAX_HELD = 512
 
 
-Refusal = tuple[int, str, dict[str, str]]  # status, detail, headers
+class Refusal(NamedTuple):
+    status: int
+    detail: str
+    headers: dict[str, str]
+    hold_s: float = 0.0  # how long to hold the answer back (see Gate.held)
 
 
 @dataclass(frozen=True)
@@ -140,6 +147,7 @@ class Gate:
         # the gate sees routes added after it was built
         self.routers = routers
         self._policies: dict[int, RoutePolicy] = {}
+        self.held = 0  # refusals being held back now
 
     @property
     def settings(self) -> Settings:
@@ -164,9 +172,24 @@ class Gate:
         if policy.access != "public":
             refusal = await self._admit(scope, policy)
             if refusal is not None:
-                await _answer(send, *refusal)
+                await self._hold(refusal.hold_s)
+                await _answer(send, refusal.status, refusal.detail, refusal.headers)
                 return
         await self._limited(scope, receive, send, policy.max_body_bytes)
+
+    async def _hold(self, hold_s: float) -> None:
+        """A client over its budget gets its 429 only after a while (at most
+        BFD_RATE_LIMIT_HOLD_S, never past its Retry-After): a client that retries at once, on many
+        connections, would otherwise cost the process thousands of refusals a second (measured:
+        ~4000/s from 8 connections flooding verify, which tripled another key's p99).  Waiting
+        costs no CPU; past `MAX_HELD` answers held at once the rest are answered at once."""
+        if hold_s <= 0 or self.held >= MAX_HELD:
+            return
+        self.held += 1
+        try:
+            await asyncio.sleep(hold_s)
+        finally:
+            self.held -= 1
 
     async def _admit(self, scope: Scope, policy: RoutePolicy) -> Refusal | None:
         state = self.api.state
@@ -175,7 +198,7 @@ class Gate:
         key = raw_key.decode("latin-1") if raw_key else None
         challenge = {"WWW-Authenticate": "X-API-Key"}
         if not key:
-            return 401, "missing X-API-Key header", challenge
+            return Refusal(401, "missing X-API-Key header", challenge)
         digest = hash_key(key)
         principal = state.keys.get(digest)
         if principal is None:
@@ -194,30 +217,29 @@ class Gate:
             try:
                 principal = await anyio.to_thread.run_sync(lookup)
             except OperationalError:
-                return 503, "the database is not reachable; try again shortly", {"Retry-After": "2"}
+                return Refusal(503, "the database is not reachable; try again shortly", {"Retry-After": "2"})
             if principal is None:
-                return 401, "unknown, revoked or expired API key", challenge
+                return Refusal(401, "unknown, revoked or expired API key", challenge)
             state.keys.put(digest, principal)
         refusal = self._throttle(state.rate, digest, policy.cost)
         if refusal is not None:
             return refusal
         if policy.access == "admin" and principal.role != "admin":
-            return 403, "this endpoint needs an admin key", {}
+            return Refusal(403, "this endpoint needs an admin key", {})
         scope.setdefault("state", {})
         scope["state"]["principal"] = principal
         scope["state"]["bucket"] = digest
         return None
 
-    def _throttle(
-        self, rate: RateLimiter, bucket: str, cost: float
-    ) -> tuple[int, str, dict[str, str]] | None:
+    def _throttle(self, rate: RateLimiter, bucket: str, cost: float) -> Refusal | None:
         wait = rate.retry_after_s(bucket, cost)
         if wait <= 0:
             return None
-        return (
+        return Refusal(
             429,
             f"rate limit of {self.settings.rate_limit_per_s:g} requests/s exceeded; retry in {wait:.2f} s",
             {"Retry-After": retry_after_header(wait)},
+            min(wait, self.settings.rate_limit_hold_s),
         )
 
     async def _limited(self, scope: Scope, receive: Receive, send: Send, max_bytes: int) -> None:
