@@ -86,8 +86,15 @@ MAX_PROFILE_LENGTH_M = 10_000.0
 MAX_PROFILE_OFFSET_M = 10_000.0
 
 
+# a sample spacing above this would describe no road texture the truck responds to
+MAX_PROFILE_SPACING_M = 10.0
+
+
 def check_extent(x0_m: float, dx_m: float, n_samples: int) -> None:
-    """ValueError unless the profile starts within 10 km of the deck and is at most 10 km long."""
+    """ValueError unless the profile starts within 10 km of the deck, is at most 10 km long and
+    its samples are at most 10 m apart (every format: JSON, CSV and ERD call this)."""
+    if not 0 < dx_m <= MAX_PROFILE_SPACING_M:
+        raise ValueError(f"the samples are {dx_m:g} m apart; at most {MAX_PROFILE_SPACING_M:g} m is accepted")
     if abs(x0_m) > MAX_PROFILE_OFFSET_M:
         raise ValueError(f"x0_m must be within {MAX_PROFILE_OFFSET_M:g} m of the deck, got {x0_m:g}")
     length = (n_samples - 1) * dx_m
@@ -101,7 +108,7 @@ class ProfileIn(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     x0_m: float = Field(allow_inf_nan=False, examples=[-50.0])
-    dx_m: float = Field(gt=0, le=10, allow_inf_nan=False, examples=[0.1])
+    dx_m: float = Field(gt=0, le=MAX_PROFILE_SPACING_M, allow_inf_nan=False, examples=[0.1])
     elevation_m: list[FiniteFloat] = Field(min_length=2, max_length=MAX_PROFILE_SAMPLES)
 
     @field_validator("elevation_m")

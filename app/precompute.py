@@ -8,7 +8,9 @@ already stored (a block is written once per set and speed node; its bytes are de
 from __future__ import annotations
 
 import hashlib
+import hmac
 import json
+import logging
 from dataclasses import dataclass
 from datetime import timedelta
 from typing import Any, NoReturn
@@ -39,6 +41,8 @@ from app.physics.responses import (
 )
 from app.physics.vehicle import VehicleModel
 from app.settings import Settings
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -271,17 +275,43 @@ def claim_job(*, session: Session, worker: str, lease_s: float) -> Job | None:
     return candidate
 
 
+def intact(data: bytes, sha256: str) -> bool:
+    """The stored bytes are the bytes that were stored (the codec's own checksum then checks what
+    they decode to)."""
+    return hmac.compare_digest(hashlib.sha256(data).hexdigest(), sha256)
+
+
 def block_tasks(*, session: Session, job: Job) -> list[BlockTask]:
-    """The blocks of the job's set that are not stored yet."""
+    """The blocks of the job's set that are not stored yet, or not intact: a resumed job computes
+    a damaged stored block again rather than finishing a set that no query could use."""
     record = session.get(ResponseSetRecord, job.set_id)
     assert record is not None
     bridge = get_bridge(session=session, bridge_id=record.bridge_id)
     vehicle = get_vehicle(session=session, vehicle_id=record.vehicle_id)
-    done = set(
-        session.scalars(
-            select(ResponseBlockRecord.speed_index).where(ResponseBlockRecord.set_id == record.id)
+    done, damaged = set(), []
+    rows = session.execute(
+        select(
+            ResponseBlockRecord.id,
+            ResponseBlockRecord.speed_index,
+            ResponseBlockRecord.data,
+            ResponseBlockRecord.sha256,
         )
+        .where(ResponseBlockRecord.set_id == record.id)
+        .execution_options(yield_per=4)  # a few blocks in memory at a time, not the whole set
     )
+    for row_id, speed_index, data, sha256 in rows:
+        if intact(data, sha256):
+            done.add(speed_index)
+        else:
+            damaged.append(row_id)
+            log.error(
+                "job %s: stored block %d of set %s is damaged; computing it again",
+                job.id,
+                speed_index,
+                record.id,
+            )
+    if damaged:
+        session.execute(delete(ResponseBlockRecord).where(ResponseBlockRecord.id.in_(damaged)))
     bridge_data = {
         "span_m": bridge.span_m,
         "mass_per_length_kg_m": bridge.mass_per_length_kg_m,
@@ -372,6 +402,10 @@ def fail_job(*, session: Session, job_id: str, speed_index: int | None, reason: 
     job.state, job.error, job.finished_at, job.heartbeat_at = "failed", error, now, now
 
 
+# the speeds a precompute request may ask for (app.api.schemas.Speed)
+SPEED_RANGE_KMH = (10.0, 200.0)
+
+
 class SetTooLarge(ServiceError):
     """A stored set larger than the API may hold (made before the budget, or the budget lowered)."""
 
@@ -397,6 +431,8 @@ def load_response_set(*, session: Session, set_id: str, max_bytes: int | None = 
         .order_by(ResponseBlockRecord.speed_index)
     ):
         try:
+            if not intact(block_record.data, block_record.sha256):
+                raise ResponseFormatError("its bytes do not match the SHA-256 stored with them")
             block = decode_block(block_record.data)
             check_block_fits(rs, block)
         except ResponseFormatError as exc:
@@ -447,13 +483,19 @@ def covering_ranges(*, session: Session, bridge_id: str, vehicle_id: str) -> lis
 
 
 def pick_set(
-    ranges: list[tuple[str, float, float]], bridge_id: str, vehicle_id: str, speed_kmh: float
+    ranges: list[tuple[str, float, float]],
+    bridge_id: str,
+    vehicle_id: str,
+    speed_kmh: float,
+    speed_uncertainty_kmh: float = 0.0,
 ) -> str:
-    """The newest of ``covering_ranges`` that covers the speed, or NotPrecomputed."""
-    for set_id, lo, hi in ranges:
-        if lo - 1e-9 <= speed_kmh <= hi + 1e-9:
+    """The newest of ``covering_ranges`` that covers the speed band (speed +/- uncertainty), or
+    NotPrecomputed with the request that would cover it."""
+    lo, hi = speed_kmh - speed_uncertainty_kmh, speed_kmh + speed_uncertainty_kmh
+    for set_id, set_lo, set_hi in ranges:
+        if set_lo - 1e-9 <= lo and hi <= set_hi + 1e-9:
             return set_id
-    _not_precomputed(bridge_id, vehicle_id, speed_kmh)
+    _not_precomputed(bridge_id, vehicle_id, speed_kmh, speed_uncertainty_kmh)
 
 
 def set_for_speed(*, session: Session, bridge_id: str, vehicle_id: str, speed_kmh: float) -> str:
@@ -462,15 +504,23 @@ def set_for_speed(*, session: Session, bridge_id: str, vehicle_id: str, speed_km
     return pick_set(ranges, bridge_id, vehicle_id, speed_kmh)
 
 
-def _not_precomputed(bridge_id: str, vehicle_id: str, speed_kmh: float) -> NoReturn:
-    lo = min(60.0, speed_kmh)
-    hi = max(120.0, speed_kmh)
+def _not_precomputed(
+    bridge_id: str, vehicle_id: str, speed_kmh: float, speed_uncertainty_kmh: float = 0.0
+) -> NoReturn:
+    lo, hi = speed_kmh - speed_uncertainty_kmh, speed_kmh + speed_uncertainty_kmh
+    if lo < SPEED_RANGE_KMH[0] or hi > SPEED_RANGE_KMH[1]:
+        # no set can cover it: asking for a precompute would only come back here
+        raise Invalid(
+            f"speed_uncertainty_kmh: the band {lo:g}-{hi:g} km/h (speed_kmh +/- speed_uncertainty_kmh) "
+            f"reaches outside the {SPEED_RANGE_KMH[0]:g}-{SPEED_RANGE_KMH[1]:g} km/h a response set "
+            "may cover; narrow it"
+        )
+    what = f"{speed_kmh:g} km/h" if speed_uncertainty_kmh == 0 else f"the band {lo:g}-{hi:g} km/h"
     raise NotPrecomputed(
-        f"no finished precompute of bridge {bridge_id!r} and vehicle {vehicle_id!r} "
-        f"covers {speed_kmh:g} km/h",
+        f"no finished precompute of bridge {bridge_id!r} and vehicle {vehicle_id!r} covers {what}",
         precompute={
             "method": "POST",
             "path": f"/v1/bridges/{bridge_id}/precompute",
-            "body": {"vehicle_id": vehicle_id, "speed_kmh": {"min": lo, "max": hi}},
+            "body": {"vehicle_id": vehicle_id, "speed_kmh": {"min": min(60.0, lo), "max": max(120.0, hi)}},
         },
     )

@@ -23,7 +23,7 @@ from app.catalog import (
     list_bridges,
 )
 from app.errors import Invalid, UnsupportedMedia
-from app.inputs import BridgeIn, ProfileIn, check_extent, first_error
+from app.inputs import MAX_PROFILE_OFFSET_M, BridgeIn, ProfileIn, check_extent, first_error
 from app.models import Bridge, Job, RoadProfile
 from app.physics.profiles import ProfileError, parse_csv_profile, parse_erd_profile
 from app.physics.profiles import RoadProfile as PhysicsProfile
@@ -122,7 +122,9 @@ TEXT_PARSERS = {
 }
 
 
-def _parse_profile(content_type: str, body: bytes) -> tuple[PhysicsProfile, str]:
+def _parse_profile(content_type: str, body: bytes, x0_m: float | None = None) -> tuple[PhysicsProfile, str]:
+    """The profile in the body; ``x0_m`` places an ERD file's first sample (ERD has no position
+    of its own, and a profile at x = 0 would miss the approach every query needs)."""
     kind = content_type.split(";")[0].strip().lower()
     if kind not in ("application/json", "") and kind not in TEXT_PARSERS:
         raise UnsupportedMedia(
@@ -134,6 +136,8 @@ def _parse_profile(content_type: str, body: bytes) -> tuple[PhysicsProfile, str]
     except UnicodeDecodeError:
         raise Invalid("body: must be UTF-8 text") from None
     if kind in ("application/json", ""):
+        if x0_m is not None:
+            raise Invalid("x0_m: only for ERD uploads (CSV and JSON carry their own positions)")
         try:
             return ProfileIn.model_validate(json.loads(text or "null")).raw(), "json"
         except json.JSONDecodeError as exc:
@@ -144,8 +148,12 @@ def _parse_profile(content_type: str, body: bytes) -> tuple[PhysicsProfile, str]
             where = first_error(exc)
             raise Invalid(f"body.{where}" if exc.errors()[0]["loc"] else f"body: {where}") from None
     parse, source = TEXT_PARSERS[kind]
+    if x0_m is not None and source != "erd":
+        raise Invalid("x0_m: only for ERD uploads (CSV and JSON carry their own positions)")
     try:
         profile = parse(text)
+        if x0_m is not None:
+            profile = PhysicsProfile(x0_m, profile.dx_m, profile.elevation_m)
         check_extent(profile.x0_m, profile.dx_m, profile.elevation_m.size)  # as ProfileIn does
     except (ProfileError, ValueError) as exc:
         raise Invalid(f"body: {exc}") from None
@@ -172,7 +180,20 @@ def _parse_profile(content_type: str, body: bytes) -> tuple[PhysicsProfile, str]
     dependencies=[LargeBody],
 )
 async def put_profile(
-    bridge_id: PathId, request: Request, settings: SettingsDep, _: AdminKey
+    bridge_id: PathId,
+    request: Request,
+    settings: SettingsDep,
+    _: AdminKey,
+    x0_m: Annotated[
+        float | None,
+        Query(
+            ge=-MAX_PROFILE_OFFSET_M,
+            le=MAX_PROFILE_OFFSET_M,
+            allow_inf_nan=False,
+            description="ERD uploads: x of the file's first sample, m from the deck's start "
+            "(negative on the approach); default 0",
+        ),
+    ] = None,
 ) -> ProfileSummary:
     # the only route with bodies up to BFD_MAX_BODY_BYTES: read here, parsed in another process
     # (app.api.pool) when large, and stored from a thread, so a 32 MiB upload never holds the
@@ -182,10 +203,10 @@ async def put_profile(
     parsed = None
     if len(body) > PARSE_IN_PROCESS_BYTES:
         pool: OffloadPool = request.app.state.pool
-        parsed = await pool.run(_parse_profile, content_type, body)
+        parsed = await pool.run(_parse_profile, content_type, body, x0_m)
 
     def store(session: Session) -> ProfileSummary:
-        profile, source = parsed or _parse_profile(content_type, body)
+        profile, source = parsed or _parse_profile(content_type, body, x0_m)
         record = add_profile(session=session, bridge_id=bridge_id, profile=profile, source=source)
         return summary(record)  # type: ignore[return-value]
 

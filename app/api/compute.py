@@ -98,7 +98,14 @@ def _profile(
     return profile, version
 
 
-def _set_id(request: Request, session: Session, bridge_id: str, vehicle_id: str, speed_kmh: float) -> str:
+def _set_id(
+    request: Request,
+    session: Session,
+    bridge_id: str,
+    vehicle_id: str,
+    speed_kmh: float,
+    speed_uncertainty_kmh: float = 0.0,
+) -> str:
     """The newest complete set covering the speed; the sets of a bridge and vehicle are remembered
     for `LOOKUP_TTL_S`, so a new set is used within that time (and never half of one)."""
     lookups: TtlCache = request.app.state.lookups
@@ -107,7 +114,7 @@ def _set_id(request: Request, session: Session, bridge_id: str, vehicle_id: str,
         lambda: covering_ranges(session=session, bridge_id=bridge_id, vehicle_id=vehicle_id),
     )
     try:
-        return pick_set(ranges, bridge_id, vehicle_id, speed_kmh)  # type: ignore[arg-type]
+        return pick_set(ranges, bridge_id, vehicle_id, speed_kmh, speed_uncertainty_kmh)  # type: ignore[arg-type]
     except NotPrecomputed:
         lookups.forget(("sets", bridge_id, vehicle_id))
         get_bridge(session=session, bridge_id=bridge_id)  # an unknown id is a 404, not a 409
@@ -212,7 +219,7 @@ def _optimal_damping(
     bridge_id: str, body: OptimalDampingIn, request: Request, session: Session
 ) -> OptimalDampingOut:
     profile, version = _profile(request, session, bridge_id, body.vehicle_id, body.profile)
-    set_id = _set_id(request, session, bridge_id, body.vehicle_id, body.speed_kmh)
+    set_id = _set_id(request, session, bridge_id, body.vehicle_id, body.speed_kmh, body.speed_uncertainty_kmh)
     rs = _response_set(request, session, set_id)
     try:
         result = dae_curve(
@@ -223,7 +230,7 @@ def _optimal_damping(
             speed_uncertainty_kmh=body.speed_uncertainty_kmh,
         )
     except ResponseError as exc:
-        raise _as_http(exc, rs) from None
+        raise _as_http(exc) from None
     return OptimalDampingOut(
         damping_kns_m=result.optimal_damping_kns_m,
         dae=result.dae_optimal,
@@ -239,19 +246,15 @@ def _optimal_damping(
     )
 
 
-def _as_http(exc: ResponseError, rs: ResponseSet) -> Exception:
+def _as_http(exc: ResponseError) -> Exception:
+    """The DAE's refusals, named by field (the speed band is checked before, by the set's pick)."""
     message = str(exc)
-    g = rs.grid
-    if message.startswith(("speed band", "passive_damping")):
-        field = "speed_uncertainty_kmh" if message.startswith("speed band") else "passive_damping_kns_m"
-        if message.startswith("speed band"):
-            return NotPrecomputed(
-                f"{field}: {message}",
-                precompute={
-                    "body": {"speed_kmh": {"min": g.speed_min_kmh - 10, "max": g.speed_max_kmh + 10}}
-                },
-            )
-        return Invalid(f"{field}: {message}")
+    for prefix, field in (
+        ("speed band", "speed_uncertainty_kmh"),
+        ("passive_damping", "passive_damping_kns_m"),
+    ):
+        if message.startswith(prefix):
+            return Invalid(f"{field}: {message}")
     return Invalid(f"profile: {message}")
 
 
