@@ -104,25 +104,14 @@ def settings() -> Settings:
 
 
 def serve(workers: int) -> None:
-    """``bfd serve``: migrate, seed the presets, then run the API with uvicorn."""
-    import uvicorn
+    """``bfd serve``: migrate, seed the presets, then run the API."""
+    from app.server import run_api
 
     if workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
     s = settings()
     db_upgrade()
-    # no access log: it costs more per request than the database lookups (errors are still logged);
-    # no proxy-header rewriting (BFD is not behind a proxy by default) and no Server header
-    uvicorn.run(
-        "app.api.main:create_supervised_app" if workers > 1 else "app.api.main:create_app",
-        factory=True,
-        host=s.host,
-        port=s.port,
-        workers=workers,
-        access_log=False,
-        proxy_headers=False,
-        server_header=False,
-    )
+    run_api(s, workers)
 
 
 def db_upgrade() -> None:

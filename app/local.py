@@ -25,6 +25,7 @@ from app.models import Bridge
 from app.physics.profiles import synthesize_profile
 from app.physics.responses import ResponseGrid
 from app.precompute import request_precompute
+from app.server import run_api
 from app.settings import Settings
 
 SEED_NAME = "paper 10 m beam (Harris, OBrien & Gonzalez)"
@@ -108,8 +109,6 @@ def _stop_with_parent() -> None:
 
 def up() -> None:
     """Migrate, seed, start a worker, print how to call the API, then serve it (Ctrl-C stops both)."""
-    import uvicorn
-
     from app.cli import db_upgrade
     from app.cli import settings as checked_settings
 
@@ -139,7 +138,7 @@ BFD is starting on {base} (docs: {base}/docs). A worker is computing the paper b
         flush=True,
     )
     try:
-        uvicorn.run("app.api.main:create_app", factory=True, host=settings.host, port=settings.port)
+        run_api(settings, workers=1)  # the same server and flags as `bfd serve`
     finally:
         worker.terminate()
         worker.wait(timeout=30)

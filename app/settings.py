@@ -60,6 +60,15 @@ class Settings(BaseSettings):
     verify_queue: int = Field(default=8, ge=1, le=10_000)
     # full simulations run in this many low-priority processes per API process
     verify_processes: int = Field(default=1, ge=1, le=64)
+    # a verify estimated to take longer than this (on 2 cores) is refused with 422
+    verify_max_s: float = Field(default=20.0, gt=0, le=3600)
+    # a request's head must arrive within this long (app.api.protocol); open connections per
+    # API process; requests of one key in progress per API process (then 429); a body must
+    # arrive within body_timeout_s (profile uploads: ten times as long), else 408
+    head_timeout_s: float = Field(default=10.0, gt=0, le=600)
+    max_connections: int = Field(default=2048, ge=16, le=1_000_000)
+    max_in_flight_per_key: int = Field(default=32, ge=1, le=100_000)
+    body_timeout_s: float = Field(default=30.0, gt=0, le=3600)
 
     @property
     def cors_origin_list(self) -> list[str]:

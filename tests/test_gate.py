@@ -155,8 +155,10 @@ def test_json_routes_take_small_bodies_and_only_profile_uploads_large_ones(app, 
 
 
 def test_the_rate_limit_is_applied_before_the_body_is_read(db_url, client_key):
+    # a request costs 1 token and one per 16 KiB of its declared body, capped at the route's limit:
+    # NESTED (10 MiB) to a 1 MiB route costs 1 + 64 tokens
     app = create_app(
-        Settings(database_url=db_url, admin_api_key=ADMIN, rate_limit_per_s=1, rate_limit_burst=2)
+        Settings(database_url=db_url, admin_api_key=ADMIN, rate_limit_per_s=1, rate_limit_burst=131)
     )
     app.state.rate.clock = lambda: 1000.0  # time stands still: no token comes back
     headers = {"x-api-key": client_key, "content-type": "application/json"}
@@ -164,10 +166,20 @@ def test_the_rate_limit_is_applied_before_the_body_is_read(db_url, client_key):
     for _ in range(3):
         ex = Exchange(app, "POST", "/v1/bridges/br_0123/optimal-damping", headers, NESTED).run()
         statuses.append((ex.status, ex.reads))
-    # two pass the gate (then their bodies are read and refused as too large for the route),
-    # the third is over the key's budget and never read
-    assert statuses[:2] == [(413, 0), (413, 0)]
-    assert statuses[2] == (429, 0)
+    # two pass the gate (then their bodies are refused unread as too large for the route), the
+    # third is over the key's budget and never read
+    assert statuses == [(413, 0), (413, 0), (429, 0)]
+    # a small body costs little: 1 + 2 tokens for 32 KiB
+    small = b" " * (32 * 1024)
+    app = create_app(
+        Settings(database_url=db_url, admin_api_key=ADMIN, rate_limit_per_s=1, rate_limit_burst=9)
+    )
+    app.state.rate.clock = lambda: 1000.0
+    codes = [
+        Exchange(app, "POST", "/v1/bridges/br_0123/optimal-damping", headers, small).run().status
+        for _ in range(4)
+    ]
+    assert codes == [422, 422, 422, 429]  # 3 x 3 tokens of 9
 
 
 def test_public_paths_need_no_key_and_read_no_body(app):
@@ -260,3 +272,115 @@ def test_a_429_is_held_back_but_never_past_its_retry_after(db_url, client_key):
     assert status == 429 and took >= 0.3
     status, took = timed_refusal(rate_per_s=100.0, hold_s=20.0)  # the next token in 10 ms
     assert status == 429 and took < 5.0
+
+
+def test_two_key_headers_are_refused(app, client_key):
+    headers = [("x-api-key", ADMIN), ("x-api-key", client_key)]
+    scope_headers = [(k.encode(), v.encode()) for k, v in headers]
+
+    async def run():
+        sent = []
+
+        async def receive():
+            return {"type": "http.request", "body": b"", "more_body": False}
+
+        async def send(message):
+            sent.append(message)
+
+        scope = {
+            "type": "http",
+            "asgi": {"version": "3.0"},
+            "http_version": "1.1",
+            "method": "GET",
+            "scheme": "http",
+            "path": "/v1/bridges",
+            "raw_path": b"/v1/bridges",
+            "query_string": b"",
+            "root_path": "",
+            "headers": scope_headers,
+            "client": ("203.0.113.7", 40000),
+            "server": ("testserver", 80),
+        }
+        await app(scope, receive, send)
+        return sent
+
+    sent = asyncio.run(run())
+    assert sent[0]["status"] == 400 and b"one X-API-Key header" in sent[1]["body"]
+
+
+def test_an_upload_cut_off_mid_body_is_dropped_quietly(app, caplog):
+    """The admin's client gave up: nothing stored, no traceback (a 499 nobody reads)."""
+
+    async def run():
+        sent, parts = [], [{"type": "http.request", "body": b"x,z\n0,0\n", "more_body": True}]
+
+        async def receive():
+            return parts.pop(0) if parts else {"type": "http.disconnect"}
+
+        async def send(message):
+            sent.append(message)
+
+        scope = {
+            "type": "http",
+            "asgi": {"version": "3.0"},
+            "http_version": "1.1",
+            "method": "PUT",
+            "scheme": "http",
+            "path": "/v1/bridges/br_0123/profile",
+            "raw_path": b"/v1/bridges/br_0123/profile",
+            "query_string": b"",
+            "root_path": "",
+            "headers": [(b"x-api-key", ADMIN.encode()), (b"content-type", b"text/csv")],
+            "client": ("203.0.113.7", 40000),
+            "server": ("testserver", 80),
+        }
+        await app(scope, receive, send)
+        return sent
+
+    sent = asyncio.run(run())
+    assert sent[0]["status"] == 499
+    assert "Traceback" not in caplog.text and "Exception in ASGI application" not in caplog.text
+
+
+def test_a_revoked_key_is_not_remembered_by_a_lookup_that_began_before(app):
+    from app.api.gate import KeyCache
+    from app.keys import Principal
+
+    cache = KeyCache(10.0, clock=lambda: 1000.0)
+    cache.forget_key("key_1")  # revoked here ...
+    cache.put("digest", Principal("client", "key_1"))  # ... while a lookup was under way
+    assert cache.get("digest") is None
+    cache.put("other", Principal("client", "key_2"))
+    assert cache.get("other") == Principal("client", "key_2")
+
+
+def test_the_app_freezes_what_it_imported_so_json_parsing_does_not_walk_it(db_url):
+    import gc
+
+    with TestClient(create_app(Settings(database_url=db_url, admin_api_key=ADMIN))):
+        assert gc.get_freeze_count() > 10_000
+
+
+def test_a_verify_too_costly_to_run_is_refused_before_it_runs(db_url):
+    app = create_app(Settings(database_url=db_url, admin_api_key=ADMIN, rate_limit_per_s=0))
+    paper = {"name": "b", "span_m": 10.0, "first_frequency_hz": 10.0, "mass_per_length_kg_m": 17125.0}
+    with TestClient(app) as api:
+        bridge = api.post("/v1/bridges", headers={"X-API-Key": ADMIN}, json=paper).json()["id"]
+        far = {"x0_m": -1000.0, "dx_m": 0.5, "elevation_m": [0.0] * 2100}
+        worst = {
+            "vehicle_id": "harris2007-5axle",
+            "speed_kmh": 10.0,
+            "profile": far,
+            "damping_kns_m": list(range(5, 46)),
+        }
+        r = api.post(f"/v1/bridges/{bridge}/verify", headers={"X-API-Key": ADMIN}, json=worst)
+        assert r.status_code == 422 and "BFD_VERIFY_MAX_S" in r.json()["detail"], r.text
+        assert "damping_kns_m" in r.json()["detail"] and "speed_kmh" in r.json()["detail"]
+        # the usual verify (9 dampings at highway speed over a short approach) is well inside
+        near = {"x0_m": -20.0, "dx_m": 0.5, "elevation_m": [0.0] * 81}
+        ok = api.post(
+            f"/v1/bridges/{bridge}/verify",
+            headers={"X-API-Key": ADMIN},
+            json={"vehicle_id": "harris2007-5axle", "speed_kmh": 80.0, "profile": near},
+        )
+        assert ok.status_code == 200, ok.text

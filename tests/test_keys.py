@@ -2,7 +2,7 @@
 revoking process, within the key cache's lifetime in every other), given an expiry; only the
 environment's admin key makes admin-role keys, and rotating it revokes them."""
 
-from datetime import UTC, datetime, timedelta
+from datetime import UTC, datetime, timedelta, timezone
 
 import pytest
 from fastapi.testclient import TestClient
@@ -202,3 +202,29 @@ def test_a_new_key_works_at_once(db_url, role):
         made = _create(api, role=role)
         assert made["role"] == role and made["revoked_at"] is None and made["expires_at"] is None
         assert _status(api, made["key"]) == 200
+
+
+def test_an_expiry_with_an_offset_is_kept_as_the_same_instant(db_url):
+    """SQLite keeps no offset: stored as given, -12:00 made a key 12 h younger (found by review)."""
+    api, clock = _api(db_url)
+    with api:
+        at = datetime.now(UTC) + timedelta(hours=1)
+        for zone in (timezone(timedelta(hours=-12)), timezone(timedelta(hours=14))):
+            made = _create(api, expires_at=at.astimezone(zone).isoformat())
+            assert _status(api, made["key"]) == 200  # not expired 11 h early
+            listed = {
+                k["id"]: k for k in api.get("/v1/api-keys", headers={"X-API-Key": ADMIN}).json()["items"]
+            }
+            assert datetime.fromisoformat(listed[made["id"]]["expires_at"]) == at.replace(
+                microsecond=at.microsecond
+            )
+        # refused: past ten years (PostgreSQL cannot hold year 10000), and numbers
+        for bad in (
+            "9999-12-31T23:59:59-14:00",
+            (at + timedelta(days=3660)).isoformat(),
+            1893456000,
+            "1893456000",
+        ):
+            r = api.post("/v1/api-keys", headers={"X-API-Key": ADMIN}, json={"name": "k", "expires_at": bad})
+            assert r.status_code == 422 and "expires_at" in r.json()["detail"], (bad, r.text)
+        assert api.get("/v1/api-keys", headers={"X-API-Key": ADMIN}).status_code == 200

@@ -74,3 +74,20 @@ def test_pool_processes_are_niced_and_end_with_their_server(tmp_path, how):
             time.sleep(0.1)
     finally:
         live.stop(signal_number=signal.SIGKILL)
+
+
+def test_a_pool_process_that_dies_twice_is_a_503_and_the_pool_recovers():
+    import asyncio
+
+    from app.api.pool import OffloadFailed, OffloadPool
+
+    pool = OffloadPool(1)
+
+    async def run():
+        with pytest.raises(OffloadFailed) as failed:
+            await pool.run(os._exit, 3)  # dies, is retried in a new pool, dies again
+        assert failed.value.status == 503 and failed.value.headers["Retry-After"] == "5"
+        return await pool.run(os.getpid)
+
+    first = asyncio.run(run())
+    assert first != os.getpid()  # the next task runs, in a new process

@@ -10,7 +10,9 @@ import anyio.to_thread
 from fastapi import APIRouter, Query, Request, Response
 from pydantic import ValidationError
 from sqlalchemy.orm import Session
+from starlette.requests import ClientDisconnect
 
+from app.api.admission import ClientGone
 from app.api.deps import AdminKey, ClientKey, LargeBody, SessionDep, SettingsDep, in_session
 from app.api.pool import OffloadPool
 from app.api.schemas import BridgeCreate, BridgePublic, JobPublic, Page, PathId, PrecomputeIn, ProfileSummary
@@ -198,11 +200,14 @@ async def put_profile(
     # the only route with bodies up to BFD_MAX_BODY_BYTES: read here, parsed in another process
     # (app.api.pool) when large, and stored from a thread, so a 32 MiB upload never holds the
     # event loop up; a small one is parsed in the thread (a few ms, less than the hand-over)
-    body = await request.body()
+    try:
+        body = await request.body()
+    except ClientDisconnect:  # the admin gave up mid-upload: nothing to answer, nothing stored
+        raise ClientGone() from None
     content_type = request.headers.get("content-type", "")
     parsed = None
     if len(body) > PARSE_IN_PROCESS_BYTES:
-        pool: OffloadPool = request.app.state.pool
+        pool: OffloadPool = request.app.state.parse_pool
         parsed = await pool.run(_parse_profile, content_type, body, x0_m)
 
     def store(session: Session) -> ProfileSummary:

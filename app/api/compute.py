@@ -53,7 +53,7 @@ from app.physics.profiles import ProfileError, RoadProfile, prepare_profile
 from app.physics.response_codec import ResponseFormatError
 from app.physics.responses import ResponseError, ResponseSet
 from app.physics.vehicle import VehicleModel
-from app.physics.verify import sweep_daf
+from app.physics.verify import sweep_daf, verify_work
 from app.precompute import CorruptedSet, covering_ranges, load_response_set, pick_set, withdraw_set
 from app.settings import Settings
 
@@ -63,6 +63,10 @@ router = APIRouter(prefix="/v1/bridges", tags=["compute"])
 # query ~3 ms, a robust one ~40 ms, a verify 0.6-2.3 s on 2 cores)
 ROBUST_QUERY_TOKENS = 10.0
 VERIFY_TOKENS = 50.0
+# verify_work's unit in seconds on 2 cores (the slowest measured, 180 us, and a margin), and the
+# seconds of simulation that VERIFY_TOKENS pays for (the default sweep at 83 km/h: ~4.5 s estimated)
+VERIFY_SECONDS_PER_UNIT = 200e-6
+VERIFY_INCLUDED_S = 5.0
 # how long a process may keep answering from the previous newest profile version or set list
 LOOKUP_TTL_S = 2.0
 MAX_SIMULATED_APPROACH_M = 1000.0
@@ -179,15 +183,15 @@ def _gone(request: Request) -> Callable[[], Awaitable[None]]:
     return wait
 
 
-def _charge(request: Request, tokens: float) -> None:
+def _charge(request: Request, tokens: float, what: str) -> None:
     """Take more from the key's bucket once the body says what the request costs."""
     settings: Settings = request.app.state.settings
     wait = request.app.state.rate.retry_after_s(request.state.bucket, tokens)
     if wait > 0:
         raise HTTPException(
             status_code=429,
-            detail=f"rate limit of {settings.rate_limit_per_s:g} requests/s exceeded (a robust query "
-            f"counts {tokens + 1:g}); retry in {wait:.2f} s",
+            detail=f"rate limit of {settings.rate_limit_per_s:g} requests/s exceeded ({what} counts "
+            f"{tokens:g} more); retry in {wait:.2f} s",
             headers={"Retry-After": retry_after_header(wait)},
         )
 
@@ -207,7 +211,7 @@ async def optimal_damping(
     bridge_id: PathId, body: OptimalDampingIn, request: Request, settings: SettingsDep, principal: ClientKey
 ) -> OptimalDampingOut:
     if body.speed_uncertainty_kmh > 0:
-        _charge(request, ROBUST_QUERY_TOKENS - 1)
+        _charge(request, ROBUST_QUERY_TOKENS - 1, "a robust query")
     lane: Lane = request.app.state.lanes["query"]
     async with lane.turn(_fair_key(principal), _gone(request)):
         return await anyio.to_thread.run_sync(
@@ -341,4 +345,15 @@ def _verify_plan(bridge_id: str, body: VerifyIn, request: Request, session: Sess
             crossing = Crossing(body.speed_kmh, start_x_m=knots.x0_m)
     except (ResponseError, ProfileError) as exc:
         raise Invalid(f"profile: {exc}") from None
+    cost_s = verify_work(vehicle, deck, crossing, len(dampings)) * VERIFY_SECONDS_PER_UNIT
+    settings: Settings = request.app.state.settings
+    if cost_s > settings.verify_max_s:
+        raise Invalid(
+            f"body: this verify would take about {cost_s:.0f} s ({len(dampings)} dampings at "
+            f"{body.speed_kmh:g} km/h from x = {crossing.start_x_m:g} m), more than the "
+            f"{settings.verify_max_s:g} s allowed (BFD_VERIFY_MAX_S): send fewer damping_kns_m, a "
+            "higher speed_kmh or a profile that starts nearer the deck"
+        )
+    if cost_s > VERIFY_INCLUDED_S:  # the route's weight covers a usual verify; a longer one pays more
+        _charge(request, (cost_s - VERIFY_INCLUDED_S) * VERIFY_TOKENS / VERIFY_INCLUDED_S, "this verify")
     return _VerifyPlan(vehicle, deck, crossing, road, dampings, dae, set_id, version)

@@ -37,6 +37,9 @@ from app.settings import Settings
 KEY_CACHE_S = 10.0
 # refusals held back at once per process (each an idle coroutine and an open connection)
 MAX_HELD = 512
+# a request's body costs a token of its key's budget per this many bytes (as declared), besides
+# its route's cost: parsing JSON costs CPU in proportion to its size
+BODY_BYTES_PER_TOKEN = 16 * 1024
 
 
 class Refusal(NamedTuple):
@@ -50,7 +53,8 @@ class Refusal(NamedTuple):
 class RoutePolicy:
     access: Literal["public", "client", "admin"]
     max_body_bytes: int
-    cost: float  # tokens taken from the key's bucket
+    cost: float  # tokens taken from the key's bucket, besides those for the body's size
+    body_timeout_s: float
 
 
 class KeyCache:
@@ -62,6 +66,7 @@ class KeyCache:
         self.clock = clock
         self.max_items = max_items
         self._items: OrderedDict[str, tuple[Principal, float]] = OrderedDict()
+        self._revoked: dict[str, float] = {}  # key id -> until when it must not be remembered
         self._lock = threading.Lock()
 
     def get(self, digest: str) -> Principal | None:
@@ -77,6 +82,8 @@ class KeyCache:
 
     def put(self, digest: str, principal: Principal) -> None:
         now = self.clock()
+        if principal.key_id is not None and self._revoked.get(principal.key_id, 0.0) > now:
+            return  # a lookup that began before its revocation was stored: not remembered
         until = now + self.ttl_s
         if principal.expires_at is not None:
             until = min(until, now + (principal.expires_at.timestamp() - time.time()))
@@ -88,6 +95,9 @@ class KeyCache:
 
     def forget_key(self, key_id: str) -> None:
         with self._lock:
+            self._revoked[key_id] = self.clock() + self.ttl_s
+            if len(self._revoked) > self.max_items:
+                self._revoked.clear()
             for digest in [d for d, (p, _) in self._items.items() if p.key_id == key_id]:
                 del self._items[digest]
 
@@ -109,7 +119,14 @@ def route_policy(route: APIRoute, settings: Settings) -> RoutePolicy:
     )
     large = allow_large_body in calls
     cost = next((c.tokens for c in calls if isinstance(c, Weighs)), 1.0)
-    return RoutePolicy(access, settings.max_body_bytes if large else settings.max_json_body_bytes, cost)
+    if large:  # uploads of up to 32 MiB, over slower links
+        return RoutePolicy(access, settings.max_body_bytes, cost, 10 * settings.body_timeout_s)
+    return RoutePolicy(access, settings.max_json_body_bytes, cost, settings.body_timeout_s)
+
+
+class BodyTimeout(HTTPException):
+    def __init__(self, timeout_s: float) -> None:
+        super().__init__(408, f"the request body did not arrive within {timeout_s:g} s")
 
 
 class BodyTooLarge(HTTPException):
@@ -148,6 +165,7 @@ class Gate:
         self.routers = routers
         self._policies: dict[int, RoutePolicy] = {}
         self.held = 0  # refusals being held back now
+        self.in_flight: dict[str, int] = {}  # key hash -> requests in progress
 
     @property
     def settings(self) -> Settings:
@@ -162,20 +180,31 @@ class Gate:
                     policy = self._policies[id(route)] = route_policy(route, self.settings)
                 return policy
         # docs, the schema, unknown paths, wrong methods: nothing behind them reads a body
-        return RoutePolicy("public", self.settings.max_json_body_bytes, 1.0)
+        return RoutePolicy("public", self.settings.max_json_body_bytes, 1.0, self.settings.body_timeout_s)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
         policy = self._policy(scope)
-        if policy.access != "public":
-            refusal = await self._admit(scope, policy)
-            if refusal is not None:
-                await self._hold(refusal.hold_s)
-                await _answer(send, refusal.status, refusal.detail, refusal.headers)
-                return
-        await self._limited(scope, receive, send, policy.max_body_bytes)
+        if policy.access == "public":
+            await self._limited(scope, receive, send, policy)
+            return
+        refusal = await self._admit(scope, policy)
+        if refusal is not None:
+            await self._hold(refusal.hold_s)
+            await _answer(send, refusal.status, refusal.detail, refusal.headers)
+            return
+        # requests of one key in progress at once, so one key cannot hold hundreds of slow or
+        # never-finished bodies in memory
+        bucket = scope["state"]["bucket"]
+        self.in_flight[bucket] = self.in_flight.get(bucket, 0) + 1
+        try:
+            await self._limited(scope, receive, send, policy)
+        finally:
+            self.in_flight[bucket] -= 1
+            if self.in_flight[bucket] == 0:
+                del self.in_flight[bucket]
 
     async def _hold(self, hold_s: float) -> None:
         """A client over its budget gets its 429 only after a while (at most
@@ -193,9 +222,10 @@ class Gate:
 
     async def _admit(self, scope: Scope, policy: RoutePolicy) -> Refusal | None:
         state = self.api.state
-        headers = dict(scope["headers"])
-        raw_key = headers.get(b"x-api-key")
-        key = raw_key.decode("latin-1") if raw_key else None
+        sent = [v for k, v in scope["headers"] if k == b"x-api-key"]
+        if len(sent) > 1:  # which one a proxy or a log would see is anyone's guess
+            return Refusal(400, f"send one X-API-Key header, not {len(sent)}", {})
+        key = sent[0].decode("latin-1") if sent else None
         challenge = {"WWW-Authenticate": "X-API-Key"}
         if not key:
             return Refusal(401, "missing X-API-Key header", challenge)
@@ -221,9 +251,22 @@ class Gate:
             if principal is None:
                 return Refusal(401, "unknown, revoked or expired API key", challenge)
             state.keys.put(digest, principal)
-        refusal = self._throttle(state.rate, digest, policy.cost)
+        declared = dict(scope["headers"]).get(b"content-length", b"0")
+        # (a body over the route's limit is refused unread: it costs what the limit would)
+        body_bytes = min(int(declared), policy.max_body_bytes) if declared.isdigit() else 0
+        body_tokens = float(body_bytes // BODY_BYTES_PER_TOKEN)  # a small body costs nothing more
+        refusal = self._throttle(state.rate, digest, policy.cost + body_tokens)
         if refusal is not None:
             return refusal
+        held = self.in_flight.get(digest, 0)
+        if held >= self.settings.max_in_flight_per_key:
+            return Refusal(
+                429,
+                f"this key has {held} requests in progress in this process, the most it may "
+                "(BFD_MAX_IN_FLIGHT_PER_KEY); retry when one has finished",
+                {"Retry-After": "1"},
+                self.settings.rate_limit_hold_s,
+            )
         if policy.access == "admin" and principal.role != "admin":
             return Refusal(403, "this endpoint needs an admin key", {})
         scope.setdefault("state", {})
@@ -242,20 +285,30 @@ class Gate:
             min(wait, self.settings.rate_limit_hold_s),
         )
 
-    async def _limited(self, scope: Scope, receive: Receive, send: Send, max_bytes: int) -> None:
+    async def _limited(self, scope: Scope, receive: Receive, send: Send, policy: RoutePolicy) -> None:
+        max_bytes, timeout_s = policy.max_body_bytes, policy.body_timeout_s
         declared = dict(scope["headers"]).get(b"content-length")
         if declared is not None and (not declared.isdigit() or int(declared) > max_bytes):
             await _answer(send, 413, _too_large(max_bytes))
             return
         seen = 0
         started = False
+        body_done = False
+        deadline = asyncio.get_running_loop().time() + timeout_s
 
         async def counting_receive() -> Message:
-            nonlocal seen
-            message = await receive()
+            nonlocal seen, body_done
+            if body_done:  # after the body: the disconnect, whenever it comes
+                return await receive()
+            try:
+                async with asyncio.timeout_at(deadline):
+                    message = await receive()
+            except TimeoutError:
+                raise BodyTimeout(timeout_s) from None
             seen += len(message.get("body", b""))
             if seen > max_bytes:
                 raise BodyTooLarge(max_bytes)
+            body_done = message["type"] != "http.request" or not message.get("more_body", False)
             return message
 
         async def tracking_send(message: Message) -> None:
@@ -269,3 +322,7 @@ class Gate:
             if started:
                 raise
             await _answer(send, 413, _too_large(max_bytes))
+        except BodyTimeout as exc:
+            if started:
+                raise
+            await _answer(send, 408, str(exc.detail))

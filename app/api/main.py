@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import multiprocessing
 import os
 import re
@@ -114,6 +115,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
         pool.warm()  # its processes import numpy and the physics while the server starts
+        # everything imported so far lives as long as the process: out of the collector's sight,
+        # so parsing a request's JSON no longer makes it walk them (a 1 MiB body of nested lists
+        # took 0.74 s, nearly all of it garbage collection; 28 ms after the freeze)
+        gc.collect()
+        gc.freeze()
         yield
 
     app = FastAPI(
@@ -129,6 +135,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.lookups = TtlCache(LOOKUP_TTL_S)
     app.state.lanes = lanes(settings)
     app.state.pool = pool
+    app.state.parse_pool = offload_pool(1, max_tasks_per_child=1)  # uploads: a fresh process each
     app.state.keys = KeyCache(KEY_CACHE_S)
     app.state.rate = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
     # outermost last: proxy headers give the gate the real client, CORS answers preflights and

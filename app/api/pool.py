@@ -18,6 +18,8 @@ from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
+from app.errors import ServiceError
+
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 NICENESS = 10
@@ -48,11 +50,20 @@ def _ready() -> int:
     return os.getpid()
 
 
-class OffloadPool:
-    """Started on first use (most test apps never need it); its processes end with this one."""
+class OffloadFailed(ServiceError):
+    """A pool process died twice under one request (killed, out of memory): 503, retry later."""
 
-    def __init__(self, processes: int) -> None:
+    status = 503
+
+
+class OffloadPool:
+    """Started on first use (most test apps never need it); its processes end with this one.
+    ``max_tasks_per_child`` 1 gives each task a fresh process (a 32 MiB upload's parse leaves a
+    process at 1.2 GB resident)."""
+
+    def __init__(self, processes: int, max_tasks_per_child: int | None = None) -> None:
         self.processes = processes
+        self.max_tasks_per_child = max_tasks_per_child
         self._executor: ProcessPoolExecutor | None = None
         self._lock = threading.Lock()
 
@@ -65,9 +76,11 @@ class OffloadPool:
                     mp_context=multiprocessing.get_context("spawn"),
                     initializer=_start_worker,
                     initargs=(os.getpid(),),
+                    max_tasks_per_child=self.max_tasks_per_child,
                 )
-                for _ in range(self.processes):
-                    self._executor.submit(_ready)
+                if self.max_tasks_per_child is None:
+                    for _ in range(self.processes):
+                        self._executor.submit(_ready)
             return self._executor
 
     def warm(self) -> None:
@@ -84,12 +97,19 @@ class OffloadPool:
                 if self._executor is executor:
                     self._executor = None
             executor.shutdown(wait=False, cancel_futures=True)
-            return await asyncio.wrap_future(self._pool().submit(fn, *args))
+            try:
+                return await asyncio.wrap_future(self._pool().submit(fn, *args))
+            except BrokenProcessPool:
+                raise OffloadFailed(
+                    "the process running this request died twice; retry shortly",
+                    headers={"Retry-After": "5"},
+                ) from None
 
 
-_pools: dict[int, OffloadPool] = {}
+_pools: dict[tuple[int, int | None], OffloadPool] = {}
 
 
-def offload_pool(processes: int) -> OffloadPool:
-    """One pool per API process (apps made in one process, as in the tests, share it)."""
-    return _pools.setdefault(processes, OffloadPool(processes))
+def offload_pool(processes: int, max_tasks_per_child: int | None = None) -> OffloadPool:
+    """One pool of each kind per API process (apps made in one process, as in the tests, share it)."""
+    key = (processes, max_tasks_per_child)
+    return _pools.setdefault(key, OffloadPool(processes, max_tasks_per_child))

@@ -3,6 +3,7 @@ added, never renamed).  Separate from the tables in app.models."""
 
 from __future__ import annotations
 
+import re
 from datetime import UTC, datetime, timedelta
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
@@ -244,6 +245,16 @@ class VerifyOut(BaseModel):
     profile_version: int | None
 
 
+MAX_KEY_TTL_S = 10 * 365 * 86400
+
+
+def _rfc3339_text(value: Any) -> Any:
+    # pydantic would also take Unix times, as numbers or as digit strings
+    if not isinstance(value, str) or not re.match(r"\d{4}-\d{2}-\d{2}[Tt ]\d{2}:\d{2}", value):
+        raise ValueError("expires_at must be an RFC 3339 date and time, e.g. 2027-01-31T00:00:00Z")
+    return value
+
+
 class ApiKeyCreate(BaseModel):
     model_config = ConfigDict(
         extra="forbid",
@@ -255,11 +266,11 @@ class ApiKeyCreate(BaseModel):
     role: Literal["client", "admin"] = Field(
         "client", description="admin-role keys are made only with the environment's admin key"
     )
-    # not strict: a JSON body holds the time as a string
-    expires_at: datetime | None = Field(
-        None, strict=False, description="RFC 3339 with a time zone, in the future"
+    # not strict (a JSON body holds the time as a string), but a string: no Unix timestamps
+    expires_at: Annotated[datetime, BeforeValidator(_rfc3339_text)] | None = Field(
+        None, strict=False, description="RFC 3339 with a time zone, in the future, at most 10 years ahead"
     )
-    ttl_s: int | None = Field(None, ge=60, le=10 * 365 * 86400, description="expires this long from now")
+    ttl_s: int | None = Field(None, ge=60, le=MAX_KEY_TTL_S, description="expires this long from now")
 
     @model_validator(mode="after")
     def _one_expiry(self) -> ApiKeyCreate:
@@ -268,14 +279,20 @@ class ApiKeyCreate(BaseModel):
         if self.expires_at is not None:
             if self.expires_at.tzinfo is None:
                 raise ValueError("expires_at must carry a time zone, e.g. 2027-01-31T00:00:00Z")
-            if self.expires_at <= datetime.now(UTC):
+            now = datetime.now(UTC)
+            if self.expires_at <= now:
                 raise ValueError(f"expires_at must be in the future, got {self.expires_at.isoformat()}")
+            if self.expires_at > now + timedelta(seconds=MAX_KEY_TTL_S):
+                raise ValueError(
+                    f"expires_at must be at most 10 years ahead, got {self.expires_at.isoformat()}"
+                )
         return self
 
     def expiry(self) -> datetime | None:
+        """In UTC: SQLite keeps no offset, so a time stored with one would move by it."""
         if self.ttl_s is not None:
             return datetime.now(UTC) + timedelta(seconds=self.ttl_s)
-        return self.expires_at
+        return None if self.expires_at is None else self.expires_at.astimezone(UTC)
 
 
 class ApiKeyPublic(BaseModel):

@@ -10,11 +10,16 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from app.physics.beam import Bridge
-from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
+from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing, time_grid
 from app.physics.vehicle import VehicleModel
 
 # the refinement stops when c is known to this (DAF changes by ~1e-4 over it near a minimum)
 REFINE_XTOL_KNS_M = 0.05
+# bounded Brent between two sweep points 5 kNs/m apart to 0.05 kNs/m: about a dozen single runs
+REFINE_RUNS = 12
+# a step on the rigid approach (one small matrix product) against one on the deck (its own
+# transition map): measured 1/40 or less
+APPROACH_STEP_WEIGHT = 1 / 40
 
 
 @dataclass(frozen=True)
@@ -56,3 +61,13 @@ def sweep_daf(
         if found.fun < best:
             best_c, best = float(found.x), float(found.fun)
     return SweepResult(tuple(dampings), tuple(map(float, daf)), m0_nm, best_c, best)
+
+
+def verify_work(vehicle: VehicleModel, bridge: Bridge, crossing: Crossing, n_dampings: int) -> float:
+    """The work of `sweep_daf`, in deck-step runs: (deck steps + approach steps / 40) x (sweep
+    dampings + the refinement's runs).  Measured on 2 cores: 85-180 us per unit over speeds of
+    10-83 km/h, approaches of 50-1000 m and 9-41 dampings (the sweep's dampings share one run, so
+    counting each as a run overestimates wide sweeps)."""
+    grid = time_grid(vehicle, bridge, crossing)
+    steps = (grid.n_steps - grid.n_entry) + grid.n_entry * APPROACH_STEP_WEIGHT
+    return steps * (n_dampings + REFINE_RUNS)
