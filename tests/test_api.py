@@ -1,13 +1,16 @@
 """The HTTP API in-process (FastAPI's TestClient) on SQLite and PostgreSQL: the contract's endpoints,
 keys, errors, uploads, and a precompute run by the worker end to end."""
 
+import functools
+
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
 from app.api.main import create_app
 from app.physics.beam import Bridge
-from app.physics.dae import dae_curve, full_simulation
+from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
+from app.physics.dae import dae_curve
 from app.physics.presets import build_vehicle
 from app.physics.profiles import RoadProfile, synthesize_profile
 from app.settings import Settings
@@ -26,6 +29,50 @@ SMALL_GRID = {
 def _profile_json(seed=1, x0=-12.0, length=23.0):
     p = synthesize_profile(length, roughness="C", seed=seed, x0_m=x0)
     return {"x0_m": p.x0_m, "dx_m": p.dx_m, "elevation_m": p.elevation_m.tolist()}
+
+
+# ---- the optimum against full simulations, independently of the service -----------------------
+
+ASK_KMH = 81.3  # on _profile_json(), the DAF's minimum over 5-45 kNs/m is inside the range (8.82)
+DEFAULT_VERIFY_KNS_M = [5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0]
+# The reported optimum against the sweep's minimum: measured 5.7e-7 (Brent's 8.820 kNs/m beside the
+# sweep's 8.82, both at the kink where the DAF, a maximum over time, has its minimum); the bound sits
+# just above.  A verify that kept the sweep's best point (10 kNs/m) would be 1.0e-2 off.
+VERIFY_OPTIMUM_DAF_TOL = 2e-6
+# c_hat minimises the DAE, which here (between the set's speed nodes) is within 8.7e-4 of the DAF,
+# so its regret is at most 1.7e-3 in principle; measured 8.5e-6 (c_hat 8.825 kNs/m): the bound sits
+# just above.
+C_HAT_REGRET = 2e-5
+
+
+def _daf_on_the_sets_grid(damping_kns_m):
+    """Full-simulation DAF at 81.3 km/h on _profile_json(), built by hand as SMALL_GRID's set
+    defines the crossing it stands for: the truck starts at the set's 10 m approach on the profile
+    interpolated at 0.1 m knots up to the deck's end (flat after), 5 steps per knot (1 ms at the
+    set's slowest speed, 80 km/h, rounded to whole steps per knot)."""
+    p = _profile_json()
+    x = p["x0_m"] + p["dx_m"] * np.arange(len(p["elevation_m"]))
+    knots = -10.0 + 0.1 * np.arange(201)
+    road = ProfileRoad.from_arrays(-10.0, 0.1, np.interp(knots, x, p["elevation_m"]))
+    crossing = Crossing(ASK_KMH, start_x_m=-10.0, dt_max_s=0.1 / (5 * ASK_KMH / 3.6))
+    dampings = np.asarray(damping_kns_m, dtype=float) * 1e3
+    return simulate_crossing(
+        build_vehicle("harris2007-5axle"), Bridge(), crossing, road, dampings, detail=False
+    )
+
+
+@functools.cache
+def _dense_sweep():
+    """Every damping simulated and its DAF: 5-45 kNs/m every 2.5, then 11 points 0.5, 0.1 and
+    0.02 kNs/m apart around the best so far (50 simulations in four batched runs, ~5 s)."""
+    cs = np.linspace(5.0, 45.0, 17)
+    dafs = _daf_on_the_sets_grid(cs).daf[:, 0]
+    found = dict(zip(cs.tolist(), dafs.tolist(), strict=True))
+    for step in (0.5, 0.1, 0.02):
+        best = min(found, key=found.get)
+        cs = np.unique(np.clip(best + step * np.arange(-5, 6), 5.0, 45.0))
+        found |= dict(zip(cs.tolist(), _daf_on_the_sets_grid(cs).daf[:, 0].tolist(), strict=True))
+    return found
 
 
 @pytest.fixture
@@ -92,7 +139,7 @@ def test_optimal_damping_409_then_precompute_then_answer(api, dask_client):
         "id"
     ]
     key = client_key(api)
-    ask = {"vehicle_id": "harris2007-5axle", "speed_kmh": 81.3}
+    ask = {"vehicle_id": "harris2007-5axle", "speed_kmh": ASK_KMH}
     missing = api.post(f"/v1/bridges/{bridge_id}/optimal-damping", headers=key, json=ask)
     assert missing.status_code == 409
     assert missing.json()["precompute"]["path"] == f"/v1/bridges/{bridge_id}/precompute"
@@ -111,7 +158,7 @@ def test_optimal_damping_409_then_precompute_then_answer(api, dask_client):
     # the same as the engine directly on the stored set and the stored profile
     rs = api.app.state.cache.get(body["response_set_id"], lambda: None)
     p = _profile_json()
-    expected = dae_curve(rs, RoadProfile(p["x0_m"], p["dx_m"], np.asarray(p["elevation_m"])), 81.3)
+    expected = dae_curve(rs, RoadProfile(p["x0_m"], p["dx_m"], np.asarray(p["elevation_m"])), ASK_KMH)
     assert body["damping_kns_m"] == pytest.approx(expected.optimal_damping_kns_m, abs=1e-9)
     assert body["dae"] == pytest.approx(expected.dae_optimal, abs=1e-9)
     assert body["passive_damping_kns_m"] == 10.0 and body["profile_version"] == 1
@@ -120,21 +167,23 @@ def test_optimal_damping_409_then_precompute_then_answer(api, dask_client):
     api.post(f"/v1/bridges/{bridge_id}/optimal-damping", headers=key, json=ask)
     assert api.app.state.cache.loads == 1 and api.app.state.cache.hits >= 2
 
-    # verify: full simulation beside the DAE, the optimum refined between the sweep's points
+    # verify: full simulation beside the DAE, the optimum refined between the sweep's points; all
+    # of it against the full simulations of an independent dense sweep
     v = api.post(f"/v1/bridges/{bridge_id}/verify", headers=key, json=ask).json()
     dampings = [r["damping_kns_m"] for r in v["results"]]
-    assert dampings == [5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0]
-    direct = full_simulation(
-        build_vehicle("harris2007-5axle"),
-        Bridge(),
-        rs,
-        RoadProfile(p["x0_m"], p["dx_m"], np.asarray(p["elevation_m"])),
-        81.3,
-        dampings,
-    ).daf[:, 0]
+    assert dampings == DEFAULT_VERIFY_KNS_M
+    sweep = _dense_sweep()
+    direct = [sweep[c] for c in DEFAULT_VERIFY_KNS_M]
     np.testing.assert_allclose([r["daf"] for r in v["results"]], direct, rtol=0, atol=1e-12)
     assert all(abs(r["dae"] - r["daf"]) < 3e-3 for r in v["results"])
-    assert v["optimum"]["daf"] <= min(r["daf"] for r in v["results"]) + 1e-12
+    c_best = min(sweep, key=sweep.get)
+    assert 5.5 < c_best < 44.5  # the case is an interior optimum
+    at = _daf_on_the_sets_grid([v["optimum"]["damping_kns_m"], body["damping_kns_m"]]).daf[:, 0]
+    assert v["optimum"]["daf"] == pytest.approx(at[0], rel=0, abs=1e-12)
+    assert abs(at[0] - sweep[c_best]) <= VERIFY_OPTIMUM_DAF_TOL
+    # the API's c_hat, found from the set in milliseconds: inside the range, and nearly as good
+    assert body["at_bound"] is None and 5.0 < body["damping_kns_m"] < 45.0
+    assert at[1] - sweep[c_best] <= C_HAT_REGRET
 
     # out of the set's range: 409 naming the range to precompute; bad speed: 422
     far = api.post(f"/v1/bridges/{bridge_id}/optimal-damping", headers=key, json={**ask, "speed_kmh": 100})

@@ -1,12 +1,18 @@
 """`bfd simulate` as a user runs it: the installed console script, from another directory."""
 
+import functools
 import json
 import math
 import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from app.physics.beam import Bridge
+from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
+from app.physics.presets import build_vehicle
 
 BFD = shutil.which("bfd") or str(Path(__file__).resolve().parents[1] / ".venv" / "bin" / "bfd")
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "paper-crossing.json"
@@ -42,12 +48,44 @@ def test_example_runs_and_follows_the_contract(tmp_path):
     )
     assert done.returncode == 0, done.stderr
     out = json.loads(done.stdout)
-    assert out["m0_nm"] > 0
-    dampings = json.loads(EXAMPLE.read_text())["damping_kns_m"]
+    example = json.loads(EXAMPLE.read_text())
+    dampings = example["damping_kns_m"]
     assert [r["damping_kns_m"] for r in out["results"]] == dampings
     for r in out["results"]:
-        assert 0.8 < r["daf"] < 2.0 and math.isfinite(r["daf"])
+        assert math.isfinite(r["daf"])
         assert 1e-4 < r["max_midspan_deflection_m"] < 1e-2  # positive down, sub-millimetre here
+
+    # the same crossing simulated in this process, built from the file by hand: the bridge's
+    # numbers, the preset, and the profile as it is (already on 0.1 m knots, no tyre filter), the
+    # truck starting at its first point
+    b, p = example["bridge"], example["profile"]
+    assert (p["dx_m"], "tyre_filter_m" in example, example["vehicle"]) == (0.1, False, "harris2007-5axle")
+    truck = build_vehicle("harris2007-5axle")
+    here = simulate_crossing(
+        truck,
+        Bridge(
+            span_m=b["span_m"],
+            first_frequency_hz=b["first_frequency_hz"],
+            mass_per_length_kg_m=b["mass_per_length_kg_m"],
+            damping_ratio=b["damping_ratio"],
+            n_modes=b["n_modes"],
+        ),
+        Crossing(example["speed_kmh"], start_x_m=p["x0_m"]),
+        ProfileRoad.from_arrays(p["x0_m"], p["dx_m"], np.asarray(p["elevation_m"])),
+        np.asarray(dampings) * 1e3,
+    )
+    # JSON carries each float's shortest repr, which reads back exactly: equal to rounding
+    close = functools.partial(pytest.approx, rel=1e-12, abs=0)
+    assert out["m0_nm"] == close(here.m0_nm) and out["time_step_s"] == close(here.grid.dt_s)
+    assert (out["speed_kmh"], out["vehicle"]) == (example["speed_kmh"], truck.name)
+    for i, r in enumerate(out["results"]):
+        assert r["daf"] == close(here.daf[i, 0])
+        assert r["max_midspan_deflection_m"] == close(here.max_deflection_m[i, 0])
+        assert r["rms_ride_acceleration_m_s2"] == close(here.rms_ride_acceleration_m_s2[i, 0])
+        forces = here.rms_dynamic_contact_force_n[i, :, 0]
+        assert r["rms_dynamic_contact_force_n"] == {
+            name: close(float(f)) for name, f in zip(truck.contact_names, forces, strict=True)
+        }
 
 
 def test_moving_force_at_a_crawl_has_daf_one(tmp_path):

@@ -49,7 +49,18 @@ def fryba_modal(bridge, force_n, speed_m_s, t):
     return q, qd, qdd
 
 
-@pytest.mark.parametrize("speed_kmh", [36.0, 90.0, 180.0])
+# Bounds on the largest error relative to the largest value, per speed: (deflection, moment, moment
+# against the 2000-mode plain modal sum), each just above what the code reaches (measured:
+# 9.3e-7, 2.03e-6, 1.99e-4 at 36 km/h; 5.7e-6, 1.26e-5, 2.79e-4 at 90; 2.19e-5, 4.84e-5, 5.25e-4
+# at 180).  The first two are the time discretisation alone (the modes are integrated exactly, the
+# moving force's modal load is held first-order over each 1 ms step), so they grow like v^2: 24x
+# from 36 to 180 km/h.  The third is mostly the reference's own truncation: the modal sum's tail
+# past 2000 modes is 4/(pi^2 2000) = 2.0e-4 of the static moment, all of the gap at 36 km/h
+# (it halves with 4000 modes); the rest, at speed, is what the 6 modes miss dynamically.
+FRYBA_BOUNDS = {36.0: (1.2e-6, 2.5e-6, 2.2e-4), 90.0: (7e-6, 1.5e-5, 3.1e-4), 180.0: (2.6e-5, 6e-5, 5.8e-4)}
+
+
+@pytest.mark.parametrize("speed_kmh", sorted(FRYBA_BOUNDS))
 def test_moving_force_matches_fryba(speed_kmh, paper_bridge):
     # a sprung mass without spring or damper is a constant force m g moving over the beam
     mass = 20000.0
@@ -66,15 +77,16 @@ def test_moving_force_matches_fryba(speed_kmh, paper_bridge):
         mu * (L / (j * np.pi)) ** 2 * (qdd + 2 * zeta * w * qd) * np.sin(j * np.pi / 2)
     ).sum(axis=0)
     got_w, got_m = res.midspan_deflection_m[0, :, 0], res.midspan_moment_nm[0, :, 0]
-    assert np.abs(got_w - deflection).max() <= 1e-3 * np.abs(deflection).max()
-    assert np.abs(got_m - moment).max() <= 1e-3 * np.abs(moment).max()
+    bound_w, bound_m, bound_modal = FRYBA_BOUNDS[speed_kmh]
+    assert np.abs(got_w - deflection).max() <= bound_w * np.abs(deflection).max()
+    assert np.abs(got_m - moment).max() <= bound_m * np.abs(moment).max()
     # and with 6 modes the mode-acceleration moment is the converged plain modal moment
     # EI sum q_j (j pi/L)^2 sin(j pi/2), which needs ~2000 modes (its tail decays like 1/j^2)
     big = Bridge(n_modes=2000)
     q_big = fryba_modal(big, mass * GRAVITY_M_S2, v, t)[0]
     j_big = np.arange(1, 2001)[:, None]
     modal = (big.flexural_rigidity * q_big * (j_big * np.pi / L) ** 2 * np.sin(j_big * np.pi / 2)).sum(axis=0)
-    assert np.abs(got_m - modal).max() <= 1e-3 * np.abs(modal).max()
+    assert np.abs(got_m - modal).max() <= bound_modal * np.abs(modal).max()
 
 
 # --- the crawl ------------------------------------------------------------------------------
@@ -248,7 +260,7 @@ def test_moving_oscillator_matches_independent_integration(damping_ns_m, paper_b
 # --- convergence, modes, batching -------------------------------------------------------------
 
 
-def test_halving_the_time_step_changes_daf_by_less_than_1e4(truck, paper_bridge):
+def test_halving_the_time_step_changes_daf_by_less_than_4e5(truck, paper_bridge):
     road = rough_profile(11, x0=-50.0)
     dampings = [5e3, 10e3, 45e3]
     base = simulate_crossing(
@@ -263,7 +275,11 @@ def test_halving_the_time_step_changes_daf_by_less_than_1e4(truck, paper_bridge)
         detail=False,
     )
     assert fine.grid.dt_s == pytest.approx(base.grid.dt_s / 2)
-    assert np.abs(fine.daf - base.daf).max() < 1e-4
+    # Measured: 3.3e-5 (5 kNs/m) on this very rough road at 120 km/h; the bound sits just above.
+    # The change is the sampling of the moment's peak (its max over the steps, not over time), not a
+    # drift of the modes, so it depends on the road and speed: 5e-6 to 1.7e-5 on a smooth road, up
+    # to 1.5e-4 on this road at 60-72 km/h, and up to 6e-4 on an ISO class C road at 72-90 km/h.
+    assert np.abs(fine.daf - base.daf).max() < 4e-5
 
 
 @pytest.mark.parametrize("speed_kmh", [60.0, 120.0])

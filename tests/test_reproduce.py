@@ -8,9 +8,13 @@ import sys
 import numpy as np
 import pytest
 
-from app.physics.response_codec import encode_set
+from app.physics.beam import Bridge
+from app.physics.crossing import ProfileRoad, simulate_crossing
+from app.physics.dae import dae_curve, simulation_inputs
+from app.physics.presets import build_vehicle
+from app.physics.response_codec import decode_set, encode_set
 from app.physics.responses import ResponseGrid, compute_response_set
-from app.reproduce import ReportSize, run
+from app.reproduce import ReportSize, profiles, run
 
 
 @pytest.fixture(scope="module")
@@ -21,10 +25,48 @@ def small_set_file(tmp_path_factory, truck, paper_bridge):
     return path
 
 
+# The sweep c_hat is measured against: every 2 kNs/m (a c_hat in the wrong basin), and points
+# 0.05 and 0.25 kNs/m either side of every profile's c_hat (a c_hat beside the minimum: the DAF is a
+# maximum over time, so near its minimum it is often V-shaped, with slopes of ~5e-3 per kNs/m).
+REGRET_SWEEP_KNS_M = np.linspace(5.0, 45.0, 21)
+REGRET_OFFSETS_KNS_M = np.array([-0.25, -0.05, 0.05, 0.25])
+# c_hat minimises the DAE, which is within e of the DAF, so its regret is at most 2e; here e reaches
+# 6.1e-4 (ISO-D at 72 km/h, between the small set's speed nodes, 2.8 % apart), yet the regret
+# measured against the sweep is at most 6.2e-5 (the same case) and 0 to 2e-5 elsewhere: the bound
+# sits just above that.
+MAX_REGRET = 1e-4
+
+
+def _regret_and_table(rs, items, speeds):
+    """Per profile: the largest regret over the speeds, DAF(c_hat) - min over the sweep (full
+    simulations on the set's knots and time steps, all profiles as road columns of one run per
+    speed), and the maxima over the speeds of the DAF at c_hat and at the passive 10 kNs/m."""
+    truck, bridge = build_vehicle("harris2007-5axle"), Bridge()
+    labels = list(items)
+    regret = dict.fromkeys(labels, -np.inf)
+    bf, passive = dict.fromkeys(labels, -np.inf), dict.fromkeys(labels, -np.inf)
+    for v in speeds:
+        inputs = [simulation_inputs(truck, bridge, rs, items[label][1], float(v)) for label in labels]
+        crossing, first = inputs[0]
+        assert all(c == crossing for c, _ in inputs)
+        road = ProfileRoad.from_arrays(
+            first.x0_m, first.dx_m, np.concatenate([r.elevation_m for _, r in inputs], axis=1)
+        )
+        c_hat = np.array([dae_curve(rs, items[label][1], float(v)).optimal_damping_kns_m for label in labels])
+        near = np.clip(c_hat[:, None] + REGRET_OFFSETS_KNS_M, 5.0, 45.0).ravel()
+        cs = np.unique(np.concatenate([REGRET_SWEEP_KNS_M, [10.0], c_hat, near]))
+        daf = simulate_crossing(truck, bridge, crossing, road, cs * 1e3, detail=False).daf  # (c, profile)
+        for k, label in enumerate(labels):
+            at = daf[np.searchsorted(cs, c_hat[k]), k]
+            regret[label] = max(regret[label], at - daf[:, k].min())
+            bf[label] = max(bf[label], at)
+            passive[label] = max(passive[label], daf[np.searchsorted(cs, 10.0), k])
+    return regret, bf, passive
+
+
 def test_report_is_written_and_consistent(tmp_path, small_set_file):
-    report = run(
-        tmp_path, small_set_file, ReportSize(seeds=1, ensemble_seeds=4, speed_step_kmh=2.0, sweep_points=9)
-    )
+    size = ReportSize(seeds=1, ensemble_seeds=4, speed_step_kmh=2.0, sweep_points=9)
+    report = run(tmp_path, small_set_file, size)
     text = report.read_text()
     for png in (
         "fig6_dae_daf_72kmh.png",
@@ -41,10 +83,16 @@ def test_report_is_written_and_consistent(tmp_path, small_set_file):
         re.M,
     )
     assert [r[0] for r in rows] == ["smooth", "AR1-1", "AR2-1", "ISO-A", "ISO-B", "ISO-C", "ISO-D"]
-    for _, passive, bf, daf_red, inc_red in rows:
+    rs = decode_set(small_set_file.read_bytes())
+    regret, bf_sim, passive_sim = _regret_and_table(rs, profiles(size), [70.0, 72.0, 74.0])
+    assert max(regret.values()) <= MAX_REGRET, regret
+    for label, passive, bf, daf_red, inc_red in rows:
         passive, bf = float(passive), float(bf)
-        # c_hat minimises the DAE, which is within 3e-3 of the DAF: never worse than passive by more
-        assert bf <= passive + 3e-3
+        # the table holds those simulations' maxima over the speeds, rounded to 1e-3
+        assert (passive, bf) == (
+            pytest.approx(passive_sim[label], abs=5e-4 + 1e-12),
+            pytest.approx(bf_sim[label], abs=5e-4 + 1e-12),
+        )
         # the table's DAFs are rounded to 1e-3: the percentages recomputed from them carry that
         assert float(daf_red) == pytest.approx(100 * (passive - bf) / passive, abs=0.11)
         assert float(inc_red) == pytest.approx(

@@ -2,8 +2,10 @@
 are byte-identical to a direct computation; a job interrupted after some blocks resumes with only
 the missing ones; a failing block is retried, then fails the job with its error."""
 
+import hashlib
 import json
 import threading
+import time
 from datetime import timedelta
 
 import pytest
@@ -46,9 +48,18 @@ def stopping(task: BlockTask) -> bytes:
     return compute_block_bytes(task)
 
 
+# the database `broken` watches (module state, as CALLS: the cluster runs in this process)
+BROKEN_DB: dict[str, str] = {}
+
+
 def broken(task: BlockTask) -> bytes:
+    """Block 2 fails every time, but only once blocks 0 and 1 are stored: so some blocks certainly
+    finished before the failure (it would otherwise come long before them, failing at once)."""
     CALLS.append(task.speed_index)
     if task.speed_index == 2:
+        deadline = time.monotonic() + 60
+        while len(_stored(BROKEN_DB["url"], BROKEN_DB["job_id"])[3]) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
         raise RuntimeError("solver blew up")
     return compute_block_bytes(task)
 
@@ -111,7 +122,14 @@ def test_interrupted_job_resumes_with_the_missing_blocks(db_url, client, expecte
     with session_scope(db_url) as session:  # a worker claimed it, stored block 1, then died
         job = claim_job(session=session, worker="dead", lease_s=60)
         assert job is not None
-        session.add(ResponseBlockRecord(set_id=job.set_id, speed_index=1, data=expected[1], sha256="x" * 64))
+        session.add(
+            ResponseBlockRecord(
+                set_id=job.set_id,
+                speed_index=1,
+                data=expected[1],
+                sha256=hashlib.sha256(expected[1]).hexdigest(),
+            )
+        )
     with session_scope(db_url) as session:
         session.execute(update(Job).values(heartbeat_at=utcnow() - timedelta(seconds=600)))
     CALLS.clear()
@@ -137,23 +155,31 @@ def test_a_stopping_worker_gives_its_job_back_and_it_resumes(db_url, client, exp
     assert len(CALLS) == GRID.n_speeds - len(blocks)  # only the missing blocks
 
 
-def test_a_failing_block_is_retried_then_fails_the_job(db_url, client):
+def test_a_failing_block_is_retried_then_fails_the_job(db_url, client, expected):
     job_id = _job(db_url)
     CALLS.clear()
+    BROKEN_DB.update(url=db_url, job_id=job_id)
     run(_settings(db_url, block_retries=2), client=client, until_idle=True, compute=broken)
     state, _, error, blocks, _ = _stored(db_url, job_id)
     assert state == "failed"
     # clients see which block failed and how often it was tried, not the exception's text (issue 10)
     assert "block 3 of 3 failed after 3 attempts" in error and "solver blew up" not in error
-    assert CALLS.count(2) == 3  # the first try and two retries
-    assert len(blocks) <= 2  # what finished before the failure is kept
+    assert sorted(CALLS) == [0, 1, 2, 2, 2]  # the first try and two retries of block 2, the others once
+    assert blocks == expected[:2]  # what finished before the failure is kept, byte for byte
 
 
 def test_block_tasks_skip_stored_blocks(db_url, expected):
     job_id = _job(db_url)
     with session_scope(db_url) as session:
         job = get_job(session=session, job_id=job_id)
-        session.add(ResponseBlockRecord(set_id=job.set_id, speed_index=0, data=expected[0], sha256="x" * 64))
+        session.add(
+            ResponseBlockRecord(
+                set_id=job.set_id,
+                speed_index=0,
+                data=expected[0],
+                sha256=hashlib.sha256(expected[0]).hexdigest(),
+            )
+        )
     with session_scope(db_url) as session:
         job = get_job(session=session, job_id=job_id)
         tasks = block_tasks(session=session, job=job)

@@ -51,7 +51,8 @@ from scipy.linalg import expm
 from app.physics.beam import Bridge, influence_moment, max_static_midspan_moment_nm
 from app.physics.vehicle import VehicleModel
 
-# Halving it changes the DAF of the paper's truck at 120 km/h by < 1e-4 (tests/test_crossing.py).
+# Halving it changes the DAF of the paper's truck at 120 km/h on a rough road by 3.3e-5
+# (tests/test_crossing.py); on rougher roads and lower speeds by up to 6e-4 (README, the physics).
 DEFAULT_DT_MAX_S = 1e-3
 KNOT_SPACING_M = 0.1
 # Upper bound on the bytes of one chunk of state history; the loop's cost does not depend on it.
