@@ -85,6 +85,9 @@ def _allowed_methods(app: FastAPI, path: str) -> str:
     return next((methods for pattern, methods in patterns if pattern.fullmatch(path)), "")
 
 
+_frozen: list[bool] = []  # whether this process has frozen its startup objects
+
+
 def create_supervised_app() -> FastAPI:
     """The app in one of the worker processes of `bfd serve --workers N`.  A worker outlives a
     supervisor killed with SIGKILL and keeps the port, so a restarted `bfd serve` could not bind
@@ -117,9 +120,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         pool.warm()  # its processes import numpy and the physics while the server starts
         # everything imported so far lives as long as the process: out of the collector's sight,
         # so parsing a request's JSON no longer makes it walk them (a 1 MiB body of nested lists
-        # took 0.74 s, nearly all of it garbage collection; 28 ms after the freeze)
-        gc.collect()
-        gc.freeze()
+        # took 0.74 s, nearly all of it garbage collection; 28 ms after the freeze).  Once per
+        # process: apps made later (tests make hundreds) would be frozen too, and never freed
+        if not _frozen:
+            gc.collect()
+            gc.freeze()
+            _frozen.append(True)
         yield
 
     app = FastAPI(
