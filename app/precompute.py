@@ -329,7 +329,9 @@ def block_tasks(*, session: Session, job: Job) -> list[BlockTask]:
 
 def store_block(*, session: Session, job_id: str, set_id: str, speed_index: int, data: bytes) -> float:
     """Write a block once (a second write of the same node is ignored), beat the job's heartbeat
-    and return its progress (stored blocks / all blocks)."""
+    and return its progress (stored blocks / all blocks).  A job that is done or failed keeps its
+    progress and heartbeat: a slow worker whose job was taken over and finished by another may
+    still be storing, and a finished set that was withdrawn would otherwise show as done at 67 %."""
     record = session.get(ResponseSetRecord, set_id)
     assert record is not None
     block = decode_block(data)  # never store what cannot be read back
@@ -358,12 +360,22 @@ def store_block(*, session: Session, job_id: str, set_id: str, speed_index: int,
         or 0
     )
     progress = n / record.n_blocks
-    session.execute(update(Job).where(Job.id == job_id).values(progress=progress, heartbeat_at=utcnow()))
+    session.execute(
+        update(Job)
+        .where(Job.id == job_id, Job.state.in_(("queued", "running")))
+        .values(progress=progress, heartbeat_at=utcnow())
+    )
     return progress
 
 
 def finish_job(*, session: Session, job_id: str) -> None:
+    """Mark the job done and its set complete, once every block is stored.  A job already done is
+    left as it is: when a slow worker's job was taken over, both workers finish it, and the second
+    finish must not re-date the set (queries use the newest complete set) nor bring back a set the
+    API withdrew since.  The conditional UPDATE makes one of two finishers at once the one."""
     job = get_job(session=session, job_id=job_id)
+    if job.state == "done":
+        return
     record = session.get(ResponseSetRecord, job.set_id)
     assert record is not None
     n = (
@@ -375,8 +387,16 @@ def finish_job(*, session: Session, job_id: str) -> None:
     if n != record.n_blocks:
         raise RuntimeError(f"job {job_id}: {n} of {record.n_blocks} blocks stored; not finishing")
     now = utcnow()
+    finished = session.execute(
+        update(Job)
+        .where(Job.id == job_id, Job.state != "done")
+        .values(state="done", progress=1.0, error=None, finished_at=now, heartbeat_at=now)
+        .execution_options(synchronize_session=False)
+    )
+    session.expire(job)
+    if finished.rowcount != 1:  # type: ignore[attr-defined]
+        return  # another worker finished it between our look and now
     record.complete, record.completed_at = True, now
-    job.state, job.progress, job.finished_at, job.heartbeat_at = "done", 1.0, now, now
 
 
 def release_job(*, session: Session, job_id: str) -> None:

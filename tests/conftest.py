@@ -4,6 +4,13 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+# The service's settings come from the tests alone, never from the shell that runs them: a
+# BFD_DASK_SCHEDULER there would send test work to a remote scheduler, a BFD_DATABASE_URL to a real
+# database, and every Settings() and every subprocess (they copy os.environ) would see it.  The
+# tests' own knobs (BFD_TEST_*, read below) stay.
+for _var in [v for v in os.environ if v.startswith("BFD_") and not v.startswith("BFD_TEST_")]:
+    del os.environ[_var]
+
 import pytest  # noqa: E402
 
 from app.physics.beam import Bridge  # noqa: E402
@@ -78,6 +85,24 @@ def db_url(empty_db_url):
     with session_scope(empty_db_url) as session:
         ensure_presets(session=session)
     return empty_db_url
+
+
+# ---- waiting for state, not for time ----
+
+
+def wait_until(condition, timeout_s: float = 60.0, what: str = "the condition", interval_s: float = 0.02):
+    """Poll ``condition()`` until it is true; fail after ``timeout_s`` (a bound for a machine many
+    times slower than ours, not a window the test depends on).  Returns the true value."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"{what} did not happen within {timeout_s:g} s")
+        time.sleep(interval_s)
 
 
 # ---- a live server: `bfd serve` in its own process on loopback, over a small finished set ----
@@ -159,17 +184,22 @@ class LiveServer:
             **env,
         }
         self.process = None
+        self._log = None
 
     def start(self, wait: bool = True) -> "LiveServer":
         import subprocess
         import sys
 
-        log = open(self.log_path, "ab")  # kept open for the process's life
+        if self._log is not None:
+            self._log.close()  # of a process that was killed without stop()
+        self._log = open(self.log_path, "ab")  # kept open for the process's life
         self.process = subprocess.Popen(
             [sys.executable, "-m", "app.cli", "serve", "--workers", str(self.workers)],
             env=self.env,
-            stdout=log,
-            stderr=log,
+            stdout=self._log,
+            stderr=self._log,
+            # its own process group: a server that will not stop is killed with all its processes
+            start_new_session=True,
         )
         if wait:
             try:
@@ -186,6 +216,8 @@ class LiveServer:
 
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
+            if self.process is not None and self.process.poll() is not None:
+                pytest.fail(f"server exited with {self.process.returncode}: {self.log()}")
             try:
                 if httpx.get(f"{self.base}/healthz", timeout=1).status_code == 200:
                     return
@@ -197,15 +229,28 @@ class LiveServer:
     def log(self) -> str:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
 
-    def stop(self, signal_number: int | None = None) -> None:
+    def stop(self, signal_number: int | None = None, timeout_s: float = 20.0) -> None:
+        """SIGTERM (or ``signal_number``), then SIGKILL to its whole process group if it has not
+        exited within ``timeout_s``: a server that does not stop must not keep holding its port."""
+        import signal
+        import subprocess
+
         if self.process is None:
             return
-        if signal_number is None:
-            self.process.terminate()
-        else:
-            self.process.send_signal(signal_number)
-        self.process.wait(timeout=20)
-        self.process = None
+        process, self.process = self.process, None
+        try:
+            process.send_signal(signal.SIGTERM if signal_number is None else signal_number)
+            try:
+                process.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                pass
+        finally:
+            try:  # what is left of the group (the server if it hung, any worker it left behind)
+                os.killpg(process.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+            process.wait(timeout=10)
+            self._log.close()
 
 
 @pytest.fixture

@@ -163,7 +163,9 @@ def test_non_finite_elevation_is_refused(tmp_path, literal):
 
 
 def test_unreadable_and_invalid_json(tmp_path):
-    done = subprocess.run([BFD, "simulate", str(tmp_path / "missing.json")], capture_output=True, text=True)
+    done = subprocess.run(
+        [BFD, "simulate", str(tmp_path / "missing.json")], capture_output=True, text=True, timeout=120
+    )
     assert done.returncode != 0 and "cannot read" in done.stderr
     done = run(tmp_path, "{not json")
     assert done.returncode != 0 and "not valid JSON" in done.stderr

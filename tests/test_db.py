@@ -45,6 +45,7 @@ def test_bfd_db_upgrade_from_another_directory(tmp_path):
             env=env,
             capture_output=True,
             text=True,
+            timeout=120,
         )
         assert out.returncode == 0, out.stderr
     assert current_revision(url) == head_revision()

@@ -40,12 +40,15 @@ def test_every_command_exists(name):
     if command[0] == "bfd":
         # the subcommand and its options parse (--help exits 0 after parsing everything before it)
         out = subprocess.run(
-            [sys.executable, "-m", "app.cli", *command[1:], "--help"], capture_output=True, text=True
+            [sys.executable, "-m", "app.cli", *command[1:], "--help"],
+            capture_output=True,
+            text=True,
+            timeout=120,
         )
         assert out.returncode == 0, out.stderr
     else:
         script = Path(sys.executable).parent / command[0]  # the environment's own, not whatever is on PATH
-        out = subprocess.run([str(script), command[1], "--help"], capture_output=True, text=True)
+        out = subprocess.run([str(script), command[1], "--help"], capture_output=True, text=True, timeout=120)
         assert out.returncode == 0, out.stderr
         for option in (a for a in command[2:] if a.startswith("--")):
             assert option in out.stdout, f"{name}: {command[0]} {command[1]} has no {option}"

@@ -23,6 +23,7 @@ from conftest import (
     _fresh_postgres_database,
     live_grid,
     seed_small_set,
+    wait_until,
 )
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select, update
@@ -181,13 +182,17 @@ def test_api_restarted_under_load_loses_nothing(db_url, tmp_path):
     for t in threads:
         t.start()
     try:
-        time.sleep(1.5)
+        # under load before the kill: queries answered and uploads acknowledged
+        wait_until(lambda: len(outcomes) > 50 and len(acknowledged) > 5, what="load before the kill")
         killed_at = time.monotonic()
         server.stop(signal.SIGKILL)
         server.start(wait=False)
         server.wait_healthy()
         back_at = time.monotonic()
-        time.sleep(1.5)
+        wait_until(
+            lambda: {o[2] for o in outcomes if o[0] > back_at and o[3] == 200} == {"query", "upload"},
+            what="queries and uploads served after the restart",
+        )
         after = httpx.post(opt, headers=ADMIN, json=sent, timeout=10)
     finally:
         stop.set()
@@ -490,6 +495,11 @@ def test_bfd_up_stopped_by_sigterm_takes_its_worker_along(tmp_path):
                 pass
             time.sleep(0.1)
         worker = next(p for p in _children(up.pid) if "worker" in open(f"/proc/{p}/cmdline").read())
+        with session_scope(url) as session:  # what the worker had done just before the signal
+            job = session.scalars(select(Job)).one()
+            n_blocks = session.get(ResponseSetRecord, job.set_id).n_blocks
+            running_before = (job.state, job.worker is not None)
+            stored_before = session.scalar(select(func.count(ResponseBlockRecord.id)))
         up.send_signal(signal.SIGTERM)
         up.wait(timeout=30)
         stopped_by = time.monotonic() + 30  # the block in hand, then the cluster's close
@@ -504,7 +514,13 @@ def test_bfd_up_stopped_by_sigterm_takes_its_worker_along(tmp_path):
     with session_scope(url) as session:
         job = session.scalars(select(Job)).one()
         stored = session.scalar(select(func.count(ResponseBlockRecord.id)))
-    # given back (or, if it was that quick, finished): the next worker resumes it at once
-    assert (job.state in ("queued", "done") and job.worker is None) or job.state == "done"
-    assert stored >= 1
-    assert "stopping; back in the queue" in (tmp_path / "up.log").read_text() or job.state == "done"
+    # The seeded job is the default set, 61 blocks of 1-2 s each on the one Dask worker, signalled
+    # after its first: it cannot have finished.  The worker stored the block it had in hand (the
+    # next to complete after the signal: at least one more than before it), then gave the job back
+    # to the queue at once, with no worker, for the next one to resume.
+    assert running_before == ("running", True) and stored_before >= 1 and n_blocks == 61
+    assert (job.state, job.worker) == ("queued", None)
+    assert stored_before + 1 <= stored < n_blocks
+    assert job.progress == pytest.approx(stored / n_blocks)
+    back = re.findall(r"stopping; back in the queue with (\d+) % stored", (tmp_path / "up.log").read_text())
+    assert back == [f"{100 * stored / n_blocks:.0f}"]

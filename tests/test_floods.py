@@ -11,7 +11,7 @@ import time
 
 import httpx
 import pytest
-from conftest import LIVE_ADMIN, LiveServer, seed_small_set
+from conftest import LIVE_ADMIN, LiveServer, seed_small_set, wait_until
 
 from app.catalog import ensure_presets
 from app.db import session_scope
@@ -90,7 +90,7 @@ def test_clients_without_a_key_sending_30_mib_bodies_stop_nothing(server):
         for t in flooders:
             t.start()
         try:
-            time.sleep(0.5)
+            wait_until(lambda: sent[0] >= 4, what="the flood")
             health = _timed(client, 100, lambda c: c.get("/healthz"))
             queries = _timed(client, 100, lambda c: c.post(query, json=body))
             during = _rss_kib(live.process.pid)

@@ -20,20 +20,29 @@ UV = ROOT / ".tools" / "bin" / "uv"
 @pytest.mark.skipif(not UV.exists(), reason="needs the pinned uv that `make` bootstraps into .tools")
 def test_installed_package_migrates_from_anywhere(tmp_path):
     venv = tmp_path / "venv"
-    subprocess.run([str(UV), "venv", "-q", "-p", sys.executable, str(venv)], check=True)
+    subprocess.run([str(UV), "venv", "-q", "-p", sys.executable, str(venv)], check=True, timeout=300)
     # the dependencies come from this environment (a .pth file); the project itself is installed
     site = next((venv / "lib").glob("python*/site-packages"))
     (site / "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     env = {**os.environ, "VIRTUAL_ENV": str(venv)}
     subprocess.run(
-        [str(UV), "pip", "install", "-q", "--no-deps", str(ROOT)], check=True, env=env, cwd=tmp_path
+        [str(UV), "pip", "install", "-q", "--no-deps", str(ROOT)],
+        check=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=600,
     )
     work = tmp_path / "elsewhere"
     work.mkdir()
     url = f"sqlite:///{work / 'x.sqlite3'}"
     run_env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"BFD_DATABASE_URL": url}
     out = subprocess.run(
-        [str(venv / "bin" / "bfd"), "db", "upgrade"], cwd=work, env=run_env, capture_output=True, text=True
+        [str(venv / "bin" / "bfd"), "db", "upgrade"],
+        cwd=work,
+        env=run_env,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert out.returncode == 0, out.stderr
     assert f"revision {head_revision()}" in out.stdout
@@ -47,6 +56,7 @@ def test_installed_package_migrates_from_anywhere(tmp_path):
         env=run_env,
         capture_output=True,
         text=True,
+        timeout=120,
     ).stdout.split()
     assert all(str(site) in path for path in where), where  # not this checkout
     shutil.rmtree(venv, ignore_errors=True)

@@ -117,6 +117,7 @@ def test_cli_reports_a_missing_set_in_one_line(tmp_path):
         ],
         capture_output=True,
         text=True,
+        timeout=120,
     )
     assert out.returncode == 2
     assert out.stderr.strip().count("\n") == 0 and "no such file" in out.stderr
@@ -129,6 +130,7 @@ def test_cli_refuses_a_file_that_is_not_a_set(tmp_path):
         [sys.executable, "-m", "app.cli", "reproduce", "--out", str(tmp_path / "r"), "--set", str(bad)],
         capture_output=True,
         text=True,
+        timeout=120,
     )
     last = out.stderr.strip().splitlines()[-1]  # after the progress line, one line of error
     assert out.returncode == 2 and last.startswith("bfd reproduce: error:") and "not a response set" in last

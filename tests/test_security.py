@@ -8,7 +8,6 @@ import logging
 import os
 import subprocess
 import sys
-import time
 
 import pytest
 from fastapi.testclient import TestClient
@@ -133,16 +132,19 @@ def test_rate_limit_per_key_answers_429_with_retry_after(db_url):
 def test_rate_limiter_refills_at_its_rate():
     from app.api.limits import RateLimiter
 
-    limiter = RateLimiter(rate_per_s=50.0, burst=2)
+    # on a clock the test moves (4 tokens/s: every step below is exact in binary)
+    now = [1000.0]
+    limiter = RateLimiter(rate_per_s=4.0, burst=2, clock=lambda: now[0])
     assert [limiter.retry_after_s("k") for _ in range(2)] == [0.0, 0.0]
-    wait = limiter.retry_after_s("k")
-    assert 0.9 / 50 < wait <= 1 / 50  # the next token is a whole 1/rate away
-    time.sleep(wait + 0.005)
+    assert limiter.retry_after_s("k") == 0.25  # the next token is a whole 1/rate away
+    now[0] += 0.125
+    assert limiter.retry_after_s("k") == 0.125  # half a token saved up, kept while refused
+    now[0] += 0.125
     assert limiter.retry_after_s("k") == 0.0
+    assert limiter.retry_after_s("other") == 0.0  # per key
     # an idle key saves up no more than the burst
-    time.sleep(0.2)  # 10 tokens' worth at 50/s
-    assert [limiter.retry_after_s("k") for _ in range(3)][:2] == [0.0, 0.0]
-    assert limiter.retry_after_s("k") > 0
+    now[0] += 100.0
+    assert [limiter.retry_after_s("k") for _ in range(3)] == [0.0, 0.0, 0.25]
     assert RateLimiter(rate_per_s=0.0, burst=1).retry_after_s("k") == 0.0  # 0: off
 
 

@@ -72,16 +72,21 @@ class LruCache:
 
 class TtlCache:
     """Values remembered for ``ttl_s`` seconds: for lookups whose answer changes rarely and may be
-    a moment late (the newest profile version, the complete sets of a bridge and vehicle)."""
+    a moment late (the newest profile version, the complete sets of a bridge and vehicle).  A value
+    lives ``ttl_s`` from the moment before its load began, so it is never older than that.
+    ``clock`` (seconds, monotonic) is replaceable for tests."""
 
-    def __init__(self, ttl_s: float, max_items: int = 4096) -> None:
+    def __init__(
+        self, ttl_s: float, max_items: int = 4096, clock: Callable[[], float] = time.monotonic
+    ) -> None:
         self.ttl_s = ttl_s
         self.max_items = max_items
+        self.clock = clock
         self._items: dict[object, tuple[float, object]] = {}
         self._lock = threading.Lock()
 
     def get(self, key: object, load: Callable[[], object]) -> object:
-        now = time.monotonic()
+        now = self.clock()
         with self._lock:
             hit = self._items.get(key)
             if hit is not None and hit[0] > now:
