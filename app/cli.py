@@ -4,20 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pydantic import ValidationError
 
-if TYPE_CHECKING:
-    from app.settings import Settings
-
-
-class InputError(Exception):
-    """Bad input: printed as one line on stderr, exit status 2."""
+from app.blas import one_blas_thread
+from app.errors import InputError
 
 
 def _read_json(path: str) -> Any:
@@ -40,7 +35,7 @@ def simulate(path: str) -> dict[str, Any]:
     from app.inputs import SimulateIn, first_error, vehicle_from_json
     from app.physics.beam import BridgeError
     from app.physics.crossing import Crossing, CrossingError, ProfileRoad, simulate_crossing
-    from app.physics.profiles import ProfileError
+    from app.physics.profile import ProfileError
     from app.physics.vehicle import VehicleError
 
     try:
@@ -89,47 +84,15 @@ def simulate(path: str) -> dict[str, Any]:
     }
 
 
-def settings() -> Settings:
-    """The service settings, or a one-line error naming the variable."""
-    from app.settings import Settings
-
-    try:
-        return Settings()
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        message = str(err["msg"]).removeprefix("Value error, ")
-        if not err["loc"]:  # a rule across variables: its message names them
-            raise InputError(message) from None
-        raise InputError(f"BFD_{str(err['loc'][0]).upper()}: {message}") from None
-
-
 def serve(workers: int) -> None:
     """``bfd serve``: migrate, seed the presets, then run the API."""
-    from app.server import run_api
+    from app.server import checked_settings, db_upgrade, run_api
 
     if workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
-    s = settings()
+    s = checked_settings()
     db_upgrade()
     run_api(s, workers)
-
-
-def db_upgrade() -> None:
-    """``bfd db upgrade``: Alembic upgrade to head, then the presets as vehicles."""
-    from sqlalchemy.exc import OperationalError
-
-    from app.catalog import ensure_presets
-    from app.db import session_scope
-    from app.migrate import current_revision, upgrade
-
-    s = settings()
-    try:
-        upgrade(s.database_url)
-        with session_scope(s.database_url, s.database_timeout_s) as session:
-            ensure_presets(session=session)
-    except OperationalError as exc:
-        raise InputError(f"BFD_DATABASE_URL: cannot reach the database: {exc.orig}") from None
-    print(f"database at revision {current_revision(s.database_url)}")
 
 
 def reproduce(out: str, set_path: str | None, seeds: int) -> None:
@@ -150,9 +113,7 @@ def reproduce(out: str, set_path: str | None, seeds: int) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    # many small matrix products: BLAS threads only thrash (style.md); before numpy is imported
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
+    one_blas_thread()  # before numpy is imported
     parser = argparse.ArgumentParser(prog="bfd", description="Bridge-Friendly Damping")
     commands = parser.add_subparsers(dest="command", required=True)
     sim = commands.add_parser("simulate", help="full time-domain simulation of one crossing")
@@ -176,6 +137,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     serve_cmd.add_argument("--workers", type=int, default=1, help="uvicorn worker processes (default 1)")
     args = parser.parse_args(argv)
+    from app.server import checked_settings, db_upgrade
+
     try:
         if args.command == "db":
             db_upgrade()
@@ -183,12 +146,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             from app.local import seed
 
             db_upgrade()
-            bridge_id, job_id = seed(settings())
+            bridge_id, job_id = seed(checked_settings())
             print(f"bridge {bridge_id}, precompute job {job_id}")
         elif args.command == "up":
             from app.local import KeyFileError, up
 
-            settings()  # production without BFD_ADMIN_API_KEY stops here, before a key is made up
+            checked_settings()  # production without BFD_ADMIN_API_KEY stops here, before a key is made up
             try:
                 up()
             except KeyFileError as exc:
@@ -198,7 +161,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif args.command == "worker":
             from workers.runner import main as worker_main
 
-            worker_main(settings())
+            worker_main(checked_settings())
         elif args.command == "simulate":
             json.dump(simulate(args.file), sys.stdout)
             sys.stdout.write("\n")

@@ -1,15 +1,21 @@
-"""Engine and sessions.  One place owns commit and rollback: `session_scope` (and the API's session
-dependency built on it)."""
+"""Engine and sessions.  One place owns commit and rollback: `session_scope`; every caller with
+settings opens its unit of work through `session_for` (the API's session dependency, the gate's
+key lookups, the work an async route hands to a thread, the command line)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager
 from functools import lru_cache
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.orm import Session, sessionmaker
+
+if TYPE_CHECKING:
+    from app.settings import Settings
+
+T = TypeVar("T")
 
 
 @lru_cache(maxsize=8)
@@ -55,3 +61,15 @@ def session_scope(url: str, timeout_s: float = 5.0) -> Iterator[Session]:
         raise
     finally:
         session.close()
+
+
+def session_for(settings: Settings) -> AbstractContextManager[Session]:
+    """`session_scope` on the settings' database."""
+    return session_scope(settings.database_url, settings.database_timeout_s)
+
+
+def within_session(settings: Settings, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    """``fn(session, *args, **kwargs)`` in one unit of work opened in the calling thread (for
+    work an async route hands to a thread: a session dependency would open it in another)."""
+    with session_for(settings) as session:
+        return fn(session, *args, **kwargs)

@@ -11,13 +11,15 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from app.physics.beam import Bridge
 from app.physics.presets import PRESETS, build_vehicle
-from app.physics.profiles import (
-    KNOT_SPACING_M,
+from app.physics.profile import (
     MAX_PROFILE_SAMPLES,
+    MAX_PROFILE_SPACING_M,
     RoadProfile,
     check_elevations,
-    prepare_profile,
+    check_extent,
 )
+from app.physics.resample import prepare_profile
+from app.physics.road import KNOT_SPACING_M
 from app.physics.vehicle import VehicleModel
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -48,14 +50,7 @@ class BridgeIn(BaseModel):
         return self
 
     def to_physics(self) -> Bridge:
-        return Bridge(
-            span_m=self.span_m,
-            mass_per_length_kg_m=self.mass_per_length_kg_m,
-            damping_ratio=self.damping_ratio,
-            n_modes=self.n_modes,
-            first_frequency_hz=self.first_frequency_hz,
-            flexural_rigidity_n_m2=self.flexural_rigidity_n_m2,
-        )
+        return Bridge.from_attributes(self)
 
 
 class VehicleIn(BaseModel):
@@ -79,27 +74,6 @@ class VehicleIn(BaseModel):
 
 def vehicle_from_json(value: str | VehicleIn) -> VehicleModel:
     return build_vehicle(value) if isinstance(value, str) else value.to_physics()
-
-
-# a profile is resampled to 0.1 m knots for a simulation: bounding its extent bounds that work
-MAX_PROFILE_LENGTH_M = 10_000.0
-MAX_PROFILE_OFFSET_M = 10_000.0
-
-
-# a sample spacing above this would describe no road texture the truck responds to
-MAX_PROFILE_SPACING_M = 10.0
-
-
-def check_extent(x0_m: float, dx_m: float, n_samples: int) -> None:
-    """ValueError unless the profile starts within 10 km of the deck, is at most 10 km long and
-    its samples are at most 10 m apart (every format: JSON, CSV and ERD call this)."""
-    if not 0 < dx_m <= MAX_PROFILE_SPACING_M:
-        raise ValueError(f"the samples are {dx_m:g} m apart; at most {MAX_PROFILE_SPACING_M:g} m is accepted")
-    if abs(x0_m) > MAX_PROFILE_OFFSET_M:
-        raise ValueError(f"x0_m must be within {MAX_PROFILE_OFFSET_M:g} m of the deck, got {x0_m:g}")
-    length = (n_samples - 1) * dx_m
-    if length > MAX_PROFILE_LENGTH_M:
-        raise ValueError(f"the profile is {length:g} m long; at most {MAX_PROFILE_LENGTH_M:g} m is accepted")
 
 
 class ProfileIn(BaseModel):
@@ -175,14 +149,20 @@ class SimulateIn(BaseModel):
         return self
 
 
-def first_error(exc: ValidationError) -> str:
-    """One line naming the field of the first validation error and the reason."""
+def error_field(exc: ValidationError) -> tuple[str, str]:
+    """The field of the first validation error ("" for the whole input) and the reason."""
     err = exc.errors()[0]
     loc = ".".join(str(part) for part in err["loc"] if not str(part).startswith("function-after"))
     message = err["msg"].removeprefix("Value error, ")
     value = err.get("input")
     shown = "" if isinstance(value, dict | list) or err["type"] == "missing" else f" (got {_short(value)})"
-    return f"{loc}: {message}{shown}" if loc else message
+    return loc, message + shown
+
+
+def first_error(exc: ValidationError) -> str:
+    """One line naming the field of the first validation error and the reason."""
+    loc, problem = error_field(exc)
+    return f"{loc}: {problem}" if loc else problem
 
 
 def _short(value: Any) -> str:

@@ -17,8 +17,6 @@ from sqlalchemy.orm import Session
 
 from app.models import ApiKey, utcnow
 
-ROLES = ("client", "admin")
-
 # SHA-256 of keys that were published and must never be accepted again, whatever the configuration.
 # The first: the admin key that commit ac22b3a put into git as .bfd/admin-key (every clone of the
 # repository served it until it was removed).

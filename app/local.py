@@ -18,14 +18,14 @@ from pathlib import Path
 from sqlalchemy import select
 
 from app.catalog import add_profile, create_bridge
-from app.db import session_scope
+from app.db import session_for
 from app.inputs import BridgeIn
 from app.keys import is_burned
-from app.models import Bridge
-from app.physics.profiles import synthesize_profile
+from app.models import BridgeRow
 from app.physics.responses import ResponseGrid
+from app.physics.synthesis import synthesize_profile
 from app.precompute import request_precompute
-from app.server import run_api
+from app.server import checked_settings, db_upgrade, run_api
 from app.settings import Settings
 
 SEED_NAME = "paper 10 m beam (Harris, OBrien & Gonzalez)"
@@ -43,8 +43,8 @@ SEED_BRIDGE = BridgeIn.model_validate(
 
 def seed(settings: Settings) -> tuple[str, str]:
     """The seeded bridge's id and its precompute job's id (created the first time only)."""
-    with session_scope(settings.database_url, settings.database_timeout_s) as session:
-        bridge = session.scalars(select(Bridge).where(Bridge.name == SEED_NAME)).first()
+    with session_for(settings) as session:
+        bridge = session.scalars(select(BridgeRow).where(BridgeRow.name == SEED_NAME)).first()
         if bridge is None:
             bridge = create_bridge(session=session, data=SEED_BRIDGE)
             profile = synthesize_profile(61.0, roughness="B", seed=2026, x0_m=-50.0)
@@ -109,9 +109,6 @@ def _stop_with_parent() -> None:
 
 def up() -> None:
     """Migrate, seed, start a worker, print how to call the API, then serve it (Ctrl-C stops both)."""
-    from app.cli import db_upgrade
-    from app.cli import settings as checked_settings
-
     key = admin_key()
     os.environ["BFD_ADMIN_API_KEY"] = key
     settings = checked_settings()  # a short key in the file: one line naming the variable

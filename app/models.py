@@ -32,7 +32,6 @@ NAMING = {
     "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
     "pk": "pk_%(table_name)s",
 }
-JOB_STATES = ("queued", "running", "done", "failed")
 
 
 def utcnow() -> datetime:
@@ -47,7 +46,7 @@ class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING)
 
 
-class Bridge(Base):
+class BridgeRow(Base):
     __tablename__ = "bridges"
 
     id: Mapped[str] = mapped_column(String(40), primary_key=True, default=lambda: new_id("br"))
@@ -61,7 +60,7 @@ class Bridge(Base):
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 
-class RoadProfile(Base):
+class ProfileRow(Base):
     """One uploaded version of a bridge's road profile; the bridge's profile is its newest version."""
 
     __tablename__ = "road_profiles"
@@ -78,8 +77,13 @@ class RoadProfile(Base):
     source: Mapped[str] = mapped_column(String(20))
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
+    @property
+    def end_m(self) -> float:
+        """Position of the last sample, m."""
+        return self.x0_m + self.dx_m * (self.n_samples - 1)
 
-class Vehicle(Base):
+
+class VehicleRow(Base):
     """A preset (id = the preset's name) or a preset with parameters overridden."""
 
     __tablename__ = "vehicles"
@@ -141,7 +145,6 @@ class Job(Base):
     )
 
     id: Mapped[str] = mapped_column(String(40), primary_key=True, default=lambda: new_id("job"))
-    kind: Mapped[str] = mapped_column(String(20), default="precompute")
     request_key: Mapped[str] = mapped_column(String(64))
     set_id: Mapped[str] = mapped_column(ForeignKey("response_sets.id", ondelete="CASCADE"), index=True)
     state: Mapped[str] = mapped_column(String(10), default="queued")

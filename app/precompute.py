@@ -7,6 +7,7 @@ already stored (a block is written once per set and speed node; its bytes are de
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import hmac
 import json
@@ -19,8 +20,9 @@ from sqlalchemy import delete, func, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.catalog import beam, get_bridge, get_vehicle, vehicle_model
+from app.catalog import get_bridge, get_vehicle
 from app.errors import Invalid, NotFound, NotPrecomputed, ServiceError
+from app.mapping import beam, vehicle_model
 from app.models import Job, ResponseBlockRecord, ResponseSetRecord, utcnow
 from app.physics.beam import Bridge as BeamBridge
 from app.physics.response_codec import (
@@ -140,9 +142,10 @@ def check_budget(estimate: SetEstimate, budget: PrecomputeBudget) -> None:
     fewer = f"lower n_speeds (here {n}) or narrow speed_kmh, {smaller_block}"
     if e.block_peak_bytes > budget.max_block_bytes:
         raise Invalid(
-            f"body: computing one block of this set needs about {_mib(e.block_peak_bytes)} of memory, "
+            "body",
+            f"computing one block of this set needs about {_mib(e.block_peak_bytes)} of memory, "
             f"above the budget of {_mib(budget.max_block_bytes)} (BFD_PRECOMPUTE_MAX_BLOCK_BYTES): "
-            + smaller_block
+            + smaller_block,
         )
     for limit, what in (
         (budget.max_set_bytes, "the budget of {} (BFD_PRECOMPUTE_MAX_SET_BYTES)"),
@@ -150,14 +153,16 @@ def check_budget(estimate: SetEstimate, budget: PrecomputeBudget) -> None:
     ):
         if e.set_bytes > limit:
             raise Invalid(
-                f"body: the set would hold {_mib(e.set_bytes)} ({n} speed nodes of "
-                f"{_mib(e.block_bytes)}), above {what.format(_mib(limit))}: {fewer}"
+                "body",
+                f"the set would hold {_mib(e.set_bytes)} ({n} speed nodes of "
+                f"{_mib(e.block_bytes)}), above {what.format(_mib(limit))}: {fewer}",
             )
     if e.cpu_s > budget.max_cpu_s:
         raise Invalid(
-            f"body: the set would take about {e.cpu_s:.0f} s of compute ({n} blocks of "
+            "body",
+            f"the set would take about {e.cpu_s:.0f} s of compute ({n} blocks of "
             f"{e.block_cpu_s:.1f} s on one core), above the budget of {budget.max_cpu_s:.0f} s "
-            f"(BFD_PRECOMPUTE_MAX_CPU_S): {fewer}"
+            f"(BFD_PRECOMPUTE_MAX_CPU_S): {fewer}",
         )
 
 
@@ -188,7 +193,7 @@ def request_precompute(
         model, deck = vehicle_model(vehicle), beam(bridge)
         rs = empty_response_set(model, deck, grid)
     except (ResponseError, ValueError) as exc:
-        raise Invalid(str(exc)) from None
+        raise Invalid("body", str(exc)) from None
     if budget is not None:
         check_budget(estimate_set(model, deck, rs), budget)
     record = ResponseSetRecord(
@@ -312,14 +317,7 @@ def block_tasks(*, session: Session, job: Job) -> list[BlockTask]:
             )
     if damaged:
         session.execute(delete(ResponseBlockRecord).where(ResponseBlockRecord.id.in_(damaged)))
-    bridge_data = {
-        "span_m": bridge.span_m,
-        "mass_per_length_kg_m": bridge.mass_per_length_kg_m,
-        "damping_ratio": bridge.damping_ratio,
-        "n_modes": bridge.n_modes,
-        "first_frequency_hz": bridge.first_frequency_hz,
-        "flexural_rigidity_n_m2": bridge.flexural_rigidity_n_m2,
-    }
+    bridge_data = dataclasses.asdict(beam(bridge))  # plain data, so it pickles to Dask workers
     return [
         BlockTask(record.id, i, bridge_data, vehicle.preset, dict(vehicle.parameters), dict(record.grid))
         for i in range(record.n_blocks)
@@ -429,8 +427,6 @@ SPEED_RANGE_KMH = (10.0, 200.0)
 class SetTooLarge(ServiceError):
     """A stored set larger than the API may hold (made before the budget, or the budget lowered)."""
 
-    status = 503
-
 
 def load_response_set(*, session: Session, set_id: str, max_bytes: int | None = None) -> ResponseSet:
     """Decode a complete set from its blocks; a block that fails its checksum is refused, and a
@@ -518,12 +514,6 @@ def pick_set(
     _not_precomputed(bridge_id, vehicle_id, speed_kmh, speed_uncertainty_kmh)
 
 
-def set_for_speed(*, session: Session, bridge_id: str, vehicle_id: str, speed_kmh: float) -> str:
-    """The id of the newest complete set covering the speed, or NotPrecomputed saying what to request."""
-    ranges = covering_ranges(session=session, bridge_id=bridge_id, vehicle_id=vehicle_id)
-    return pick_set(ranges, bridge_id, vehicle_id, speed_kmh)
-
-
 def _not_precomputed(
     bridge_id: str, vehicle_id: str, speed_kmh: float, speed_uncertainty_kmh: float = 0.0
 ) -> NoReturn:
@@ -531,9 +521,10 @@ def _not_precomputed(
     if lo < SPEED_RANGE_KMH[0] or hi > SPEED_RANGE_KMH[1]:
         # no set can cover it: asking for a precompute would only come back here
         raise Invalid(
-            f"speed_uncertainty_kmh: the band {lo:g}-{hi:g} km/h (speed_kmh +/- speed_uncertainty_kmh) "
+            "speed_uncertainty_kmh",
+            f"the band {lo:g}-{hi:g} km/h (speed_kmh +/- speed_uncertainty_kmh) "
             f"reaches outside the {SPEED_RANGE_KMH[0]:g}-{SPEED_RANGE_KMH[1]:g} km/h a response set "
-            "may cover; narrow it"
+            "may cover; narrow it",
         )
     what = f"{speed_kmh:g} km/h" if speed_uncertainty_kmh == 0 else f"the band {lo:g}-{hi:g} km/h"
     raise NotPrecomputed(

@@ -26,7 +26,7 @@ from app.physics.beam import Bridge, static_midspan_moment_nm
 from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
 from app.physics.dae import dae_curve, full_simulation
 from app.physics.presets import build_vehicle
-from app.physics.profiles import RoadProfile, synthesize_profile
+from app.physics.profile import RoadProfile
 from app.physics.response_codec import decode_set, encode_set
 from app.physics.responses import (
     ResponseError,
@@ -36,6 +36,7 @@ from app.physics.responses import (
     empty_response_set,
     fingerprint,
 )
+from app.physics.synthesis import synthesize_profile
 
 PRESET = "harris2007-5axle"
 PASSIVE_KNS_M = 10.0

@@ -16,28 +16,26 @@ The issue's goals: under the verify flood, the other key's p99 within 3x its unl
 under the body flood, /healthz and the query p99 under 200 ms and memory flat.
 """
 
+# first: one BLAS thread, for this process and those it starts, before numpy loads
+from _common import need_default_set, need_wrk
+
+# isort: split
+
+import argparse
 import os
+import re
+import shutil
+import tempfile
+import threading
+import time
+from pathlib import Path
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import httpx
+from api_load import ADMIN, LUA, build_database, figures, start_server
+from api_load import wrk as wrk_run
 
-import argparse  # noqa: E402
-import re  # noqa: E402
-import shutil  # noqa: E402
-import socket  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-import threading  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+from tests.support.floods import flood_without_key
 
-import httpx  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).parent))
-from api_load import ADMIN, CACHE, LUA, build_database, figures, start_server  # noqa: E402
-from api_load import wrk as wrk_run  # noqa: E402
-
-MiB = 2**20
 VERIFY_LUA = """
 wrk.method = "POST"
 wrk.headers["Content-Type"] = "application/json"
@@ -81,23 +79,6 @@ def ms(value: str) -> float:
     return float(m.group(1)) * {"us": 1e-3, "ms": 1.0, "s": 1e3}[m.group(2)]
 
 
-def body_flood(port: int, path: str, stop: threading.Event, count: list[int]) -> None:
-    body = (b"[" + b"[]," * (30 * MiB // 3))[: 30 * MiB]
-    head = (
-        f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
-        f"Content-Length: {len(body)}\r\n\r\n"
-    ).encode()
-    while not stop.is_set():
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
-                s.sendall(head)
-                s.sendall(body)
-                s.recv(4096)
-        except OSError:
-            pass
-        count[0] += 1
-
-
 def measure(base: str, query: Path, health: Path, seconds: int) -> tuple[dict, dict]:
     """The well-behaved key's queries and /healthz, side by side."""
     results: dict[str, str] = {}
@@ -121,10 +102,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2, help="uvicorn worker processes")
     parser.add_argument("--seconds", type=int, default=20, help="per phase")
     args = parser.parse_args()
-    if shutil.which("wrk") is None:
-        sys.exit("wrk is needed: apt-get install wrk")
-    if not CACHE.exists():
-        sys.exit(f"{CACHE} is missing: run benchmarks/dae_engine.py first")
+    need_wrk()
+    need_default_set()
     tmp = Path(tempfile.mkdtemp(prefix="bfd-abuse-"))
     url = args.database_url or f"sqlite:///{tmp / 'bfd.sqlite3'}"
     bridge_id = build_database(url)
@@ -183,7 +162,12 @@ def main() -> None:
 
         before = rss_mib(server.pid)
         stop, sent = threading.Event(), [0]
-        flooders = [threading.Thread(target=body_flood, args=(port, path, stop, sent)) for _ in range(4)]
+        flooders = [
+            threading.Thread(
+                target=flood_without_key, args=(port, path, stop, sent), kwargs={"timeout_s": 10.0}
+            )
+            for _ in range(4)
+        ]
         for t in flooders:
             t.start()
         time.sleep(1)

@@ -12,35 +12,35 @@ up, and measures:
 * verify with the default 9 dampings: 10 requests one after another (median, max).
 """
 
+# first: one BLAS thread, for this process and those it starts, before numpy loads
+from _common import CACHE, need_default_set, need_wrk
+
+# isort: split
+
+import argparse
 import os
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import httpx
 
-import argparse  # noqa: E402
-import re  # noqa: E402
-import shutil  # noqa: E402
-import socket  # noqa: E402
-import statistics  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Any  # noqa: E402
+from app.catalog import add_profile, create_bridge, ensure_presets
+from app.db import session_scope
+from app.local import SEED_BRIDGE
+from app.migrate import upgrade
+from app.physics.response_codec import decode_set, encode_block
+from app.physics.responses import ResponseGrid
+from app.physics.synthesis import synthesize_profile
+from app.precompute import finish_job, request_precompute, store_block
+from tests.support.servers import free_port
 
-import httpx  # noqa: E402
-
-from app.catalog import add_profile, create_bridge, ensure_presets  # noqa: E402
-from app.db import session_scope  # noqa: E402
-from app.local import SEED_BRIDGE  # noqa: E402
-from app.migrate import upgrade  # noqa: E402
-from app.physics.profiles import synthesize_profile  # noqa: E402
-from app.physics.response_codec import decode_set, encode_block  # noqa: E402
-from app.physics.responses import ResponseGrid  # noqa: E402
-from app.precompute import finish_job, request_precompute, store_block  # noqa: E402
-
-CACHE = Path(__file__).parent / ".cache" / "default-set.bfdrs"
 ADMIN = "benchmark-admin-key-0123456789"
 LUA = """
 delay = function()
@@ -86,12 +86,6 @@ def build_database(url: str) -> str:
         return bridge.id
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def wrk(base: str, script: Path, connections: int, seconds: int) -> str:
     command = ["wrk", "-t2", f"-c{connections}", f"-d{seconds}s", "--latency", "-s", str(script), base]
     return subprocess.run(command, capture_output=True, text=True).stdout
@@ -122,10 +116,8 @@ def main() -> None:
         "--rate", type=int, default=300, help="requests/s offered by all connections together"
     )
     args = parser.parse_args()
-    if shutil.which("wrk") is None:
-        sys.exit("wrk is needed: apt-get install wrk")
-    if not CACHE.exists():
-        sys.exit(f"{CACHE} is missing: run benchmarks/dae_engine.py first")
+    need_wrk()
+    need_default_set()
     tmp = Path(tempfile.mkdtemp(prefix="bfd-load-"))
     url = args.database_url or f"sqlite:///{tmp / 'bfd.sqlite3'}"
     t0 = time.perf_counter()

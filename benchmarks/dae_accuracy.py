@@ -14,32 +14,32 @@ measures, each against a full simulation on the same knots and time steps:
 Prints one line per case and the worst and median of each measure; `--cases N` sets the count.
 """
 
-import os
+# first: one BLAS thread, for this process and those it starts, before numpy loads
+import _common  # noqa: F401
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+# isort: split
 
-import argparse  # noqa: E402
-import statistics  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
 
-import numpy as np  # noqa: E402
-from scipy.optimize import minimize_scalar  # noqa: E402
+import numpy as np
+from scipy.optimize import minimize_scalar
 
-from app.physics.beam import Bridge  # noqa: E402
-from app.physics.dae import (  # noqa: E402
-    _barycentric_matrix,
+from app.physics.beam import Bridge
+from app.physics.dae import (
     dae_curve,
+    damping_weights,
     full_simulation,
     histories_at_speed,
     ramp_scale_factors,
 )
-from app.physics.presets import build_vehicle  # noqa: E402
-from app.physics.profiles import synthesize_profile, with_pothole, with_step  # noqa: E402
-from app.physics.response_codec import CODECS, decode_set, encode_set  # noqa: E402
-from app.physics.responses import ResponseGrid, compute_response_set  # noqa: E402
+from app.physics.presets import build_vehicle
+from app.physics.response_codec import CODECS, decode_set, encode_set
+from app.physics.responses import ResponseGrid, compute_response_set
+from app.physics.synthesis import synthesize_profile, with_pothole, with_step
 
 ROUGHNESS = ["A", "B", "C", "D", 32e-6, 64e-6]
 
@@ -100,7 +100,7 @@ def main() -> None:
         cs = np.concatenate([c_rand, sweep, [result.optimal_damping_kns_m]])
         daf = full_simulation(truck, bridge, rs, profile, v, cs).daf[:, 0]
         H = histories_at_speed(rs, s, v)
-        dae_rand = (_barycentric_matrix(rs, c_rand) @ H).max(axis=1)
+        dae_rand = (damping_weights(rs, c_rand) @ H).max(axis=1)
         e_arb = float(np.abs(dae_rand - daf[:4]).max())
         # choice: the full simulation's own minimum, refined around the best sweep point
         j = int(np.argmin(daf[4:-1]))

@@ -8,18 +8,18 @@ roads and the 41 dampings for each variable and P: the interpolation error alone
 interpolation and no storage rounding.  About 1.5 minutes.
 """
 
-import os
+# first: one BLAS thread, for this process and those it starts, before numpy loads
+import _common  # noqa: F401
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+# isort: split
 
-import numpy as np  # noqa: E402
-from numpy.polynomial import chebyshev  # noqa: E402
+import numpy as np
+from numpy.polynomial import chebyshev
 
-from app.physics.beam import Bridge  # noqa: E402
-from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing  # noqa: E402
-from app.physics.presets import build_vehicle  # noqa: E402
-from app.physics.profiles import synthesize_profile  # noqa: E402
+from app.physics.beam import Bridge
+from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
+from app.physics.presets import build_vehicle
+from app.physics.synthesis import synthesize_profile
 
 VARIABLES = {
     "c": (lambda c: c, lambda t: t),

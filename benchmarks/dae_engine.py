@@ -12,36 +12,30 @@ Writes the set (float32) to benchmarks/.cache/default-set.bfdrs (or --out) for
 benchmarks/dae_accuracy.py.
 """
 
-import os
+# first: one BLAS thread, for this process and those it starts, before numpy loads
+from _common import CACHE, percentile
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+# isort: split
 
-import argparse  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
-from concurrent.futures import ProcessPoolExecutor  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import statistics
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from app.physics.beam import Bridge  # noqa: E402
-from app.physics.dae import dae_curve  # noqa: E402
-from app.physics.presets import build_vehicle  # noqa: E402
-from app.physics.profiles import synthesize_profile  # noqa: E402
-from app.physics.response_codec import CODECS, encode_set  # noqa: E402
-from app.physics.responses import ResponseGrid, compute_block, empty_response_set  # noqa: E402
-
-CACHE = Path(__file__).parent / ".cache" / "default-set.bfdrs"
+from app.physics.beam import Bridge
+from app.physics.dae import dae_curve
+from app.physics.presets import build_vehicle
+from app.physics.response_codec import CODECS, encode_set
+from app.physics.responses import ResponseGrid, compute_block, empty_response_set
+from app.physics.synthesis import synthesize_profile
 
 
 def _block(args):
     grid, i = args
     return compute_block(build_vehicle("harris2007-5axle"), Bridge(), grid, i)
-
-
-def percentile(values, q):
-    return float(np.percentile(np.asarray(values), q))
 
 
 def main() -> None:

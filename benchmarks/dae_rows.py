@@ -9,24 +9,24 @@
    the query time of each.
 """
 
-import os
+# first: one BLAS thread, for this process and those it starts, before numpy loads
+from _common import CACHE
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+# isort: split
 
-import statistics  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import statistics
+import sys
+import time
+from pathlib import Path
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from app.physics import dae  # noqa: E402
-from app.physics.beam import Bridge, static_midspan_moment_nm  # noqa: E402
-from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing  # noqa: E402
-from app.physics.presets import build_vehicle  # noqa: E402
-from app.physics.profiles import synthesize_profile, with_pothole  # noqa: E402
-from app.physics.response_codec import decode_set  # noqa: E402
+from app.physics import dae
+from app.physics.beam import Bridge, static_midspan_moment_nm
+from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
+from app.physics.presets import build_vehicle
+from app.physics.response_codec import decode_set
+from app.physics.synthesis import synthesize_profile, with_pothole
 
 
 def sampling() -> None:
@@ -96,6 +96,4 @@ def two_stage(path: Path) -> None:
 
 if __name__ == "__main__":
     sampling()
-    two_stage(
-        Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).parent / ".cache" / "default-set.bfdrs"
-    )
+    two_stage(Path(sys.argv[1]) if len(sys.argv) > 1 else CACHE)

@@ -5,23 +5,24 @@ sees numpy's buffers) for: one full crossing, the batched responses to 600 unit 
 for nine damping values, and how the cost grows with approach length, ramp count and mode count.
 """
 
+# first: one BLAS thread, for this process and those it starts, before numpy loads
+import _common  # noqa: F401
+
+# isort: split
+
 import os
+import platform
+import statistics
+import time
+import tracemalloc
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+import numpy as np
 
-import platform  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
-import tracemalloc  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from app.physics.beam import Bridge  # noqa: E402
-from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing  # noqa: E402
-from app.physics.presets import build_vehicle  # noqa: E402
-from app.physics.profiles import synthesize_profile  # noqa: E402
-from app.physics.ramps import unit_ramp_responses  # noqa: E402
+from app.physics.beam import Bridge
+from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
+from app.physics.presets import build_vehicle
+from app.physics.ramps import unit_ramp_responses
+from app.physics.synthesis import synthesize_profile
 
 TRUCK = build_vehicle("harris2007-5axle")
 NINE = np.linspace(5e3, 45e3, 9)

@@ -6,26 +6,26 @@ function the API calls, then `workers.runner.run` until the job is done.  Prints
 claim to done, the speed-up, and checks the two runs stored byte-identical blocks.
 """
 
-import os
+# first: one BLAS thread, for this process and those it starts, before numpy loads
+import _common  # noqa: F401
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+# isort: split
 
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import tempfile
+import time
+from pathlib import Path
 
-from sqlalchemy import select  # noqa: E402
+from sqlalchemy import select
 
-from app.catalog import create_bridge, ensure_presets  # noqa: E402
-from app.db import session_scope  # noqa: E402
-from app.local import SEED_BRIDGE  # noqa: E402
-from app.migrate import upgrade  # noqa: E402
-from app.models import ResponseBlockRecord  # noqa: E402
-from app.physics.responses import ResponseGrid  # noqa: E402
-from app.precompute import get_job, request_precompute  # noqa: E402
-from app.settings import Settings  # noqa: E402
-from workers.runner import run  # noqa: E402
+from app.catalog import create_bridge, ensure_presets
+from app.db import session_scope
+from app.local import SEED_BRIDGE
+from app.migrate import upgrade
+from app.models import ResponseBlockRecord
+from app.physics.responses import ResponseGrid
+from app.precompute import get_job, request_precompute
+from app.settings import Settings
+from workers.runner import run
 
 
 def once(n_workers: int) -> tuple[float, list[bytes]]:

@@ -17,6 +17,11 @@ Exits with status 1 on any error: non-2xx responses, socket errors, errors in th
 worker process that went away during the run.  A shorter check: `--seconds 40 --sample-s 2`.
 """
 
+# first: one BLAS thread, for this process and those it starts, before numpy loads
+from _common import need_default_set, need_wrk
+
+# isort: split
+
 import argparse
 import re
 import shutil
@@ -27,14 +32,9 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-# first: api_load sets the BLAS thread variables (for this process and the server) before numpy loads
-from api_load import ADMIN, CACHE, LUA, build_database, start_server, summary
-
-# isort: split
 import httpx
 import numpy as np
+from api_load import ADMIN, LUA, build_database, start_server, summary
 
 MIB = 1024 * 1024
 
@@ -117,10 +117,8 @@ def main() -> None:
         "--out", type=Path, default=Path(__file__).parent / "soak-rss.png", help="PNG of RSS over time"
     )
     args = parser.parse_args()
-    if shutil.which("wrk") is None:
-        sys.exit("wrk is needed: apt-get install wrk")
-    if not CACHE.exists():
-        sys.exit(f"{CACHE} is missing: run benchmarks/dae_engine.py first")
+    need_wrk()
+    need_default_set()
     if not Path("/proc/self/status").exists():
         sys.exit("RSS is read from /proc: Linux only")
     tmp = Path(tempfile.mkdtemp(prefix="bfd-soak-"))

@@ -4,7 +4,7 @@ road of the paper's artificial class 'B' (G_d(n0) = 32e-6 m^3, w = 2), 0.3 m tyr
 import json
 from pathlib import Path
 
-from app.physics.profiles import synthesize_profile
+from app.physics.synthesis import synthesize_profile
 
 profile = synthesize_profile(60.0, roughness=32e-6, seed=2007, x0_m=-50.0)
 example = {

@@ -6,6 +6,7 @@ import asyncio
 import pytest
 
 from app.api.admission import Busy, ClientGone, Lane, TooManyWaiting
+from app.api.errors import status_of
 
 
 def _lane(**kw):
@@ -64,7 +65,7 @@ def test_a_full_queue_is_503_and_a_key_over_its_share_is_429():
         with pytest.raises(Busy) as busy:
             async with lane.turn("e"):
                 pass
-        assert busy.value.status == 503 and busy.value.headers["Retry-After"] == "1"
+        assert status_of(busy.value) == 503 and busy.value.headers["Retry-After"] == "1"
         # "a" holds one running slot; one more would be its second of two, so allowed in
         # principle, but the queue is full: with room, the share counts
         release.set()
@@ -75,7 +76,7 @@ def test_a_full_queue_is_503_and_a_key_over_its_share_is_429():
         with pytest.raises(TooManyWaiting) as many:
             async with lane.turn("a"):
                 pass
-        assert many.value.status == 429 and "at most 2" in many.value.message
+        assert status_of(many.value) == 429 and "at most 2" in many.value.message
         async with asyncio.timeout(5):
             release.set()
             await asyncio.gather(*held)

@@ -12,7 +12,8 @@ from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
 from app.physics.dae import dae_curve
 from app.physics.presets import build_vehicle
-from app.physics.profiles import RoadProfile, synthesize_profile
+from app.physics.profile import RoadProfile
+from app.physics.synthesis import synthesize_profile
 from app.settings import Settings
 from workers.runner import run
 
@@ -156,16 +157,16 @@ def test_optimal_damping_409_then_precompute_then_answer(api, dask_client):
     assert answer.status_code == 200, answer.json()
     body = answer.json()
     # the same as the engine directly on the stored set and the stored profile
-    rs = api.app.state.cache.get(body["response_set_id"], lambda: None)
+    rs = api.app.state.caches.sets.get(body["response_set_id"], lambda: None)
     p = _profile_json()
     expected = dae_curve(rs, RoadProfile(p["x0_m"], p["dx_m"], np.asarray(p["elevation_m"])), ASK_KMH)
     assert body["damping_kns_m"] == pytest.approx(expected.optimal_damping_kns_m, abs=1e-9)
     assert body["dae"] == pytest.approx(expected.dae_optimal, abs=1e-9)
     assert body["passive_damping_kns_m"] == 10.0 and body["profile_version"] == 1
     assert len(body["curve"]["dae"]) == len(body["curve"]["damping_kns_m"])
-    assert api.app.state.cache.loads == 1  # the second request below is served from memory
+    assert api.app.state.caches.sets.loads == 1  # the second request below is served from memory
     api.post(f"/v1/bridges/{bridge_id}/optimal-damping", headers=key, json=ask)
-    assert api.app.state.cache.loads == 1 and api.app.state.cache.hits >= 2
+    assert api.app.state.caches.sets.loads == 1 and api.app.state.caches.sets.hits >= 2
 
     # verify: full simulation beside the DAE, the optimum refined between the sweep's points; all
     # of it against the full simulations of an independent dense sweep

@@ -12,13 +12,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import LIVE_ADMIN, db_snapshot, seed_small_set
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from app.api.main import create_app
 from app.settings import Settings
+from tests.support.databases import db_snapshot
+from tests.support.seeding import seed_small_set
+from tests.support.servers import LIVE_ADMIN
 
 ADMIN = {"X-API-Key": LIVE_ADMIN}
 TRUCK = "harris2007-5axle"
@@ -225,7 +227,7 @@ numbers = st.one_of(
     st.text(max_size=5),
 )
 
-# the rules (app/inputs.py, app/physics/profiles.py, app/api/schemas.py), written out again
+# the rules (app/inputs.py, app/physics/profile.py, app/api/schemas.py), written out again
 MAX_OFFSET_M = 10_000  # the first sample within 10 km of the deck
 MAX_LENGTH_M = 10_000  # at most 10 km long
 MAX_SPACING_M = 10  # samples at most 10 m apart (and more than 0)
@@ -323,10 +325,10 @@ def _newest_version(api) -> int:
     from sqlalchemy import func, select
 
     from app.db import session_scope
-    from app.models import RoadProfile
+    from app.models import ProfileRow
 
     with session_scope(api.db_url) as session:
-        query = select(func.max(RoadProfile.version)).where(RoadProfile.bridge_id == api.bridge_id)
+        query = select(func.max(ProfileRow.version)).where(ProfileRow.bridge_id == api.bridge_id)
         return session.scalar(query) or 0
 
 
@@ -513,10 +515,12 @@ def _check_query(api, outcomes, expected_answer, query):
 
 
 def test_generated_queries_are_answered_exactly_when_valid(api):
-    from app.catalog import current_profile_ref, get_profile, profile_physics
+    from app.catalog import current_profile_ref, get_profile
     from app.db import session_scope
+    from app.mapping import profile_physics
     from app.physics.dae import dae_curve
-    from app.precompute import load_response_set, set_for_speed
+    from app.precompute import load_response_set
+    from tests.support.queries import set_for_speed
 
     with session_scope(api.db_url) as session:  # the answer computed offline, from the stored data
         set_id = set_for_speed(session=session, bridge_id=api.bridge_id, vehicle_id=TRUCK, speed_kmh=81.0)

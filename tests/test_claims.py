@@ -14,7 +14,6 @@ from datetime import timedelta
 from functools import cache
 
 import pytest
-from conftest import wait_until
 from sqlalchemy import event, func, select, text, update
 
 from app.catalog import create_bridge
@@ -30,10 +29,11 @@ from app.precompute import (
     finish_job,
     load_response_set,
     request_precompute,
-    set_for_speed,
     store_block,
     withdraw_set,
 )
+from tests.support.queries import set_for_speed
+from tests.support.servers import wait_until
 from workers.tasks import compute_block_bytes
 
 PAPER = BridgeIn(name="paper", span_m=10.0, first_frequency_hz=10.0, mass_per_length_kg_m=17125.0)
@@ -157,7 +157,7 @@ def _together(*calls) -> tuple[list, list[BaseException]]:
 
 
 # the claim's candidate query (the refresh of the winner selects by id, after its UPDATE)
-CANDIDATE = "SELECT jobs.id, jobs.kind"
+CANDIDATE = "SELECT jobs.id, jobs.request_key"
 
 
 @pytest.mark.parametrize("n", [2, 6])

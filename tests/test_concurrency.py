@@ -13,22 +13,23 @@ import time
 import httpx
 import numpy as np
 import pytest
-from conftest import LIVE_ADMIN, LiveServer, seed_small_set, wait_until
-from distributed import Client, LocalCluster
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
-from app.api.cache import TtlCache
-from app.api.compute import LOOKUP_TTL_S
 from app.api.main import create_app
-from app.catalog import add_profile, profile_physics
+from app.cache import TtlCache
+from app.catalog import add_profile
 from app.db import session_scope
-from app.models import Job, RoadProfile
+from app.mapping import profile_physics
+from app.models import Job, ProfileRow
 from app.physics.dae import dae_curve
-from app.physics.profiles import synthesize_profile
 from app.physics.responses import ResponseGrid
+from app.physics.synthesis import synthesize_profile
 from app.precompute import load_response_set, request_precompute
+from app.queries import LOOKUP_TTL_S
 from app.settings import Settings
+from tests.support.seeding import run_jobs, seed_small_set
+from tests.support.servers import LIVE_ADMIN, LiveServer, wait_until
 from workers.runner import run
 
 ADMIN = {"X-API-Key": LIVE_ADMIN}
@@ -84,10 +85,7 @@ def test_answers_come_from_one_profile_version_and_one_complete_set(db_url, tmp_
         assert put.status_code == 200 and put.json()["version"] == 2
         job = httpx.post(f"{server.base}/v1/bridges/{bridge_id}/precompute", headers=ADMIN, json=WIDER).json()
         # the worker stores block after block while the queries go on
-        cluster = LocalCluster(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None)
-        with Client(cluster) as client:
-            run(Settings(database_url=db_url, worker_poll_s=0.05), client=client, until_idle=True)
-        cluster.close()
+        run_jobs(db_url, threads=1)
         completed_at = time.monotonic()
         # every client, the one beyond the old set's speeds too, has an answer it sent past the
         # lifetime in which a process may still answer from the older set (plus a margin)
@@ -103,7 +101,7 @@ def test_answers_come_from_one_profile_version_and_one_complete_set(db_url, tmp_
         new_set = session.get(Job, job["job_id"]).set_id
         profiles = {
             r.version: profile_physics(r)
-            for r in session.scalars(select(RoadProfile).where(RoadProfile.bridge_id == bridge_id))
+            for r in session.scalars(select(ProfileRow).where(ProfileRow.bridge_id == bridge_id))
         }
         sets = {
             s: load_response_set(session=session, set_id=s)
@@ -165,7 +163,7 @@ def test_another_process_uses_a_new_version_and_set_within_the_lookup_lifetime(d
     settings = Settings(database_url=db_url, admin_api_key=LIVE_ADMIN, rate_limit_per_s=0, worker_poll_s=0.05)
     clock = FakeClock()
     with TestClient(create_app(settings)) as api:
-        api.app.state.lookups.clock = clock
+        api.app.state.caches.lookups.clock = clock
         opt = f"/v1/bridges/{bridge_id}/optimal-damping"
 
         def ask(speed):
@@ -248,7 +246,7 @@ def test_every_subprocess_run_in_the_tests_has_a_timeout():
     from pathlib import Path
 
     missing: Counter = Counter()
-    for path in sorted(Path(__file__).parent.glob("*.py")):
+    for path in sorted(Path(__file__).parent.rglob("*.py")):  # tests/support too
         for node in ast.walk(ast.parse(path.read_text())):
             if (
                 isinstance(node, ast.Call)

@@ -9,8 +9,8 @@ from scipy.integrate import solve_ivp
 from app.physics.beam import Bridge, influence_moment, max_static_midspan_moment_nm, static_midspan_moment_nm
 from app.physics.crossing import Crossing, CrossingError, ProfileRoad, simulate_crossing
 from app.physics.presets import build_vehicle
-from app.physics.profiles import RoadProfile, unit_ramp_coefficients
-from app.physics.ramps import unit_ramp_responses
+from app.physics.profile import RoadProfile
+from app.physics.ramps import unit_ramp_coefficients, unit_ramp_responses
 from app.physics.vehicle import GRAVITY_M_S2
 
 

@@ -11,8 +11,8 @@ import pytest
 
 from app.physics.crossing import CoupledSystem, base_transition, run_approach, time_grid
 from app.physics.dae import (
-    _barycentric_matrix,
     dae_curve,
+    damping_weights,
     full_simulation,
     histories_at_speed,
     node_histories,
@@ -20,7 +20,7 @@ from app.physics.dae import (
     speed_weights,
 )
 from app.physics.presets import build_vehicle
-from app.physics.profiles import RoadProfile, synthesize_profile, with_pothole, with_step
+from app.physics.profile import RoadProfile
 from app.physics.ramps import UnitRampRoad
 from app.physics.response_codec import (
     ResponseFormatError,
@@ -37,6 +37,7 @@ from app.physics.responses import (
     response_layout,
     rigid_translation,
 )
+from app.physics.synthesis import synthesize_profile, with_pothole, with_step
 
 GRID = ResponseGrid(
     speed_min_kmh=80.0, speed_max_kmh=84.0, n_speeds=5, n_dampings=5, approach_m=20.0, window_fraction=0.3
@@ -112,7 +113,7 @@ def test_dae_between_speed_and_damping_nodes(small_set, truck, paper_bridge):
     dampings = np.array([6.3, 10.0, 17.7, 31.0, 44.2])
     for v in (80.4, 81.5, 83.7):
         H = histories_at_speed(small_set, ramp_scale_factors(small_set, profile), v)
-        dae = (_barycentric_matrix(small_set, dampings) @ H).max(axis=1)
+        dae = (damping_weights(small_set, dampings) @ H).max(axis=1)
         daf = full_simulation(truck, paper_bridge, small_set, profile, v, dampings).daf[:, 0]
         assert np.abs(dae - daf).max() <= 3e-3, (v, dae, daf)
 
@@ -140,9 +141,9 @@ def test_damping_interpolation_reproduces_polynomials_in_theta(small_set):
     """Barycentric weights on Chebyshev-Lobatto nodes: exact for every polynomial of degree < P in
     theta (wrong end weights or first-kind weights fail this), and the identity at the nodes."""
     nodes = GRID.damping_nodes_kns_m()
-    np.testing.assert_allclose(_barycentric_matrix(small_set, nodes), np.eye(len(nodes)), atol=1e-12)
+    np.testing.assert_allclose(damping_weights(small_set, nodes), np.eye(len(nodes)), atol=1e-12)
     c = np.linspace(5, 45, 37)
-    L = _barycentric_matrix(small_set, c)
+    L = damping_weights(small_set, c)
     theta, theta_nodes = GRID.theta(c), GRID.theta(nodes)
     for degree in range(len(nodes)):
         np.testing.assert_allclose(L @ theta_nodes**degree, theta**degree, rtol=0, atol=1e-12)
@@ -154,12 +155,12 @@ def test_optimum_is_the_continuous_minimum_of_the_curve(small_set):
     result = dae_curve(small_set, profile, 81.3)
     H = histories_at_speed(small_set, ramp_scale_factors(small_set, profile), 81.3)
     dense = np.linspace(5, 45, 4001)
-    brute = (_barycentric_matrix(small_set, dense) @ H).max(axis=1)
+    brute = (damping_weights(small_set, dense) @ H).max(axis=1)
     assert result.dae_optimal <= brute.min() + 1e-6
     assert result.dae_optimal == pytest.approx(
-        (_barycentric_matrix(small_set, [result.optimal_damping_kns_m]) @ H).max(), abs=1e-12
+        (damping_weights(small_set, [result.optimal_damping_kns_m]) @ H).max(), abs=1e-12
     )
-    assert result.dae_passive == pytest.approx((_barycentric_matrix(small_set, [10.0]) @ H).max(), abs=1e-12)
+    assert result.dae_passive == pytest.approx((damping_weights(small_set, [10.0]) @ H).max(), abs=1e-12)
     assert result.dae_optimal <= result.dae_passive
     assert result.dae.shape == result.damping_kns_m.shape
 
@@ -193,7 +194,7 @@ def test_robust_optimum_minimises_the_worst_dae_over_the_band(small_set):
     s = ramp_scale_factors(small_set, profile)
 
     def worst(c):
-        L = _barycentric_matrix(small_set, [c])
+        L = damping_weights(small_set, [c])
         return max((L @ histories_at_speed(small_set, s, v)).max() for v in speeds)
 
     assert robust.dae_optimal == pytest.approx(worst(robust.optimal_damping_kns_m), abs=1e-9)
@@ -411,7 +412,7 @@ def low_set(truck, paper_bridge):
 def test_peak_rows_hold_the_max_at_low_speed(low_set):
     from app.physics.dae import peak_rows
 
-    L = _barycentric_matrix(low_set, np.linspace(5, 45, 401))
+    L = damping_weights(low_set, np.linspace(5, 45, 401))
     for seed in range(40, 52):
         profile = with_pothole(_road(seed, "D"), 1.0 + 0.7 * (seed - 40), 0.3, 0.04)
         for v in (60.0, 60.5):

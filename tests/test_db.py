@@ -12,15 +12,17 @@ from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import select, update
 
-from app.catalog import add_profile, create_bridge, create_vehicle, current_profile, profile_physics
+from app.catalog import add_profile, create_bridge, create_vehicle, current_profile
 from app.db import get_engine, session_scope
 from app.errors import Invalid, NotFound, NotPrecomputed
 from app.inputs import BridgeIn
+from app.mapping import profile_physics
 from app.migrate import current_revision, head_revision, upgrade
-from app.models import Base, Job, RoadProfile, utcnow
-from app.physics.profiles import RoadProfile as PhysicsProfile
+from app.models import Base, Job, ProfileRow, utcnow
+from app.physics.profile import RoadProfile as PhysicsProfile
 from app.physics.responses import ResponseGrid
-from app.precompute import claim_job, request_precompute, set_for_speed
+from app.precompute import claim_job, request_precompute
+from tests.support.queries import set_for_speed
 
 PAPER = BridgeIn(name="paper", span_m=10.0, first_frequency_hz=10.0, mass_per_length_kg_m=17125.0)
 GRID = ResponseGrid(speed_min_kmh=80.0, speed_max_kmh=82.0, n_speeds=3, n_dampings=3, approach_m=10.0)
@@ -28,7 +30,7 @@ GRID = ResponseGrid(speed_min_kmh=80.0, speed_max_kmh=82.0, n_speeds=3, n_dampin
 
 def test_migrations_build_exactly_the_models(empty_db_url):
     upgrade(empty_db_url)
-    assert current_revision(empty_db_url) == head_revision() == "0002"
+    assert current_revision(empty_db_url) == head_revision() == "0003"
     with get_engine(empty_db_url).connect() as connection:
         diff = compare_metadata(MigrationContext.configure(connection), Base.metadata)
     assert diff == [], diff
@@ -67,9 +69,7 @@ def test_profile_uploads_are_versions(db_url):
                 source="json",
             )
     with session_scope(db_url) as session:
-        versions = session.scalars(
-            select(RoadProfile.version).where(RoadProfile.bridge_id == bridge_id)
-        ).all()
+        versions = session.scalars(select(ProfileRow.version).where(ProfileRow.bridge_id == bridge_id)).all()
         assert sorted(versions) == [1, 2, 3]
         latest = current_profile(session=session, bridge_id=bridge_id)
         assert latest is not None and latest.version == 3

@@ -16,15 +16,6 @@ import time
 
 import httpx
 import pytest
-from conftest import (
-    LIVE_ADMIN,
-    LiveServer,
-    _drop_postgres_database,
-    _fresh_postgres_database,
-    live_grid,
-    seed_small_set,
-    wait_until,
-)
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select, update
 
@@ -32,14 +23,17 @@ from app.api.main import create_app
 from app.catalog import create_bridge
 from app.db import session_scope
 from app.inputs import BridgeIn
-from app.models import Job, ResponseBlockRecord, ResponseSetRecord, RoadProfile
+from app.models import Job, ProfileRow, ResponseBlockRecord, ResponseSetRecord
 from app.physics.beam import Bridge
 from app.physics.presets import build_vehicle
-from app.physics.profiles import synthesize_profile
 from app.physics.response_codec import encode_block
 from app.physics.responses import ResponseGrid, compute_block
+from app.physics.synthesis import synthesize_profile
 from app.precompute import request_precompute
 from app.settings import Settings
+from tests.support.databases import drop_postgres_database, fresh_postgres_database, migrated
+from tests.support.seeding import live_grid, seed_small_set
+from tests.support.servers import LIVE_ADMIN, LiveServer, wait_until
 
 ADMIN = {"X-API-Key": LIVE_ADMIN}
 TRUCK = "harris2007-5axle"
@@ -206,7 +200,7 @@ def test_api_restarted_under_load_loses_nothing(db_url, tmp_path):
     assert all(killed_at - 0.05 <= o[1] and o[0] <= back_at + 0.05 for o in failures), failures
     assert any(o[0] > back_at and o[3] == 200 for o in outcomes)
     with session_scope(db_url) as session:
-        stored = set(session.scalars(select(RoadProfile.version).where(RoadProfile.bridge_id == bridge_id)))
+        stored = set(session.scalars(select(ProfileRow.version).where(ProfileRow.bridge_id == bridge_id)))
     assert set(acknowledged) <= stored  # every acknowledged upload is there
     assert LIVE_ADMIN not in server.log()
     assert after.status_code == 200 and after.json()["damping_kns_m"] == baseline
@@ -325,16 +319,10 @@ class Proxy:
 def test_database_outage_gives_503_at_once_and_recovers_by_itself(tmp_path):
     from sqlalchemy.engine import make_url
 
-    from app.catalog import ensure_presets
-    from app.migrate import upgrade
-
-    direct = _fresh_postgres_database()
+    direct = fresh_postgres_database()
     proxy = Proxy(make_url(direct).port or 5432)
     try:
-        upgrade(direct)
-        with session_scope(direct) as session:
-            ensure_presets(session=session)
-        bridge_id = seed_small_set(direct)
+        bridge_id = seed_small_set(migrated(direct))
         through = (
             make_url(direct).set(host="127.0.0.1", port=proxy.port).render_as_string(hide_password=False)
         )
@@ -385,7 +373,7 @@ def test_database_outage_gives_503_at_once_and_recovers_by_itself(tmp_path):
             server.stop()
     finally:
         proxy.cut()
-        _drop_postgres_database(direct)
+        drop_postgres_database(direct)
 
 
 # ---- a corrupted stored response set ----------------------------------------------------------
@@ -440,9 +428,10 @@ def test_corrupted_set_is_refused_withdrawn_and_never_used(db_url, caplog, dask_
 def test_a_write_whose_commit_fails_is_not_acknowledged(db_url, monkeypatch):
     """201/200 means stored: the commit happens before the response, so a failing commit is a 503
     and the database keeps what it had (the restart test above could only catch this by luck)."""
-    from conftest import db_snapshot
     from sqlalchemy.exc import OperationalError
     from sqlalchemy.orm import Session
+
+    from tests.support.databases import db_snapshot
 
     bridge_id = seed_small_set(db_url)
     with TestClient(create_app(Settings(database_url=db_url, admin_api_key=LIVE_ADMIN))) as api:
@@ -471,7 +460,7 @@ _PAPER_REST = {"first_frequency_hz": 10.0, "mass_per_length_kg_m": 17125.0}
 def test_bfd_up_stopped_by_sigterm_takes_its_worker_along(tmp_path):
     """uvicorn re-raises SIGTERM after its shutdown, so `bfd up` dies before any `finally`: its
     worker must stop by itself, give its job back to the queue and lose nothing."""
-    from conftest import free_port
+    from tests.support.servers import free_port
 
     url = f"sqlite:///{tmp_path / 'bfd.sqlite3'}"
     env = {k: v for k, v in os.environ.items() if not k.startswith("BFD_")}

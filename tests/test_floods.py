@@ -4,29 +4,23 @@ The latency bound (200 ms at p99) is far above the unloaded figures (a few ms) s
 passes; the behaviour it guards against took seconds per request (a body parsed before the key
 check: ~8 s of event loop for 32 MiB of nested JSON)."""
 
-import socket
 import statistics
 import threading
 import time
 
 import httpx
 import pytest
-from conftest import LIVE_ADMIN, LiveServer, seed_small_set, wait_until
 
-from app.catalog import ensure_presets
-from app.db import session_scope
-from app.migrate import upgrade
-
-MiB = 2**20
+from tests.support.databases import migrated
+from tests.support.floods import flood_without_key
+from tests.support.seeding import seed_small_set
+from tests.support.servers import LIVE_ADMIN, LiveServer, wait_until
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("floods")
-    url = f"sqlite:///{tmp / 'bfd.sqlite3'}"
-    upgrade(url)
-    with session_scope(url) as session:
-        ensure_presets(session=session)
+    url = migrated(f"sqlite:///{tmp / 'bfd.sqlite3'}")
     bridge_id = seed_small_set(url)
     live = LiveServer(url, tmp / "server.log").start()
     try:
@@ -38,23 +32,6 @@ def server(tmp_path_factory):
 def _rss_kib(pid: int) -> int:
     with open(f"/proc/{pid}/status") as f:
         return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
-
-
-def _flood_without_key(port: int, path: str, stop: threading.Event, sent: list[int]) -> None:
-    body = (b"[" + b"[]," * (30 * MiB // 3))[: 30 * MiB]
-    head = (
-        f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
-        f"Content-Length: {len(body)}\r\n\r\n"
-    ).encode()
-    while not stop.is_set():
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
-                s.sendall(head)
-                s.sendall(body)  # the server answers and hangs up long before this ends
-                s.recv(4096)
-        except OSError:
-            pass
-        sent[0] += 1
 
 
 def _p99_ms(times: list[float]) -> float:
@@ -85,7 +62,7 @@ def test_clients_without_a_key_sending_30_mib_bodies_stop_nothing(server):
         before = _rss_kib(live.process.pid)
         stop, sent = threading.Event(), [0]
         flooders = [
-            threading.Thread(target=_flood_without_key, args=(live.port, query, stop, sent)) for _ in range(4)
+            threading.Thread(target=flood_without_key, args=(live.port, query, stop, sent)) for _ in range(4)
         ]
         for t in flooders:
             t.start()

@@ -22,20 +22,16 @@ from app.api.main import create_app
 from app.catalog import add_profile, create_bridge
 from app.db import get_engine, session_scope
 from app.inputs import BridgeIn
-from app.models import Job, RoadProfile
+from app.models import Job, ProfileRow
 from app.physics.beam import Bridge
 from app.physics.presets import build_vehicle
-from app.physics.profiles import (
-    MAX_PROFILE_SAMPLES,
-    ProfileError,
-    parse_csv_profile,
-    parse_erd_profile,
-    resample,
-    synthesize_profile,
-)
+from app.physics.profile import MAX_PROFILE_SAMPLES, ProfileError
+from app.physics.resample import resample
 from app.physics.response_codec import encode_block
 from app.physics.responses import ResponseGrid, compute_block, empty_response_set
+from app.physics.synthesis import synthesize_profile
 from app.precompute import BlockTask, estimate_set, request_precompute
+from app.profile_files import parse_csv_profile, parse_erd_profile
 from app.settings import Settings
 from workers.runner import run
 from workers.tasks import compute_block_bytes
@@ -72,7 +68,7 @@ def _bridge(api) -> str:
 
 def _versions(db_url, bridge_id) -> list[int]:
     with session_scope(db_url) as session:
-        query = select(RoadProfile.version).where(RoadProfile.bridge_id == bridge_id)
+        query = select(ProfileRow.version).where(ProfileRow.bridge_id == bridge_id)
         return sorted(session.scalars(query))
 
 
@@ -411,9 +407,8 @@ def test_compose_keeps_the_key_and_the_database_from_the_dask_services():
 
 def test_a_stored_set_larger_than_the_cache_is_never_loaded(db_url, monkeypatch):
     """A set stored before the budget (or with a larger cache) is refused, not decoded."""
-    from conftest import seed_small_set
-
     import app.precompute as precompute
+    from tests.support.seeding import seed_small_set
 
     bridge_id = seed_small_set(db_url)
     decoded = []

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import httpx
 import pytest
-from conftest import LIVE_ADMIN
+
+from tests.support.servers import LIVE_ADMIN
 
 ROOT = Path(__file__).resolve().parents[1]
 ADMIN = LIVE_ADMIN

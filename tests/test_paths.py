@@ -19,8 +19,9 @@ from app.models import Job, ResponseBlockRecord, ResponseSetRecord
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
 from app.physics.presets import build_vehicle
-from app.physics.profiles import prepare_profile, synthesize_profile
+from app.physics.resample import prepare_profile
 from app.physics.responses import ResponseGrid
+from app.physics.synthesis import synthesize_profile
 from app.precompute import request_precompute
 from app.settings import Settings
 from workers.runner import run
@@ -113,11 +114,11 @@ def test_a_corrupted_block_seen_by_a_second_process_with_the_set_cached(db_url, 
     path = f"/v1/bridges/{bridge_id}/optimal-damping"
     with _api(db_url) as first, _api(db_url) as second:
         clock = Clock()
-        second.app.state.lookups.clock = clock
+        second.app.state.caches.lookups.clock = clock
         before = second.post(path, headers=H, json=ASK).json()  # cached in the second process
         assert first.post(path, headers=H, json=ASK).json() == before
         _corrupt_one_block(db_url)
-        first.app.state.cache._sets.clear()  # the first process must read the set again
+        first.app.state.caches.sets._sets.clear()  # the first process must read the set again
         r = first.post(path, headers=H, json=ASK)
         assert r.status_code == 503 and "SHA-256" in r.json()["detail"] and "withdrawn" in r.json()["detail"]
         # the second process still holds the good copy it decoded: it may answer from it for
@@ -194,10 +195,10 @@ def test_the_cache_holds_at_most_its_budget_and_evicts_the_least_recently_used(d
     path = f"/v1/bridges/{bridge_id}/optimal-damping"
     with _api(db_url) as probe:
         probe.post(path, headers=H, json=ASK)
-        one_set = probe.app.state.cache.nbytes
+        one_set = probe.app.state.caches.sets.nbytes
     assert one_set > 0
     with _api(db_url, cache_bytes=int(1.5 * one_set)) as api:  # room for one set, not two
-        cache = api.app.state.cache
+        cache = api.app.state.caches.sets
         answers = {}
         for speed in (81.0, 91.0, 81.0, 81.0, 91.0):
             r = api.post(path, headers=H, json={**ASK, "speed_kmh": speed})

@@ -7,12 +7,11 @@ import time
 
 import httpx
 import pytest
-from conftest import LIVE_ADMIN, LiveServer
 
 from app.api.bridges import PARSE_IN_PROCESS_BYTES
-from app.catalog import ensure_presets
-from app.db import session_scope
-from app.migrate import upgrade
+from app.api.errors import status_of
+from tests.support.databases import migrated
+from tests.support.servers import LIVE_ADMIN, LiveServer
 
 
 def _children(pid: int) -> list[int]:
@@ -39,10 +38,7 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
 def test_pool_processes_are_niced_and_end_with_their_server(tmp_path, how):
-    url = f"sqlite:///{tmp_path / 'bfd.sqlite3'}"
-    upgrade(url)
-    with session_scope(url) as session:
-        ensure_presets(session=session)
+    url = migrated(f"sqlite:///{tmp_path / 'bfd.sqlite3'}")
     live = LiveServer(url, tmp_path / "server.log").start()
     try:
         admin = {"X-API-Key": LIVE_ADMIN}
@@ -86,8 +82,34 @@ def test_a_pool_process_that_dies_twice_is_a_503_and_the_pool_recovers():
     async def run():
         with pytest.raises(OffloadFailed) as failed:
             await pool.run(os._exit, 3)  # dies, is retried in a new pool, dies again
-        assert failed.value.status == 503 and failed.value.headers["Retry-After"] == "5"
+        assert status_of(failed.value) == 503 and failed.value.headers["Retry-After"] == "5"
         return await pool.run(os.getpid)
 
     first = asyncio.run(run())
     assert first != os.getpid()  # the next task runs, in a new process
+
+
+def test_service_errors_cross_a_process_boundary_whole():
+    """An upload is parsed in a pool process: its Invalid must arrive with its field, and any
+    service error with its headers and detail (a lost argument made every bad upload a 503)."""
+    import pickle
+
+    from app.errors import Invalid, NotPrecomputed
+
+    bad = pickle.loads(pickle.dumps(Invalid("body.elevation_m", "too many samples", hint=3)))
+    assert (type(bad), bad.field, bad.problem, bad.message, bad.detail) == (
+        Invalid,
+        "body.elevation_m",
+        "too many samples",
+        "body.elevation_m: too many samples",
+        {"hint": 3},
+    )
+    busy = pickle.loads(
+        pickle.dumps(NotPrecomputed("no set", headers={"Retry-After": "2"}, precompute={"a": 1}))
+    )
+    assert (busy.message, busy.headers, busy.detail, str(busy)) == (
+        "no set",
+        {"Retry-After": "2"},
+        {"precompute": {"a": 1}},
+        "no set",
+    )

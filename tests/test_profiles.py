@@ -1,4 +1,5 @@
-"""Tests of app.physics.profiles against closed forms and independent computations."""
+"""Tests of the road modules (app.physics.road, profile, resample, synthesis, ramps) and the file
+parsers of app.profile_files, against closed forms and independent computations."""
 
 from __future__ import annotations
 
@@ -12,27 +13,24 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from app.physics.profiles import (
-    H_UNIT_M,
-    ISO8608_CLASSES_M3,
-    KNOT_SPACING_M,
-    N0_CYCLES_M,
-    ProfileError,
-    RoadProfile,
-    iso8608_psd_m3,
+from app.physics.profile import ProfileError, RoadProfile
+from app.physics.ramps import H_UNIT_M, profile_from_ramps, unit_ramp_coefficients, unit_ramp_elevation_m
+from app.physics.resample import (
     moving_average,
     moving_average_window,
-    parse_csv_profile,
-    parse_erd_profile,
     prepare_profile,
-    profile_from_ramps,
     profile_from_samples,
     resample,
+)
+from app.physics.road import KNOT_SPACING_M
+from app.physics.synthesis import (
+    ISO8608_CLASSES_M3,
+    N0_CYCLES_M,
+    iso8608_psd_m3,
     roughness_m3,
     synthesize_profile,
-    unit_ramp_coefficients,
-    unit_ramp_elevation_m,
 )
+from app.profile_files import parse_csv_profile, parse_erd_profile
 
 # --- shared helpers ---------------------------------------------------------------------------
 

@@ -8,20 +8,15 @@ import time
 
 import httpx
 import pytest
-from conftest import LIVE_ADMIN, LiveServer
 
-from app.catalog import ensure_presets
-from app.db import session_scope
-from app.migrate import upgrade
+from tests.support.databases import migrated
+from tests.support.servers import LIVE_ADMIN, LiveServer
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("protocol")
-    url = f"sqlite:///{tmp / 'bfd.sqlite3'}"
-    upgrade(url)
-    with session_scope(url) as session:
-        ensure_presets(session=session)
+    url = migrated(f"sqlite:///{tmp / 'bfd.sqlite3'}")
     live = LiveServer(
         url,
         tmp / "server.log",

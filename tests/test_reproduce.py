@@ -169,7 +169,7 @@ def test_ride_sentence_follows_the_numbers():
 def test_passive_ensemble_is_each_road_simulated_on_its_own(truck, paper_bridge):
     """The batched columns against one crossing per road, and the maximum over speeds."""
     from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
-    from app.physics.profiles import synthesize_profile
+    from app.physics.synthesis import synthesize_profile
     from app.reproduce import passive_ensemble
 
     speeds = np.array([70.0, 90.0])

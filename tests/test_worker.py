@@ -9,7 +9,6 @@ import time
 from datetime import timedelta
 
 import pytest
-from distributed import Client, LocalCluster
 from sqlalchemy import func, select, update
 
 from app.catalog import create_bridge
@@ -22,6 +21,7 @@ from app.physics.response_codec import encode_block
 from app.physics.responses import ResponseGrid, compute_block
 from app.precompute import BlockTask, block_tasks, claim_job, get_job, load_response_set, request_precompute
 from app.settings import Settings
+from tests.support.seeding import in_process_dask
 from workers.runner import run
 from workers.tasks import compute_block_bytes
 
@@ -67,10 +67,8 @@ def broken(task: BlockTask) -> bytes:
 @pytest.fixture(scope="module")
 def client():
     """Dask in-process: the tasks are the same functions the process workers run."""
-    cluster = LocalCluster(processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None)
-    with Client(cluster) as c:
+    with in_process_dask() as c:
         yield c
-    cluster.close()
 
 
 def _job(url):

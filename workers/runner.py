@@ -20,7 +20,8 @@ from typing import Any
 
 from sqlalchemy.exc import OperationalError, SQLAlchemyError
 
-from app.db import session_scope
+from app.blas import one_blas_thread
+from app.db import session_for, session_scope
 from app.physics.response_codec import ResponseFormatError
 from app.precompute import (
     BlockTask,
@@ -54,8 +55,7 @@ def make_client(settings: Settings) -> Any:
 
     if settings.dask_scheduler:
         return Client(settings.dask_scheduler)
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")  # inherited by the worker processes
+    one_blas_thread()  # inherited by the worker processes
     dask.config.set(WORKER_MALLOC)
     cluster = LocalCluster(
         n_workers=settings.dask_workers, threads_per_worker=1, processes=True, dashboard_address=None
@@ -156,7 +156,7 @@ def failure_reason(exc: Exception, attempts: int) -> str:
 
 def claim_next(settings: Settings, name: str) -> str | None:
     try:
-        with session_scope(settings.database_url, settings.database_timeout_s) as session:
+        with session_for(settings) as session:
             job = claim_job(session=session, worker=name, lease_s=settings.job_lease_s)
             return job.id if job is not None else None
     except OperationalError as exc:  # database busy or briefly away: try again next poll

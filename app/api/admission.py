@@ -18,13 +18,9 @@ from app.errors import ServiceError
 class Busy(ServiceError):
     """The lane's queue is full, or the request waited past its deadline: 503 with Retry-After."""
 
-    status = 503
-
 
 class TooManyWaiting(ServiceError):
     """This key already has as many requests waiting in the lane as it may: 429 with Retry-After."""
-
-    status = 429
 
 
 class ClientGone(Exception):

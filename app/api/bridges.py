@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session
 from starlette.requests import ClientDisconnect
 
 from app.api.admission import ClientGone
-from app.api.deps import AdminKey, ClientKey, LargeBody, SessionDep, SettingsDep, in_session
+from app.api.deps import AdminKey, ClientKey, LargeBody, SessionDep, SettingsDep
 from app.api.pool import OffloadPool
 from app.api.schemas import BridgeCreate, BridgePublic, JobPublic, Page, PathId, PrecomputeIn, ProfileSummary
 from app.catalog import (
@@ -24,13 +24,14 @@ from app.catalog import (
     get_bridge,
     list_bridges,
 )
+from app.db import within_session
 from app.errors import Invalid, UnsupportedMedia
-from app.inputs import MAX_PROFILE_OFFSET_M, BridgeIn, ProfileIn, check_extent, first_error
-from app.models import Bridge, Job, RoadProfile
-from app.physics.profiles import ProfileError, parse_csv_profile, parse_erd_profile
-from app.physics.profiles import RoadProfile as PhysicsProfile
+from app.inputs import BridgeIn, ProfileIn, error_field
+from app.mapping import bridge_public, job_public, profile_summary
+from app.physics.profile import MAX_PROFILE_OFFSET_M, ProfileError, RoadProfile, check_extent
 from app.physics.responses import ResponseError, ResponseGrid
 from app.precompute import PrecomputeBudget, request_precompute
+from app.profile_files import parse_csv_profile, parse_erd_profile
 
 router = APIRouter(prefix="/v1/bridges", tags=["bridges"])
 CONTENT_TYPES = {
@@ -40,56 +41,13 @@ CONTENT_TYPES = {
 }
 
 
-def summary(record: RoadProfile | None) -> ProfileSummary | None:
-    if record is None:
-        return None
-    return ProfileSummary(
-        version=record.version,
-        x0_m=record.x0_m,
-        dx_m=record.dx_m,
-        n_samples=record.n_samples,
-        end_m=record.x0_m + record.dx_m * (record.n_samples - 1),
-        source=record.source,
-        created_at=record.created_at,
-    )
-
-
-def public(bridge: Bridge, profile: RoadProfile | None) -> BridgePublic:
-    return BridgePublic(
-        id=bridge.id,
-        name=bridge.name,
-        span_m=bridge.span_m,
-        first_frequency_hz=bridge.first_frequency_hz,
-        flexural_rigidity_n_m2=bridge.flexural_rigidity_n_m2,
-        mass_per_length_kg_m=bridge.mass_per_length_kg_m,
-        damping_ratio=bridge.damping_ratio,
-        n_modes=bridge.n_modes,
-        created_at=bridge.created_at,
-        profile=summary(profile),
-    )
-
-
-def job_public(job: Job) -> JobPublic:
-    return JobPublic(
-        job_id=job.id,
-        state=job.state,  # type: ignore[arg-type]
-        progress=job.progress,
-        attempts=job.attempts,
-        error=job.error,
-        response_set_id=job.set_id,
-        created_at=job.created_at,
-        started_at=job.started_at,
-        finished_at=job.finished_at,
-    )
-
-
 @router.post("", status_code=201, response_model=BridgePublic, summary="Add a bridge (and its first profile)")
 def post_bridge(body: BridgeCreate, session: SessionDep, _: AdminKey) -> BridgePublic:
     bridge = create_bridge(session=session, data=BridgeIn(**body.model_dump(exclude={"profile"})))
     profile = None
     if body.profile is not None:
         profile = add_profile(session=session, bridge_id=bridge.id, profile=body.profile.raw(), source="json")
-    return public(bridge, profile)
+    return bridge_public(bridge, profile)
 
 
 @router.get("", response_model=Page[BridgePublic], summary="List bridges")
@@ -102,7 +60,7 @@ def get_bridges(
     items, total = list_bridges(session=session, limit=limit, offset=offset)
     profiles = current_profiles(session=session, bridge_ids=[b.id for b in items])
     return Page(
-        items=[public(b, profiles.get(b.id)) for b in items],
+        items=[bridge_public(b, profiles.get(b.id)) for b in items],
         total=total,
         limit=limit,
         offset=offset,
@@ -112,7 +70,7 @@ def get_bridges(
 @router.get("/{bridge_id}", response_model=BridgePublic, summary="One bridge")
 def get_one(bridge_id: PathId, session: SessionDep, _: ClientKey) -> BridgePublic:
     bridge = get_bridge(session=session, bridge_id=bridge_id)
-    return public(bridge, current_profile(session=session, bridge_id=bridge_id))
+    return bridge_public(bridge, current_profile(session=session, bridge_id=bridge_id))
 
 
 # below this a body is parsed in a thread of the API process (~5 ms of JSON at most)
@@ -124,7 +82,7 @@ TEXT_PARSERS = {
 }
 
 
-def _parse_profile(content_type: str, body: bytes, x0_m: float | None = None) -> tuple[PhysicsProfile, str]:
+def _parse_profile(content_type: str, body: bytes, x0_m: float | None = None) -> tuple[RoadProfile, str]:
     """The profile in the body; ``x0_m`` places an ERD file's first sample (ERD has no position
     of its own, and a profile at x = 0 would miss the approach every query needs)."""
     kind = content_type.split(";")[0].strip().lower()
@@ -136,29 +94,29 @@ def _parse_profile(content_type: str, body: bytes, x0_m: float | None = None) ->
     try:
         text = body.decode("utf-8")
     except UnicodeDecodeError:
-        raise Invalid("body: must be UTF-8 text") from None
+        raise Invalid("body", "must be UTF-8 text") from None
     if kind in ("application/json", ""):
         if x0_m is not None:
-            raise Invalid("x0_m: only for ERD uploads (CSV and JSON carry their own positions)")
+            raise Invalid("x0_m", "only for ERD uploads (CSV and JSON carry their own positions)")
         try:
             return ProfileIn.model_validate(json.loads(text or "null")).raw(), "json"
         except json.JSONDecodeError as exc:
             raise Invalid(
-                f"body: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
+                "body", f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
             ) from None
         except ValidationError as exc:
-            where = first_error(exc)
-            raise Invalid(f"body.{where}" if exc.errors()[0]["loc"] else f"body: {where}") from None
+            field, problem = error_field(exc)
+            raise Invalid(f"body.{field}" if field else "body", problem) from None
     parse, source = TEXT_PARSERS[kind]
     if x0_m is not None and source != "erd":
-        raise Invalid("x0_m: only for ERD uploads (CSV and JSON carry their own positions)")
+        raise Invalid("x0_m", "only for ERD uploads (CSV and JSON carry their own positions)")
     try:
         profile = parse(text)
         if x0_m is not None:
-            profile = PhysicsProfile(x0_m, profile.dx_m, profile.elevation_m)
+            profile = RoadProfile(x0_m, profile.dx_m, profile.elevation_m)
         check_extent(profile.x0_m, profile.dx_m, profile.elevation_m.size)  # as ProfileIn does
     except (ProfileError, ValueError) as exc:
-        raise Invalid(f"body: {exc}") from None
+        raise Invalid("body", str(exc)) from None
     return profile, source
 
 
@@ -213,10 +171,10 @@ async def put_profile(
     def store(session: Session) -> ProfileSummary:
         profile, source = parsed or _parse_profile(content_type, body, x0_m)
         record = add_profile(session=session, bridge_id=bridge_id, profile=profile, source=source)
-        return summary(record)  # type: ignore[return-value]
+        return profile_summary(record)  # type: ignore[return-value]
 
-    stored = await anyio.to_thread.run_sync(in_session(settings, store))
-    request.app.state.lookups.forget(("profile", bridge_id))  # this process uses it at once
+    stored = await anyio.to_thread.run_sync(within_session, settings, store)
+    request.app.state.caches.forget_profile(bridge_id)
     return stored
 
 
@@ -253,7 +211,7 @@ def post_precompute(
             approach_m=body.approach_m,
         )
     except ResponseError as exc:
-        raise Invalid(f"body: {exc}") from None
+        raise Invalid("body", str(exc)) from None
     job = request_precompute(
         session=session,
         bridge_id=bridge_id,

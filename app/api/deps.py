@@ -5,18 +5,16 @@ them off the route) and hand the handler the caller the gate admitted."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
-from typing import Annotated, Any, TypeVar
+from collections.abc import Iterator
+from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request
 from fastapi.security import APIKeyHeader
 from sqlalchemy.orm import Session
 
-from app.db import session_scope
+from app.db import session_for
 from app.keys import Principal
 from app.settings import Settings
-
-T = TypeVar("T")
 
 
 def get_app_settings(request: Request) -> Settings:
@@ -28,23 +26,12 @@ SettingsDep = Annotated[Settings, Depends(get_app_settings)]
 
 
 def get_session(settings: SettingsDep) -> Iterator[Session]:
-    with session_scope(settings.database_url, settings.database_timeout_s) as session:
+    with session_for(settings) as session:
         yield session
 
 
 # scope="function": commit (or roll back) before the response is sent, so a 201 means stored
 SessionDep = Annotated[Session, Depends(get_session, scope="function")]
-
-
-def in_session(settings: Settings, fn: Callable[..., T]) -> Callable[..., T]:
-    """``fn(*args, session)`` inside one unit of work, opened in the thread that runs it (for
-    work handed to a thread by an async handler; the session dependency would open it in another)."""
-
-    def run(*args: Any) -> T:
-        with session_scope(settings.database_url, settings.database_timeout_s) as session:
-            return fn(*args, session)
-
-    return run
 
 
 # async, all of them: a sync dependency would cost a thread hop per request

@@ -28,7 +28,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api.deps import Weighs, allow_large_body, require_admin, require_client
 from app.api.limits import RateLimiter, retry_after_header
-from app.db import session_scope
+from app.db import session_for
 from app.keys import Principal, authenticate, hash_key
 from app.settings import Settings
 
@@ -241,7 +241,7 @@ class Gate:
             settings = self.settings
 
             def lookup() -> Principal | None:
-                with session_scope(settings.database_url, settings.database_timeout_s) as session:
+                with session_for(settings) as session:
                     return authenticate(session=session, key=key, admin_key=settings.admin_api_key)
 
             try:

@@ -1,88 +1,40 @@
-"""The FastAPI application: routers, error bodies, the response-set cache, health."""
+"""The FastAPI application: its state (caches, compute lanes, pools, keys, rate buckets), the gate
+in front, the routers, health."""
 
 from __future__ import annotations
 
 import gc
 import multiprocessing
 import os
-import re
 import signal
 import threading
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
 
-from fastapi import FastAPI, Request
-from fastapi.exception_handlers import http_exception_handler
-from fastapi.exceptions import RequestValidationError
+from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import JSONResponse
 from sqlalchemy import text
 from sqlalchemy.exc import OperationalError
-from starlette.exceptions import HTTPException as StarletteHTTPException
 from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
-from app.api import bridges, catalog_routes, compute
-from app.api.admission import ClientGone
-from app.api.cache import LruCache, ResponseSetCache, TtlCache
-from app.api.compute import LOOKUP_TTL_S, lanes
+from app.api import bridges, compute, jobs, keys, vehicles
+from app.api.compute import lanes
+from app.api.errors import ERROR_RESPONSES, install_error_handlers
 from app.api.gate import KEY_CACHE_S, Gate, KeyCache
 from app.api.limits import RateLimiter
 from app.api.pool import offload_pool
-from app.api.schemas import ErrorOut, HealthOut
+from app.api.schemas import HealthOut
 from app.db import get_engine
-from app.errors import ServiceError
-from app.physics.response_codec import ResponseFormatError
+from app.queries import Caches
 from app.settings import Settings, get_settings
 
+ROUTERS = (bridges, compute, vehicles, jobs, keys)
 DESCRIPTION = """Bridge-Friendly Damping: the drive-axle damping a heavy truck should set before a
 short-span bridge so that the bridge is loaded as little as possible.  Authenticate with the
 `X-API-Key` header.  Errors are JSON `{"detail": "..."}`: 422 names the field, 404 an unknown id,
 409 says which precompute would cover the request."""
-
-
-def _field(loc: tuple[Any, ...]) -> str:
-    parts = [str(p) for p in loc]
-    return ".".join(parts) if parts else "body"
-
-
-def _validation_message(exc: RequestValidationError) -> str:
-    err = exc.errors()[0]
-    if err["type"] == "json_invalid":  # its loc is (body, character position), not a field
-        reason = (err.get("ctx") or {}).get("error", "")
-        return f"body: not valid JSON at character {err['loc'][-1]}" + (f": {reason}" if reason else "")
-    got = err.get("input")
-    shown = "" if got is None or isinstance(got, dict | list) else f" (got {str(got)[:60]})"
-    return f"{_field(tuple(err['loc']))}: {err['msg']}{shown}"
-
-
-ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
-    code: {"model": ErrorOut, "description": text}
-    for code, text in {
-        401: "missing or unknown X-API-Key",
-        403: "a client key on an admin endpoint",
-        404: "unknown id",
-        413: "request body over the endpoint's limit (BFD_MAX_JSON_BODY_BYTES; profile uploads: "
-        "BFD_MAX_BODY_BYTES)",
-        415: "a profile upload in an unknown format",
-        422: "invalid input: `detail` names the field and the reason",
-        429: "over the key's rate limit, or the key has as many requests waiting as it may: see Retry-After",
-        503: "the database is unreachable, or the compute queue is full or its wait over the deadline "
-        "(see Retry-After), or a stored response set failed its checks",
-    }.items()
-}
-
-
-def _allowed_methods(app: FastAPI, path: str) -> str:
-    patterns: list[tuple[re.Pattern[str], str]] | None = getattr(app.state, "allow_patterns", None)
-    if patterns is None:
-        patterns = [
-            (re.compile(re.sub(r"\{[^}]+\}", "[^/]+", template)), ", ".join(m.upper() for m in ops))
-            for template, ops in app.openapi()["paths"].items()
-        ]
-        app.state.allow_patterns = patterns
-    return next((methods for pattern, methods in patterns if pattern.fullmatch(path)), "")
 
 
 _frozen: list[bool] = []  # whether this process has frozen its startup objects
@@ -136,9 +88,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.settings = settings
-    app.state.cache = ResponseSetCache(settings.cache_bytes)
-    app.state.profiles = LruCache(256)
-    app.state.lookups = TtlCache(LOOKUP_TTL_S)
+    app.state.caches = Caches.bounded(settings.cache_bytes)
     app.state.lanes = lanes(settings)
     app.state.pool = pool
     app.state.parse_pool = offload_pool(1, max_tasks_per_child=1)  # uploads: a fresh process each
@@ -146,7 +96,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.rate = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
     # outermost last: proxy headers give the gate the real client, CORS answers preflights and
     # labels the gate's refusals too
-    app.add_middleware(Gate, api=app, routers=[m.router for m in (bridges, compute, catalog_routes)])
+    app.add_middleware(Gate, api=app, routers=[m.router for m in ROUTERS])
     if settings.cors_origin_list:
         app.add_middleware(
             CORSMiddleware,
@@ -156,46 +106,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
     if settings.trusted_proxy_list:
         app.add_middleware(ProxyHeadersMiddleware, trusted_hosts=settings.trusted_proxy_list)
-    for module in (bridges, compute, catalog_routes):
+    for module in ROUTERS:
         app.include_router(module.router)
 
-    @app.exception_handler(ServiceError)
-    async def service_error(_: Request, exc: ServiceError) -> JSONResponse:
-        return JSONResponse(
-            {"detail": exc.message, **exc.detail}, status_code=exc.status, headers=exc.headers
-        )
-
-    @app.exception_handler(ClientGone)
-    async def client_gone(_: Request, exc: ClientGone) -> Response:
-        return Response(status_code=499)  # nginx's "client closed request": nobody reads it
-
-    @app.exception_handler(StarletteHTTPException)
-    async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
-        if exc.status_code == 400 and exc.detail == "There was an error parsing the body":
-            # bytes that are not text: invalid input like any other, named as the body
-            return JSONResponse({"detail": "body: not readable as JSON or text (UTF-8)"}, status_code=422)
-        if exc.status_code == 405:
-            # Starlette names only the first matching route's methods; name all of the path's
-            allowed = _allowed_methods(app, request.url.path)
-            return JSONResponse({"detail": "Method Not Allowed"}, status_code=405, headers={"Allow": allowed})
-        return await http_exception_handler(request, exc)
-
-    @app.exception_handler(RequestValidationError)
-    async def invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()[:20]]
-        return JSONResponse({"detail": _validation_message(exc), "errors": errors}, status_code=422)
-
-    @app.exception_handler(OperationalError)
-    async def database_down(_: Request, exc: OperationalError) -> JSONResponse:
-        return JSONResponse(
-            {"detail": "the database is not reachable; try again shortly"},
-            status_code=503,
-            headers={"Retry-After": "2"},
-        )
-
-    @app.exception_handler(ResponseFormatError)
-    async def corrupted(_: Request, exc: ResponseFormatError) -> JSONResponse:
-        return JSONResponse({"detail": f"the stored response set cannot be used: {exc}"}, status_code=503)
+    install_error_handlers(app)
 
     @app.get(
         "/healthz",

@@ -18,6 +18,7 @@ from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
+from app.blas import one_blas_thread
 from app.errors import ServiceError
 
 log = logging.getLogger(__name__)
@@ -29,8 +30,7 @@ def _start_worker(parent: int) -> None:
     """In each pool process: a lower priority, one BLAS thread, and an end when the API process
     ends, however it ends (uvicorn re-raises SIGTERM after its shutdown, so the executor's exit
     handler never runs: seen, pool processes left running after their server had gone)."""
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
+    one_blas_thread()
     os.nice(NICENESS)
 
     # the parent's pid comes from the parent: a pool process still starting up when its parent
@@ -52,8 +52,6 @@ def _ready() -> int:
 
 class OffloadFailed(ServiceError):
     """A pool process died twice under one request (killed, out of memory): 503, retry later."""
-
-    status = 503
 
 
 class OffloadPool:

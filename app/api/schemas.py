@@ -8,7 +8,7 @@ from datetime import UTC, datetime, timedelta
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from fastapi import Path
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
+from pydantic import AliasChoices, BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from app.inputs import ID_PATTERN, BridgeIn, Identifier, Name, ProfileIn
 
@@ -154,12 +154,13 @@ class PrecomputeIn(BaseModel):
 
 
 class JobPublic(BaseModel):
-    job_id: str
+    # built from a job row: its id and set_id under the contract's names
+    job_id: str = Field(validation_alias=AliasChoices("job_id", "id"))
     state: Literal["queued", "running", "done", "failed"]
     progress: float = Field(ge=0, le=1)
     attempts: int
     error: str | None
-    response_set_id: str
+    response_set_id: str = Field(validation_alias=AliasChoices("response_set_id", "set_id"))
     created_at: Timestamp
     started_at: Timestamp | None
     finished_at: Timestamp | None

@@ -7,7 +7,7 @@ single-degree-of-freedom oscillator with modal mass ``mu L / 2``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -26,6 +26,12 @@ class Bridge:
     n_modes: int = 6
     first_frequency_hz: float | None = 10.0
     flexural_rigidity_n_m2: float | None = None
+
+    @classmethod
+    def from_attributes(cls, source: object) -> Bridge:
+        """The beam described by any object with these fields as attributes (a stored row, a
+        validated request): the one list of a bridge's physical parameters is this class's."""
+        return cls(**{f.name: getattr(source, f.name) for f in fields(cls)})
 
     def __post_init__(self) -> None:
         def check(ok: bool, message: str) -> None:

@@ -49,12 +49,12 @@ import numpy as np
 from scipy.linalg import expm
 
 from app.physics.beam import Bridge, influence_moment, max_static_midspan_moment_nm
+from app.physics.road import KNOT_SPACING_M, elevation_and_slope_at
 from app.physics.vehicle import VehicleModel
 
 # Halving it changes the DAF of the paper's truck at 120 km/h on a rough road by 3.3e-5
 # (tests/test_crossing.py); on rougher roads and lower speeds by up to 6e-4 (README, the physics).
 DEFAULT_DT_MAX_S = 1e-3
-KNOT_SPACING_M = 0.1
 # Upper bound on the bytes of one chunk of state history; the loop's cost does not depend on it.
 CHUNK_BYTES = 16 * 2**20
 
@@ -144,8 +144,9 @@ class ProfileRoad:
 
     Elevations are taken relative to each column's first knot, where the vehicle starts in static
     equilibrium (a uniform offset of the road moves the vehicle rigidly and changes no force).
-    At a knot the slope is the mean of its two segments, so that the trapezoidal rule sees the
-    exact integral of the piecewise-constant slope.
+    Read with the road kernel (`app.physics.road.elevation_and_slope_at`): at a knot the slope is
+    the mean of its two segments, so that the trapezoidal rule sees the exact integral of the
+    piecewise-constant slope.
     """
 
     x0_m: float
@@ -169,25 +170,7 @@ class ProfileRoad:
         return cls.from_arrays(x0_m, KNOT_SPACING_M, np.zeros((2, 1)))
 
     def at(self, x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        e = self.elevation_m
-        n_knots = e.shape[0]
-        u = (np.asarray(x_m, dtype=float) - self.x0_m) / self.dx_m
-        k = np.clip(np.floor(u).astype(np.intp), 0, n_knots - 2)
-        w = np.clip(u - k, 0.0, 1.0)[..., None]
-        elevation = (1.0 - w) * e[k] + w * e[k + 1]
-        seg = np.vstack(
-            [np.zeros((1, e.shape[1])), np.diff(e, axis=0) / self.dx_m, np.zeros((1, e.shape[1]))]
-        )
-        # segment i+1 of `seg` is knot interval i; outside the profile the road is flat
-        idx = np.clip(np.floor(u).astype(np.intp) + 1, 0, n_knots)
-        on_knot = np.abs(u - np.round(u)) < 1e-6
-        knot = np.clip(np.round(u).astype(np.intp), -1, n_knots)
-        slope = np.where(
-            on_knot[..., None],
-            0.5 * (seg[np.clip(knot, 0, n_knots)] + seg[np.clip(knot + 1, 0, n_knots)]),
-            seg[idx],
-        )
-        return elevation, slope
+        return elevation_and_slope_at(x_m, self.x0_m, self.dx_m, self.elevation_m)
 
 
 @dataclass(frozen=True, eq=False)

@@ -28,15 +28,11 @@ from typing import Literal
 import numpy as np
 
 from app.physics.beam import Bridge
-from app.physics.crossing import (
-    KNOT_SPACING_M,
-    Crossing,
-    CrossingResult,
-    ProfileRoad,
-    simulate_crossing,
-)
-from app.physics.profiles import RoadProfile, unit_ramp_coefficients
-from app.physics.responses import ResponseError, ResponseSet, fingerprint
+from app.physics.crossing import Crossing, CrossingResult, ProfileRoad, simulate_crossing
+from app.physics.profile import RoadProfile
+from app.physics.ramps import unit_ramp_coefficients
+from app.physics.responses import QueryError, ResponseError, ResponseSet, fingerprint
+from app.physics.road import KNOT_SPACING_M, elevation_at
 from app.physics.vehicle import VehicleModel
 
 CURVE_POINTS = 81
@@ -79,7 +75,8 @@ class DaeResult:
 def ramp_scale_factors(rs: ResponseSet, profile: RoadProfile) -> np.ndarray:
     """``s_k`` on the set's knots (K,), from a profile that covers its approach and deck.
 
-    The profile is interpolated linearly at the knots (no filtering here: see `prepare_profile`).
+    The profile is interpolated linearly at the knots (no filtering here: see
+    `app.physics.resample.prepare_profile`).
     """
     lay = rs.layout
     start, end = float(lay.ramp_x_m[0]), lay.profile_end_m
@@ -90,20 +87,22 @@ def ramp_scale_factors(rs: ResponseSet, profile: RoadProfile) -> np.ndarray:
             missing.append(f"{profile.x0_m - start:.3f} m of approach before x = {profile.x0_m:g} m")
         if profile.end_m < end - tol:
             missing.append(f"{end - profile.end_m:.3f} m after x = {profile.end_m:g} m")
-        raise ResponseError(
+        raise QueryError(
+            "profile",
             f"profile must cover the approach and deck, x from {start:g} m to {end:g} m; "
-            f"it covers {profile.x0_m:g} m to {profile.end_m:g} m ({' and '.join(missing)} missing)"
+            f"it covers {profile.x0_m:g} m to {profile.end_m:g} m ({' and '.join(missing)} missing)",
         )
     return unit_ramp_coefficients(_knot_elevations(rs, profile))
 
 
 def _knot_elevations(rs: ResponseSet, profile: RoadProfile) -> np.ndarray:
-    """The profile at the set's knots (approach start to deck end), linearly interpolated: exact at
-    the profile's own samples, as `RoadProfile.elevation_at`, and 10x faster."""
+    """The profile at the set's knots (approach start to deck end), read with the road kernel
+    (`app.physics.road.elevation_at`, as `RoadProfile.elevation_at`): exact at the profile's own
+    samples."""
     lay = rs.layout
     if "knots" not in rs._cache:
         rs._cache["knots"] = np.append(lay.ramp_x_m, lay.profile_end_m)
-    return np.interp(rs._cache["knots"], profile.x_m, profile.elevation_m)
+    return elevation_at(rs._cache["knots"], profile.x0_m, profile.dx_m, profile.elevation_m)
 
 
 def speed_weights(rs: ResponseSet, speed_kmh: float) -> tuple[np.ndarray, np.ndarray]:
@@ -111,9 +110,10 @@ def speed_weights(rs: ResponseSet, speed_kmh: float) -> tuple[np.ndarray, np.nda
     grid = rs.grid
     lo, hi = grid.speed_min_kmh, grid.speed_max_kmh
     if not (math.isfinite(speed_kmh) and lo - 1e-9 <= speed_kmh <= hi + 1e-9):
-        raise ResponseError(
+        raise QueryError(
+            "speed_kmh",
             f"speed_kmh must be within the response set's {lo:g}-{hi:g} km/h, got {speed_kmh}; "
-            "precompute a set that covers it"
+            "precompute a set that covers it",
         )
     n = grid.n_speeds
     t = math.log(speed_kmh / lo) / math.log(hi / lo) * (n - 1)
@@ -130,7 +130,7 @@ def speed_weights(rs: ResponseSet, speed_kmh: float) -> tuple[np.ndarray, np.nda
     return idx, w
 
 
-def _barycentric_matrix(rs: ResponseSet, damping_kns_m: np.ndarray | list[float]) -> np.ndarray:
+def damping_weights(rs: ResponseSet, damping_kns_m: np.ndarray | list[float]) -> np.ndarray:
     """(len(c), P): interpolation weights of the damping nodes at each damping (rows sum to 1)."""
     if "theta" not in rs._cache:
         p = rs.grid.n_dampings
@@ -150,12 +150,34 @@ def _barycentric_matrix(rs: ResponseSet, damping_kns_m: np.ndarray | list[float]
     return L
 
 
+def dae_at_dampings(
+    rs: ResponseSet, profile: RoadProfile, speed_kmh: float, damping_kns_m: np.ndarray | list[float]
+) -> np.ndarray:
+    """DAE (18) at each damping, every row of the set (its window's and the coarse rows outside),
+    interpolated in speed and damping as `dae_curve` does: what verify puts beside each DAF.
+
+    The dampings must lie within the set's range (`QueryError` naming ``damping_kns_m``); the
+    profile must cover its approach and deck (`ramp_scale_factors`).
+    """
+    c = np.atleast_1d(np.asarray(damping_kns_m, dtype=float))
+    g = rs.grid
+    outside = ~(np.isfinite(c) & (c >= g.damping_min_kns_m) & (c <= g.damping_max_kns_m))
+    if outside.any():
+        raise QueryError(
+            "damping_kns_m",
+            f"damping_kns_m must lie within the set's {g.damping_min_kns_m:g}-{g.damping_max_kns_m:g} "
+            f"kNs/m, got {c[outside][0]}",
+        )
+    H = histories_at_speed(rs, ramp_scale_factors(rs, profile), speed_kmh)
+    return np.asarray((damping_weights(rs, c) @ H).max(axis=1))
+
+
 def _curve_dampings(rs: ResponseSet) -> tuple[np.ndarray, np.ndarray]:
     key = "curve"
     if key not in rs._cache:
         g = rs.grid
         c = np.linspace(g.damping_min_kns_m, g.damping_max_kns_m, CURVE_POINTS)
-        rs._cache[key] = (c, _barycentric_matrix(rs, c))
+        rs._cache[key] = (c, damping_weights(rs, c))
     c_grid, weights = rs._cache[key]
     return c_grid, weights
 
@@ -233,7 +255,7 @@ def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndar
     if "detect" not in rs._cache:
         g = rs.grid
         theta = np.linspace(g.theta(g.damping_min_kns_m), g.theta(g.damping_max_kns_m), DETECT_POINTS)
-        rs._cache["detect"] = _barycentric_matrix(rs, g.damping_scale_kns_m * theta / (1.0 - theta))
+        rs._cache["detect"] = damping_weights(rs, g.damping_scale_kns_m * theta / (1.0 - theta))
     m = rs._cache["detect"] @ coarse  # (dampings, coarse rows)
     # a row that peaks between two detection dampings is within twice the histories' change there
     # of the peak at both
@@ -306,12 +328,15 @@ def dae_curve(
         math.isfinite(passive_damping_kns_m)
         and g.damping_min_kns_m <= passive_damping_kns_m <= g.damping_max_kns_m
     ):
-        raise ResponseError(
+        raise QueryError(
+            "passive_damping_kns_m",
             f"passive_damping_kns_m must be within the set's {g.damping_min_kns_m:g}-"
-            f"{g.damping_max_kns_m:g} kNs/m, got {passive_damping_kns_m}"
+            f"{g.damping_max_kns_m:g} kNs/m, got {passive_damping_kns_m}",
         )
     if not (math.isfinite(speed_uncertainty_kmh) and speed_uncertainty_kmh >= 0):
-        raise ResponseError(f"speed_uncertainty_kmh must be >= 0, got {speed_uncertainty_kmh}")
+        raise QueryError(
+            "speed_uncertainty_kmh", f"speed_uncertainty_kmh must be >= 0, got {speed_uncertainty_kmh}"
+        )
     if not rs.complete:
         raise ResponseError(
             f"the response set is incomplete: speed nodes {rs.missing_speed_indices()} are missing"
@@ -322,9 +347,10 @@ def dae_curve(
         band = (speed_kmh - speed_uncertainty_kmh, speed_kmh + speed_uncertainty_kmh)
         for end in band:
             if not (g.speed_min_kmh - 1e-9 <= end <= g.speed_max_kmh + 1e-9):
-                raise ResponseError(
+                raise QueryError(
+                    "speed_uncertainty_kmh",
                     f"speed band {band[0]:g}-{band[1]:g} km/h (speed_kmh +/- speed_uncertainty_kmh) "
-                    f"must lie within the response set's {g.speed_min_kmh:g}-{g.speed_max_kmh:g} km/h"
+                    f"must lie within the response set's {g.speed_min_kmh:g}-{g.speed_max_kmh:g} km/h",
                 )
         n = max(2, math.ceil((band[1] - band[0]) / BAND_STEP_KMH - 1e-9) + 1)
         stencils = [speed_weights(rs, float(v)) for v in np.linspace(band[0], band[1], n)]
@@ -349,7 +375,7 @@ def dae_curve(
         return inside, outside
 
     def dae_at(c: np.ndarray) -> np.ndarray:
-        return np.maximum(*worst(_barycentric_matrix(rs, c)))
+        return np.maximum(*worst(damping_weights(rs, c)))
 
     c_grid, L_grid = _curve_dampings(rs)
     inside, outside = worst(L_grid)

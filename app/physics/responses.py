@@ -53,7 +53,6 @@ import numpy as np
 
 from app.physics.beam import Bridge, max_static_midspan_moment_nm, static_midspan_moment_nm
 from app.physics.crossing import (
-    KNOT_SPACING_M,
     CoupledSystem,
     Crossing,
     TimeGrid,
@@ -63,8 +62,8 @@ from app.physics.crossing import (
     run_deck,
     time_grid,
 )
-from app.physics.profiles import H_UNIT_M
-from app.physics.ramps import UnitRampRoad
+from app.physics.ramps import H_UNIT_M, UnitRampRoad
+from app.physics.road import KNOT_SPACING_M
 from app.physics.vehicle import VehicleModel
 
 # Speeds and dampings a response set may span: the physics is valid outside, but a set is a product
@@ -75,6 +74,16 @@ DAMPING_LIMITS_KNS_M = (0.5, 200.0)
 
 class ResponseError(ValueError):
     """An invalid response-set grid or a query it cannot answer; the message names the field."""
+
+
+class QueryError(ResponseError):
+    """A query that a set cannot answer because of one of the query's inputs.  ``argument`` is the
+    name of that input, as the query functions name their parameters (``profile``, ``speed_kmh``,
+    ``speed_uncertainty_kmh``, ``passive_damping_kns_m``, ``damping_kns_m``)."""
+
+    def __init__(self, argument: str, message: str) -> None:
+        super().__init__(message)
+        self.argument = argument
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ longitudinal coupling (A2)-(A3) contributes ``mu_h l l^T`` with ``l = a1 theta_p
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -133,7 +133,6 @@ class VehicleModel:
     ride_row: np.ndarray
     passive_damping_ns_m: float
     controlled_damper: str
-    extra: dict[str, float] = field(default_factory=dict)
 
     @property
     def n_dof(self) -> int:

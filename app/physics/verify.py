@@ -11,6 +11,9 @@ from scipy.optimize import minimize_scalar
 
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing, time_grid
+from app.physics.profile import RoadProfile
+from app.physics.resample import prepare_profile
+from app.physics.responses import QueryError
 from app.physics.vehicle import VehicleModel
 
 # the refinement stops when c is known to this (DAF changes by ~1e-4 over it near a minimum)
@@ -20,6 +23,31 @@ REFINE_RUNS = 12
 # a step on the rigid approach (one small matrix product) against one on the deck (its own
 # transition map): measured 1/40 or less
 APPROACH_STEP_WEIGHT = 1 / 40
+
+
+def inputs_without_set(
+    profile: RoadProfile, span_m: float, speed_kmh: float, max_approach_m: float
+) -> tuple[Crossing, ProfileRoad]:
+    """The crossing and road of a simulation that no response set stands for: the profile on the
+    method's knots, unfiltered as the set's road would be; the truck starts in static equilibrium
+    at its first knot, which must lie at or before the deck (x = 0) and at most ``max_approach_m``
+    before it (the approach's steps bound the work); the profile must reach the deck's end.
+    `QueryError` naming ``profile`` otherwise."""
+    knots = prepare_profile(profile, filter_base_m=None)
+    if knots.x0_m > 0 or knots.end_m < span_m - 1e-9:
+        raise QueryError(
+            "profile",
+            f"must cover x from <= 0 m to {span_m:g} m (the deck); it covers {knots.x0_m:g} m to "
+            f"{knots.end_m:g} m",
+        )
+    if knots.x0_m < -max_approach_m:
+        raise QueryError(
+            "profile",
+            f"starts {-knots.x0_m:g} m before the deck; with no precompute covering the request the "
+            f"simulation starts there, and at most {max_approach_m:g} m is accepted",
+        )
+    road = ProfileRoad.from_arrays(knots.x0_m, knots.dx_m, knots.elevation_m)
+    return Crossing(speed_kmh, start_x_m=knots.x0_m), road
 
 
 @dataclass(frozen=True)
