@@ -23,7 +23,12 @@ def create_bridge(*, session: Session, data: BridgeIn) -> BridgeRow:
         data.to_physics()
     except BridgeError as exc:
         raise Invalid("body", str(exc)) from None
-    bridge = BridgeRow(**data.model_dump())
+    band = data.speed_band_kmh
+    bridge = BridgeRow(
+        **data.model_dump(exclude={"speed_band_kmh"}),
+        speed_min_kmh=band.min if band else None,
+        speed_max_kmh=band.max if band else None,
+    )
     session.add(bridge)
     session.flush()
     return bridge

@@ -29,6 +29,28 @@ ID_PATTERN = r"^[A-Za-z0-9_.:-]{1,100}$"
 Identifier = Annotated[str, Field(pattern=ID_PATTERN)]
 
 
+# the speeds a response set may cover (app.precompute.SPEED_RANGE_KMH)
+Speed = Annotated[float, Field(ge=10, le=200, allow_inf_nan=False)]
+
+
+class Range(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    min: float
+    max: float
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Range:
+        if not self.min < self.max:
+            raise ValueError(f"min must be < max, got {self.min} and {self.max}")
+        return self
+
+
+class SpeedRange(Range):
+    min: Speed
+    max: Speed
+
+
 class BridgeIn(BaseModel):
     """A simply supported beam bridge (physics notes §2)."""
 
@@ -42,6 +64,9 @@ class BridgeIn(BaseModel):
     mass_per_length_kg_m: float = Field(ge=100, le=1e6, allow_inf_nan=False, examples=[17125.0])
     damping_ratio: float = Field(0.015, ge=0, lt=1, allow_inf_nan=False)
     n_modes: int = Field(6, ge=1, le=100)
+    speed_band_kmh: SpeedRange | None = Field(
+        None, description="the road's speeds (e.g. up to its posted limit): the default range of a precompute"
+    )
 
     @model_validator(mode="after")
     def _one_stiffness(self) -> BridgeIn:

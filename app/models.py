@@ -57,7 +57,16 @@ class BridgeRow(Base):
     mass_per_length_kg_m: Mapped[float] = mapped_column(Float)
     damping_ratio: Mapped[float] = mapped_column(Float)
     n_modes: Mapped[int] = mapped_column(Integer)
+    # the road's speed band, km/h (both or neither): a precompute's default speed range
+    speed_min_kmh: Mapped[float | None] = mapped_column(Float, nullable=True)
+    speed_max_kmh: Mapped[float | None] = mapped_column(Float, nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+    @property
+    def speed_band_kmh(self) -> dict[str, float] | None:
+        if self.speed_min_kmh is None or self.speed_max_kmh is None:
+            return None
+        return {"min": self.speed_min_kmh, "max": self.speed_max_kmh}
 
 
 class ProfileRow(Base):

@@ -12,6 +12,7 @@ import hashlib
 import hmac
 import json
 import logging
+import math
 from dataclasses import dataclass
 from datetime import timedelta
 from typing import Any, NoReturn
@@ -115,7 +116,7 @@ class PrecomputeBudget:
     max_set_bytes: int
     max_block_bytes: int
     max_cpu_s: float
-    # the API's response-set cache: a larger set could never be held, only loaded again and again
+    # the host's block cache (app.blockstore): it must hold the blocks of a few queries at once
     cache_bytes: int
 
     @classmethod
@@ -126,6 +127,10 @@ class PrecomputeBudget:
             max_cpu_s=settings.precompute_max_cpu_s,
             cache_bytes=settings.cache_bytes,
         )
+
+
+# blocks the host's cache must hold for a set to be precomputed: two queries' 4-node stencils
+CACHE_BLOCKS_MIN = 8
 
 
 def _mib(n_bytes: float) -> str:
@@ -147,16 +152,19 @@ def check_budget(estimate: SetEstimate, budget: PrecomputeBudget) -> None:
             f"above the budget of {_mib(budget.max_block_bytes)} (BFD_PRECOMPUTE_MAX_BLOCK_BYTES): "
             + smaller_block,
         )
-    for limit, what in (
-        (budget.max_set_bytes, "the budget of {} (BFD_PRECOMPUTE_MAX_SET_BYTES)"),
-        (budget.cache_bytes, "the API's response-set cache of {} (BFD_CACHE_BYTES), which must hold it"),
-    ):
-        if e.set_bytes > limit:
-            raise Invalid(
-                "body",
-                f"the set would hold {_mib(e.set_bytes)} ({n} speed nodes of "
-                f"{_mib(e.block_bytes)}), above {what.format(_mib(limit))}: {fewer}",
-            )
+    if e.set_bytes > budget.max_set_bytes:
+        raise Invalid(
+            "body",
+            f"the set would hold {_mib(e.set_bytes)} ({n} speed nodes of {_mib(e.block_bytes)}), "
+            f"above the budget of {_mib(budget.max_set_bytes)} (BFD_PRECOMPUTE_MAX_SET_BYTES): {fewer}",
+        )
+    if CACHE_BLOCKS_MIN * e.block_bytes > budget.cache_bytes:
+        raise Invalid(
+            "body",
+            f"a block of this set would hold {_mib(e.block_bytes)}; the API's block cache of "
+            f"{_mib(budget.cache_bytes)} (BFD_CACHE_BYTES) must hold {CACHE_BLOCKS_MIN} (two "
+            f"queries' speed stencils): {smaller_block}",
+        )
     if e.cpu_s > budget.max_cpu_s:
         raise Invalid(
             "body",
@@ -169,6 +177,32 @@ def check_budget(estimate: SetEstimate, budget: PrecomputeBudget) -> None:
 def request_key(bridge_id: str, vehicle_id: str, grid: ResponseGrid) -> str:
     payload = json.dumps([bridge_id, vehicle_id, grid.as_dict()], sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()
+
+
+def precompute_grid(
+    *,
+    speed_kmh: tuple[float, float],
+    damping_kns_m: tuple[float, float],
+    approach_m: float,
+    n_speeds: int | None = None,
+) -> ResponseGrid:
+    """The grid of a precompute request; ``n_speeds`` defaults to nodes as dense as the default
+    grid's (1.16 % apart), so a narrower band is a smaller set."""
+    if n_speeds is None:
+        defaults = ResponseGrid()
+        ratio = (defaults.speed_max_kmh / defaults.speed_min_kmh) ** (1 / (defaults.n_speeds - 1))
+        n_speeds = max(2, math.ceil(math.log(speed_kmh[1] / speed_kmh[0]) / math.log(ratio) - 1e-9) + 1)
+    try:
+        return ResponseGrid(
+            speed_min_kmh=speed_kmh[0],
+            speed_max_kmh=speed_kmh[1],
+            n_speeds=n_speeds,
+            damping_min_kns_m=damping_kns_m[0],
+            damping_max_kns_m=damping_kns_m[1],
+            approach_m=approach_m,
+        )
+    except ResponseError as exc:
+        raise Invalid("body", str(exc)) from None
 
 
 def request_precompute(
@@ -420,27 +454,23 @@ def fail_job(*, session: Session, job_id: str, speed_index: int | None, reason: 
     job.state, job.error, job.finished_at, job.heartbeat_at = "failed", error, now, now
 
 
-# the speeds a precompute request may ask for (app.api.schemas.Speed)
+# the speeds a precompute request may ask for (app.inputs.Speed), and its default range when
+# neither the request nor the bridge names one
 SPEED_RANGE_KMH = (10.0, 200.0)
+DEFAULT_SPEED_RANGE_KMH = (60.0, 120.0)
 
 
 class SetTooLarge(ServiceError):
     """A stored set larger than the API may hold (made before the budget, or the budget lowered)."""
 
 
-def load_response_set(*, session: Session, set_id: str, max_bytes: int | None = None) -> ResponseSet:
-    """Decode a complete set from its blocks; a block that fails its checksum is refused, and a
-    set over ``max_bytes`` decoded is refused before any block is read."""
+def load_response_set(*, session: Session, set_id: str) -> ResponseSet:
+    """Decode a whole set from its blocks, each checked against its SHA-256 (queries read blocks
+    one at a time instead: app.blockstore)."""
     record = session.get(ResponseSetRecord, set_id)
     if record is None:
         raise NotFound(f"response set {set_id!r} not found")
     rs = response_set_from_header(json.loads(record.header))
-    nbytes = block_nbytes(rs.layout, rs.grid) * rs.grid.n_speeds
-    if max_bytes is not None and nbytes > max_bytes:
-        raise SetTooLarge(
-            f"response set {set_id} holds {_mib(nbytes)}, more than the API's cache of "
-            f"{_mib(max_bytes)} (BFD_CACHE_BYTES): raise it, or precompute a set over fewer speeds"
-        )
     for block_record in session.scalars(
         select(ResponseBlockRecord)
         .where(ResponseBlockRecord.set_id == set_id)

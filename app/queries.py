@@ -6,24 +6,29 @@ routes of `app.api.compute` only admit, charge and shape."""
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import cast
 
 from sqlalchemy.orm import Session
 
-from app.cache import LruCache, ResponseSetCache, TtlCache
+from app.blockstore import BlockStore
+from app.cache import LruCache, TtlCache
 from app.catalog import current_profile_ref, get_bridge, get_profile, get_vehicle
+from app.db import session_for
 from app.errors import Invalid, NotPrecomputed
 from app.mapping import beam, profile_physics, vehicle_model
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, ProfileRoad
-from app.physics.dae import DaeResult, dae_at_dampings, dae_curve, simulation_inputs
+from app.physics.dae import DaeResult, dae_at_dampings, dae_curve, simulation_inputs, stencil_nodes
 from app.physics.profile import ProfileError, RoadProfile
 from app.physics.response_codec import ResponseFormatError
 from app.physics.responses import QueryError, ResponseSet
 from app.physics.vehicle import VehicleModel
 from app.physics.verify import inputs_without_set, verify_work
-from app.precompute import CorruptedSet, covering_ranges, load_response_set, pick_set, withdraw_set
+from app.precompute import CorruptedSet, covering_ranges, pick_set, withdraw_set
+from app.settings import Settings
 
 log = logging.getLogger(__name__)
 
@@ -40,17 +45,23 @@ VERIFY_SECONDS_PER_UNIT = 200e-6
 
 @dataclass(frozen=True)
 class Caches:
-    """What one API process remembers between requests: decoded sets (bounded in bytes), profile
-    samples by row id (rows never change: an upload is a new row), and for `LOOKUP_TTL_S` which
-    profile row is newest and which sets are complete."""
+    """What one API process remembers between requests: the response blocks (through the host's
+    block store, app.blockstore), profile samples by row id (rows never change: an upload is a new
+    row), and for `LOOKUP_TTL_S` which profile row is newest and which sets are complete."""
 
-    sets: ResponseSetCache
+    blocks: BlockStore
     profiles: LruCache
     lookups: TtlCache
 
     @classmethod
-    def bounded(cls, max_set_bytes: int) -> Caches:
-        return cls(ResponseSetCache(max_set_bytes), LruCache(PROFILE_CACHE_ITEMS), TtlCache(LOOKUP_TTL_S))
+    def for_settings(cls, settings: Settings) -> Caches:
+        store = BlockStore(
+            settings.block_cache_dir,
+            settings.cache_bytes,
+            lambda: session_for(settings),
+            max_mapped_bytes=settings.cache_mapped_bytes,
+        )
+        return cls(store, LruCache(PROFILE_CACHE_ITEMS), TtlCache(LOOKUP_TTL_S))
 
     def forget_profile(self, bridge_id: str) -> None:
         """This process uses a bridge's new profile at once (others within `LOOKUP_TTL_S`)."""
@@ -60,6 +71,21 @@ class Caches:
 @dataclass(frozen=True)
 class Answer:
     result: DaeResult
+    response_set_id: str
+    profile_version: int | None
+
+
+@dataclass(frozen=True)
+class PreparedQuery:
+    """An optimal-damping query with everything it reads in memory: its blocks mapped, its
+    profile decoded.  What is left (`answer`) is arithmetic, for the query lane."""
+
+    caches: Caches
+    rs: ResponseSet
+    profile: RoadProfile
+    speed_kmh: float
+    passive_damping_kns_m: float
+    speed_uncertainty_kmh: float
     response_set_id: str
     profile_version: int | None
 
@@ -129,20 +155,69 @@ def covering_set(
         raise
 
 
-def response_set(session: Session, caches: Caches, set_id: str) -> ResponseSet:
-    """The decoded set.  One that fails its checksums is never used: it is withdrawn (its bad
-    block deleted, the set marked incomplete), logged, and `ResponseFormatError` raised."""
+def response_set(
+    session: Session, caches: Caches, set_id: str, speed_kmh: float, speed_uncertainty_kmh: float = 0.0
+) -> ResponseSet:
+    """The set, with the blocks of the query's speed stencil mapped.  A block that fails its
+    checksum is never used: the set is withdrawn (its bad block deleted, the set marked
+    incomplete), logged, and `ResponseFormatError` raised."""
+    with _withdrawing(caches):
+        rs = caches.blocks.response_set(session, set_id)
+        try:
+            nodes = stencil_nodes(rs, speed_kmh, speed_uncertainty_kmh)
+        except QueryError as exc:
+            raise Invalid(exc.argument, str(exc)) from None
+        caches.blocks.ensure(session, set_id, nodes.tolist())
+    return rs
+
+
+@contextmanager
+def _withdrawing(caches: Caches) -> Iterator[None]:
     try:
-        return caches.sets.get(
-            set_id, lambda: load_response_set(session=session, set_id=set_id, max_bytes=caches.sets.max_bytes)
-        )
+        yield
     except CorruptedSet as exc:
         log.error("withdrawing a corrupted response set: %s", exc)
-        session.rollback()
-        withdraw_set(session=session, set_id=exc.set_id, speed_index=exc.speed_index)
-        session.commit()
+        with caches.blocks.open_session() as session:
+            withdraw_set(session=session, set_id=exc.set_id, speed_index=exc.speed_index)
         caches.lookups.clear()
         raise ResponseFormatError(f"{exc}; the set is withdrawn: request its precompute again") from None
+
+
+def prepare_optimal_damping(
+    session: Session,
+    caches: Caches,
+    bridge_id: str,
+    vehicle_id: str,
+    profile: RoadProfile | None,
+    speed_kmh: float,
+    *,
+    passive_damping_kns_m: float,
+    speed_uncertainty_kmh: float = 0.0,
+) -> PreparedQuery:
+    """The lookups and the reads of an optimal-damping query: outside the query lane, so a cold
+    block (read from the database) never holds up the queries whose blocks are mapped."""
+    road, version = road_profile(session, caches, bridge_id, vehicle_id, profile)
+    set_id = covering_set(session, caches, bridge_id, vehicle_id, speed_kmh, speed_uncertainty_kmh)
+    rs = response_set(session, caches, set_id, speed_kmh, speed_uncertainty_kmh)
+    return PreparedQuery(
+        caches, rs, road, speed_kmh, passive_damping_kns_m, speed_uncertainty_kmh, set_id, version
+    )
+
+
+def answer(query: PreparedQuery) -> Answer:
+    """The DAE curve and its minimum (`app.physics.dae.dae_curve`): no database, no decoding."""
+    with _withdrawing(query.caches):
+        try:
+            result = dae_curve(
+                query.rs,
+                query.profile,
+                query.speed_kmh,
+                passive_damping_kns_m=query.passive_damping_kns_m,
+                speed_uncertainty_kmh=query.speed_uncertainty_kmh,
+            )
+        except QueryError as exc:
+            raise Invalid(exc.argument, str(exc)) from None
+    return Answer(result, query.response_set_id, query.profile_version)
 
 
 def optimal_damping(
@@ -156,21 +231,19 @@ def optimal_damping(
     passive_damping_kns_m: float,
     speed_uncertainty_kmh: float = 0.0,
 ) -> Answer:
-    """The DAE curve and its minimum (`app.physics.dae.dae_curve`) for the profile sent or stored."""
-    road, version = road_profile(session, caches, bridge_id, vehicle_id, profile)
-    set_id = covering_set(session, caches, bridge_id, vehicle_id, speed_kmh, speed_uncertainty_kmh)
-    rs = response_set(session, caches, set_id)
-    try:
-        result = dae_curve(
-            rs,
-            road,
+    """`prepare_optimal_damping` then `answer`, in one go (for callers without a lane)."""
+    return answer(
+        prepare_optimal_damping(
+            session,
+            caches,
+            bridge_id,
+            vehicle_id,
+            profile,
             speed_kmh,
             passive_damping_kns_m=passive_damping_kns_m,
             speed_uncertainty_kmh=speed_uncertainty_kmh,
         )
-    except QueryError as exc:
-        raise Invalid(exc.argument, str(exc)) from None
-    return Answer(result, set_id, version)
+    )
 
 
 def verify_plan(
@@ -198,12 +271,13 @@ def verify_plan(
     dae: list[float | None] = [None] * len(dampings)
     try:
         if set_id is not None:
-            rs = response_set(session, caches, set_id)
+            rs = response_set(session, caches, set_id, speed_kmh)
             crossing, road = simulation_inputs(vehicle, deck, rs, road_in, speed_kmh)
             g = rs.grid
             inside = [c for c in dampings if g.damping_min_kns_m <= c <= g.damping_max_kns_m]
             if inside:
-                values = dae_at_dampings(rs, road_in, speed_kmh, inside)
+                with _withdrawing(caches):
+                    values = dae_at_dampings(rs, road_in, speed_kmh, inside)
                 lookup = dict(zip(inside, values.tolist(), strict=True))
                 dae = [lookup.get(c) for c in dampings]
         else:

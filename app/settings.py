@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
+import tempfile
 from functools import lru_cache
+from pathlib import Path
 from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
@@ -28,7 +31,13 @@ class Settings(BaseSettings):
     # a running job whose worker has not reported for this long is taken over by another worker
     job_lease_s: float = Field(default=120.0, gt=0)
     worker_poll_s: float = Field(default=1.0, gt=0)
+    # the response blocks a host keeps for its queries: the float32 block files of cache_dir, all
+    # API processes together (and, apart, what each process maps); see app/blockstore.py.  The
+    # directory defaults to one per database under the system's temporary directory
     cache_bytes: int = Field(default=2 * 2**30, ge=0)
+    cache_dir: str | None = None
+    # what each API process keeps mapped of those files (its PSS share of the page cache)
+    cache_mapped_bytes: int = Field(default=512 * 2**20, ge=0)
     # a precompute request is refused (422) when its estimate exceeds these (app.precompute
     # check_budget) or the cache: the decoded set (the default grid's is 347 MiB), the memory of
     # computing one block (the default's 130 MiB) and the whole set on one core (the default's ~100 s)
@@ -69,6 +78,13 @@ class Settings(BaseSettings):
     max_connections: int = Field(default=2048, ge=16, le=1_000_000)
     max_in_flight_per_key: int = Field(default=32, ge=1, le=100_000)
     body_timeout_s: float = Field(default=30.0, gt=0, le=3600)
+
+    @property
+    def block_cache_dir(self) -> Path:
+        if self.cache_dir:
+            return Path(self.cache_dir)
+        database = hashlib.sha256(self.database_url.encode()).hexdigest()[:16]
+        return Path(tempfile.gettempdir()) / "bfd-blocks" / database
 
     @property
     def cors_origin_list(self) -> list[str]:

@@ -8,12 +8,14 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.api.main import create_app
+from app.db import session_for
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
-from app.physics.dae import dae_curve
+from app.physics.dae import dae_curve, stencil_nodes
 from app.physics.presets import build_vehicle
 from app.physics.profile import RoadProfile
 from app.physics.synthesis import synthesize_profile
+from app.precompute import load_response_set
 from app.settings import Settings
 from workers.runner import run
 
@@ -157,16 +159,21 @@ def test_optimal_damping_409_then_precompute_then_answer(api, dask_client):
     assert answer.status_code == 200, answer.json()
     body = answer.json()
     # the same as the engine directly on the stored set and the stored profile
-    rs = api.app.state.caches.sets.get(body["response_set_id"], lambda: None)
+    # decoded whole from the database, apart from the block store the API reads
+    with session_for(api.settings) as session:
+        rs = load_response_set(session=session, set_id=body["response_set_id"])
     p = _profile_json()
     expected = dae_curve(rs, RoadProfile(p["x0_m"], p["dx_m"], np.asarray(p["elevation_m"])), ASK_KMH)
     assert body["damping_kns_m"] == pytest.approx(expected.optimal_damping_kns_m, abs=1e-9)
     assert body["dae"] == pytest.approx(expected.dae_optimal, abs=1e-9)
     assert body["passive_damping_kns_m"] == 10.0 and body["profile_version"] == 1
     assert len(body["curve"]["dae"]) == len(body["curve"]["damping_kns_m"])
-    assert api.app.state.caches.sets.loads == 1  # the second request below is served from memory
+    # the query read only its speed stencil's blocks (81.3 km/h lies between nodes: 4 of them,
+    # or all of a set with fewer), and the second request below reads none
+    store = api.app.state.caches.blocks
+    assert store.counts.db_blocks == len(stencil_nodes(rs, ASK_KMH)) == min(4, rs.grid.n_speeds)
     api.post(f"/v1/bridges/{bridge_id}/optimal-damping", headers=key, json=ask)
-    assert api.app.state.caches.sets.loads == 1 and api.app.state.caches.sets.hits >= 2
+    assert store.counts.db_blocks == min(4, rs.grid.n_speeds) and store.counts.headers == 1
 
     # verify: full simulation beside the DAE, the optimum refined between the sweep's points; all
     # of it against the full simulations of an independent dense sweep

@@ -379,7 +379,7 @@ def test_database_outage_gives_503_at_once_and_recovers_by_itself(tmp_path):
 # ---- a corrupted stored response set ----------------------------------------------------------
 
 
-def test_corrupted_set_is_refused_withdrawn_and_never_used(db_url, caplog, dask_client):
+def test_corrupted_set_is_refused_withdrawn_and_never_used(db_url, caplog, dask_client, tmp_path):
     from workers.runner import run
 
     bridge_id = seed_small_set(db_url)
@@ -400,7 +400,9 @@ def test_corrupted_set_is_refused_withdrawn_and_never_used(db_url, caplog, dask_
         )
 
     caplog.set_level(logging.ERROR)
-    with TestClient(create_app(settings)) as api:  # a fresh process: nothing cached
+    # a fresh process on another host: nothing cached, the block must come from the database
+    elsewhere = settings.model_copy(update={"cache_dir": str(tmp_path / "other-host")})
+    with TestClient(create_app(elsewhere)) as api:
         refused = api.post(opt, headers=ADMIN, json=ASK)
         assert refused.status_code == 503
         assert (
@@ -491,7 +493,9 @@ def test_bfd_up_stopped_by_sigterm_takes_its_worker_along(tmp_path):
             stored_before = session.scalar(select(func.count(ResponseBlockRecord.id)))
         up.send_signal(signal.SIGTERM)
         up.wait(timeout=30)
-        stopped_by = time.monotonic() + 30  # the block in hand, then the cluster's close
+        # the block in hand (~5 s of CPU here), then the cluster's close: a bound for a machine
+        # many times slower (it took 31 s here with both cores busy), not a window
+        stopped_by = time.monotonic() + 180
         while _alive(worker):
             assert time.monotonic() < stopped_by, "the worker outlived `bfd up`"
             time.sleep(0.1)

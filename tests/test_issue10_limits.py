@@ -263,12 +263,12 @@ def test_a_precompute_over_its_budget_is_refused_naming_the_fields(api):
 @pytest.mark.parametrize(
     ("setting", "named"),
     [
-        ({"cache_bytes": 300 * 2**20}, "BFD_CACHE_BYTES"),  # the default set is 347 MiB
+        ({"cache_bytes": 40 * 2**20}, "BFD_CACHE_BYTES"),  # 8 default blocks are 45.5 MiB
         ({"precompute_max_cpu_s": 20.0}, "BFD_PRECOMPUTE_MAX_CPU_S"),
         ({"precompute_max_block_bytes": 64 * 2**20}, "BFD_PRECOMPUTE_MAX_BLOCK_BYTES"),
     ],
 )
-def test_each_budget_is_configurable_and_the_cache_bounds_the_set(db_url, setting, named):
+def test_each_budget_is_configurable_and_the_cache_bounds_the_block(db_url, setting, named):
     with _app(db_url, **setting) as api:
         r = api.post(f"/v1/bridges/{_bridge(api)}/precompute", headers=admin(), json={"vehicle_id": TRUCK})
         assert r.status_code == 422 and named in r.json()["detail"], r.text

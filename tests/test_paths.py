@@ -6,6 +6,8 @@ values of passive_damping_kns_m; every profile limit through every format.
 A sprung mass on a 5 m, one-mode bridge keeps blocks cheap (~0.05 s), so the default 61-node
 precompute that a 409 asks for runs in seconds."""
 
+import shutil
+
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
@@ -89,9 +91,12 @@ def test_every_409_body_can_be_sent_as_is_and_then_the_query_is_answered(db_url,
         assert r.status_code == 422 and r.json()["detail"].startswith("speed_uncertainty_kmh:")
 
 
-def _corrupt_one_block(db_url) -> int:
+def _corrupt_one_block(db_url, speed_index: int = 1) -> int:
+    """Flip a bit of a stored block: node 1 by default, the one block a query at 81 km/h reads."""
     with session_scope(db_url) as session:
-        block = session.scalars(select(ResponseBlockRecord).order_by(ResponseBlockRecord.speed_index)).first()
+        block = session.scalars(
+            select(ResponseBlockRecord).where(ResponseBlockRecord.speed_index == speed_index)
+        ).one()
         data = bytearray(block.data)
         data[len(data) // 2] ^= 0x01  # one bit, in the middle of the moments
         session.execute(
@@ -108,20 +113,27 @@ class Clock:
         return self.now
 
 
-def test_a_corrupted_block_seen_by_a_second_process_with_the_set_cached(db_url, dask_client):
+def test_a_corrupted_block_seen_by_a_second_host_with_the_block_cached(db_url, dask_client, tmp_path):
     bridge_id = _seed(db_url)
     _work(db_url, dask_client)
     path = f"/v1/bridges/{bridge_id}/optimal-damping"
-    with _api(db_url) as first, _api(db_url) as second:
+    # two processes on two hosts: each has its own cache directory
+    with (
+        _api(db_url, cache_dir=str(tmp_path / "a")) as first,
+        _api(db_url, cache_dir=str(tmp_path / "b")) as second,
+    ):
         clock = Clock()
         second.app.state.caches.lookups.clock = clock
-        before = second.post(path, headers=H, json=ASK).json()  # cached in the second process
+        before = second.post(path, headers=H, json=ASK).json()  # its block cached on host b
         assert first.post(path, headers=H, json=ASK).json() == before
         _corrupt_one_block(db_url)
-        first.app.state.caches.sets._sets.clear()  # the first process must read the set again
+        # host a loses its cache (a new machine, a cleared disk): it must read the block again
+        first.app.state.caches.blocks.forget()
+        shutil.rmtree(tmp_path / "a")
         r = first.post(path, headers=H, json=ASK)
         assert r.status_code == 503 and "SHA-256" in r.json()["detail"] and "withdrawn" in r.json()["detail"]
-        # the second process still holds the good copy it decoded: it may answer from it for
+        assert "speed node 1" in r.json()["detail"] and before["response_set_id"] in r.json()["detail"]
+        # the second host still holds the good copy it checked: it may answer from it for
         # the lookup's lifetime, with the same numbers, and after it sends the client to precompute
         assert second.post(path, headers=H, json=ASK).json() == before
         clock.now += 10.0
@@ -186,28 +198,32 @@ def test_verify_with_no_covering_set_simulates_from_the_profiles_start(db_url):
     assert min(x["daf"] for x in out["results"]) >= out["optimum"]["daf"]
 
 
-def test_the_cache_holds_at_most_its_budget_and_evicts_the_least_recently_used(db_url, dask_client):
+def test_the_cache_holds_at_most_its_budget_and_evicts_the_least_recently_used(db_url, dask_client, tmp_path):
     bridge_id = _seed(db_url)
-    other = ResponseGrid(speed_min_kmh=90.0, speed_max_kmh=92.0, n_speeds=3, approach_m=10.0)
-    with session_scope(db_url) as session:
-        request_precompute(session=session, bridge_id=bridge_id, vehicle_id=VEHICLE, grid=other)
-    _work(db_url, dask_client)
     path = f"/v1/bridges/{bridge_id}/optimal-damping"
-    with _api(db_url) as probe:
-        probe.post(path, headers=H, json=ASK)
-        one_set = probe.app.state.caches.sets.nbytes
-    assert one_set > 0
-    with _api(db_url, cache_bytes=int(1.5 * one_set)) as api:  # room for one set, not two
-        cache = api.app.state.caches.sets
+    _work(db_url, dask_client)
+    # the nodes are uniform in log(speed): 80, 80.9975, 82 km/h; a query at a node reads its block
+    # alone (81 km/h would read all three)
+    low, middle, high = (float(v) for v in SMALL.speed_nodes_kmh())
+    with _api(db_url, cache_dir=str(tmp_path / "probe")) as probe:
+        probe.post(path, headers=H, json={**ASK, "speed_kmh": low})
+        one_block = probe.app.state.caches.blocks.directory_bytes()
+        assert probe.app.state.caches.blocks.counts.db_blocks == 1
+    assert one_block > 0
+    # room for two block files, not three
+    with _api(db_url, cache_bytes=int(2.5 * one_block), cache_dir=str(tmp_path / "host")) as api:
+        store = api.app.state.caches.blocks
         answers = {}
-        for speed in (81.0, 91.0, 81.0, 81.0, 91.0):
+        for speed in (middle, low, high, middle, low, low):
             r = api.post(path, headers=H, json={**ASK, "speed_kmh": speed})
             assert r.status_code == 200
             answers.setdefault(speed, r.json())
-            assert r.json() == answers[speed]  # a set read again answers the same
-            assert cache.nbytes <= cache.max_bytes
-        # loads: 81, 91 (evicts 81), 81 (evicts 91), hit, 91
-        assert (cache.loads, cache.hits) == (4, 1)
+            assert r.json() == answers[speed]  # a block read again answers the same
+            assert store.directory_bytes() <= store.max_bytes
+            assert store.mapped_bytes <= store.max_bytes
+        # database reads: middle, low, high (evicts middle), middle (evicts low), low (evicts
+        # high), then low is mapped
+        assert (store.counts.db_blocks, store.counts.files_evicted) == (5, 3)
 
 
 def test_passive_damping_is_any_damping_of_the_set(db_url, dask_client):

@@ -55,6 +55,7 @@ def test_client_keys_reach_no_admin_endpoint(db_url):
                 ("POST", "/v1/api-keys"),
                 ("GET", "/v1/api-keys"),
                 ("DELETE", "/v1/api-keys/{key_id}"),
+                ("GET", "/v1/block-store"),
             ]
         )
         # and the admin key passes every one of them

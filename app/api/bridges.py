@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 from typing import Annotated
 
 import anyio.to_thread
@@ -29,8 +28,7 @@ from app.errors import Invalid, UnsupportedMedia
 from app.inputs import BridgeIn, ProfileIn, error_field
 from app.mapping import bridge_public, job_public, profile_summary
 from app.physics.profile import MAX_PROFILE_OFFSET_M, ProfileError, RoadProfile, check_extent
-from app.physics.responses import ResponseError, ResponseGrid
-from app.precompute import PrecomputeBudget, request_precompute
+from app.precompute import DEFAULT_SPEED_RANGE_KMH, PrecomputeBudget, precompute_grid, request_precompute
 from app.profile_files import parse_csv_profile, parse_erd_profile
 
 router = APIRouter(prefix="/v1/bridges", tags=["bridges"])
@@ -193,25 +191,17 @@ def post_precompute(
     _: AdminKey,
     response: Response,
 ) -> JobPublic:
-    defaults = ResponseGrid()
-    n_speeds = body.n_speeds
-    if n_speeds is None:
-        # as dense as the default grid: 1.16 % between nodes
-        ratio = (defaults.speed_max_kmh / defaults.speed_min_kmh) ** (1 / (defaults.n_speeds - 1))
-        n_speeds = max(
-            2, math.ceil(math.log(body.speed_kmh.max / body.speed_kmh.min) / math.log(ratio) - 1e-9) + 1
-        )
-    try:
-        grid = ResponseGrid(
-            speed_min_kmh=body.speed_kmh.min,
-            speed_max_kmh=body.speed_kmh.max,
-            n_speeds=n_speeds,
-            damping_min_kns_m=body.damping_kns_m.min,
-            damping_max_kns_m=body.damping_kns_m.max,
-            approach_m=body.approach_m,
-        )
-    except ResponseError as exc:
-        raise Invalid("body", str(exc)) from None
+    if body.speed_kmh is not None:
+        speeds = (body.speed_kmh.min, body.speed_kmh.max)
+    else:
+        band = get_bridge(session=session, bridge_id=bridge_id).speed_band_kmh
+        speeds = (band["min"], band["max"]) if band else DEFAULT_SPEED_RANGE_KMH
+    grid = precompute_grid(
+        speed_kmh=speeds,
+        damping_kns_m=(body.damping_kns_m.min, body.damping_kns_m.max),
+        approach_m=body.approach_m,
+        n_speeds=body.n_speeds,
+    )
     job = request_precompute(
         session=session,
         bridge_id=bridge_id,

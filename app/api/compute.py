@@ -27,8 +27,8 @@ from app.api.schemas import (
 from app.db import within_session
 from app.keys import Principal
 from app.physics.verify import sweep_daf
-from app.queries import optimal_damping as answer_optimal_damping
-from app.queries import verify_plan
+from app.queries import answer as answer_query
+from app.queries import prepare_optimal_damping, verify_plan
 from app.settings import Settings
 
 router = APIRouter(prefix="/v1/bridges", tags=["compute"])
@@ -110,22 +110,25 @@ async def optimal_damping(
 ) -> OptimalDampingOut:
     if body.speed_uncertainty_kmh > 0:
         _charge(request, ROBUST_QUERY_TOKENS - 1, "a robust query")
+    # the lookups and any cold block read run before the lane: a query waits in it only for
+    # arithmetic on mapped blocks, never behind another bridge's database read
+    prepared = await anyio.to_thread.run_sync(
+        partial(
+            within_session,
+            settings,
+            prepare_optimal_damping,
+            request.app.state.caches,
+            bridge_id,
+            body.vehicle_id,
+            body.profile.raw() if body.profile is not None else None,
+            body.speed_kmh,
+            passive_damping_kns_m=body.passive_damping_kns_m,
+            speed_uncertainty_kmh=body.speed_uncertainty_kmh,
+        )
+    )
     lane: Lane = request.app.state.lanes["query"]
     async with lane.turn(_fair_key(principal), _gone(request)):
-        answer = await anyio.to_thread.run_sync(
-            partial(
-                within_session,
-                settings,
-                answer_optimal_damping,
-                request.app.state.caches,
-                bridge_id,
-                body.vehicle_id,
-                body.profile.raw() if body.profile is not None else None,
-                body.speed_kmh,
-                passive_damping_kns_m=body.passive_damping_kns_m,
-                speed_uncertainty_kmh=body.speed_uncertainty_kmh,
-            )
-        )
+        answer = await anyio.to_thread.run_sync(answer_query, prepared)
     result = answer.result
     return OptimalDampingOut(
         damping_kns_m=result.optimal_damping_kns_m,

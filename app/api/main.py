@@ -19,7 +19,7 @@ from sqlalchemy import text
 from sqlalchemy.exc import OperationalError
 from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
-from app.api import bridges, compute, jobs, keys, vehicles
+from app.api import bridges, compute, jobs, keys, store, vehicles
 from app.api.compute import lanes
 from app.api.errors import ERROR_RESPONSES, install_error_handlers
 from app.api.gate import KEY_CACHE_S, Gate, KeyCache
@@ -30,7 +30,7 @@ from app.db import get_engine
 from app.queries import Caches
 from app.settings import Settings, get_settings
 
-ROUTERS = (bridges, compute, vehicles, jobs, keys)
+ROUTERS = (bridges, compute, vehicles, jobs, keys, store)
 DESCRIPTION = """Bridge-Friendly Damping: the drive-axle damping a heavy truck should set before a
 short-span bridge so that the bridge is loaded as little as possible.  Authenticate with the
 `X-API-Key` header.  Errors are JSON `{"detail": "..."}`: 422 names the field, 404 an unknown id,
@@ -88,7 +88,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.settings = settings
-    app.state.caches = Caches.bounded(settings.cache_bytes)
+    app.state.caches = Caches.for_settings(settings)
     app.state.lanes = lanes(settings)
     app.state.pool = pool
     app.state.parse_pool = offload_pool(1, max_tasks_per_child=1)  # uploads: a fresh process each

@@ -10,7 +10,7 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 from fastapi import Path
 from pydantic import AliasChoices, BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
-from app.inputs import ID_PATTERN, BridgeIn, Identifier, Name, ProfileIn
+from app.inputs import ID_PATTERN, BridgeIn, Identifier, Name, ProfileIn, Range, Speed, SpeedRange
 
 T = TypeVar("T")
 PathId = Annotated[str, Path(pattern=ID_PATTERN, description="an id as the API returned it")]
@@ -25,7 +25,6 @@ def _utc(value: Any) -> Any:
 
 Timestamp = Annotated[datetime, BeforeValidator(_utc)]
 # the speeds a truck crosses a bridge at; below 10 km/h a full simulation takes minutes
-Speed = Annotated[float, Field(ge=10, le=200, allow_inf_nan=False)]
 Damping = Annotated[float, Field(ge=0.5, le=200, allow_inf_nan=False)]
 
 
@@ -78,6 +77,10 @@ class BridgePublic(BaseModel):
     mass_per_length_kg_m: float
     damping_ratio: float
     n_modes: int
+    speed_band_kmh: SpeedRange | None = Field(
+        None,
+        description="the road's speed band (e.g. its posted limit), the default speed range of a precompute",
+    )
     created_at: Timestamp
     profile: ProfileSummary | None = Field(None, description="the newest stored profile version, if any")
 
@@ -105,25 +108,7 @@ class VehiclePublic(BaseModel):
     created_at: Timestamp
 
 
-class _Range(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)
-
-    min: float
-    max: float
-
-    @model_validator(mode="after")
-    def _ordered(self) -> _Range:
-        if not self.min < self.max:
-            raise ValueError(f"min must be < max, got {self.min} and {self.max}")
-        return self
-
-
-class SpeedRange(_Range):
-    min: Speed
-    max: Speed
-
-
-class DampingRange(_Range):
+class DampingRange(Range):
     min: Damping
     max: Damping
 
@@ -145,7 +130,9 @@ class PrecomputeIn(BaseModel):
     )
 
     vehicle_id: Identifier = Field(examples=["harris2007-5axle"])
-    speed_kmh: SpeedRange = Field(default_factory=lambda: SpeedRange(min=60.0, max=120.0))
+    speed_kmh: SpeedRange | None = Field(
+        None, description="default: the bridge's speed_band_kmh, else 60-120 km/h"
+    )
     damping_kns_m: DampingRange = Field(default_factory=lambda: DampingRange(min=5.0, max=45.0))
     approach_m: float = Field(50.0, ge=0, le=1000, allow_inf_nan=False)
     n_speeds: int | None = Field(
@@ -322,3 +309,16 @@ class ErrorOut(BaseModel):
 class HealthOut(BaseModel):
     status: Literal["ok", "degraded"]
     database: Literal["ok", "unreachable"]
+
+
+class BlockStoreOut(BaseModel):
+    pid: int = Field(description="the API process that answered")
+    directory: str
+    max_bytes: int = Field(description="BFD_CACHE_BYTES: the directory's bound, and each process's mappings'")
+    directory_bytes: int = Field(description="the block files on this host now, all processes together")
+    mapped_bytes: int = Field(description="the blocks this process maps now")
+    counts: dict[str, int] = Field(
+        description="since this process started: db_blocks read from the database, files_mapped, "
+        "files_replaced (damaged or foreign, made again), files_evicted, headers read, waits for a "
+        "block another request was loading"
+    )

@@ -105,6 +105,32 @@ def _knot_elevations(rs: ResponseSet, profile: RoadProfile) -> np.ndarray:
     return elevation_at(rs._cache["knots"], profile.x0_m, profile.dx_m, profile.elevation_m)
 
 
+def _band_stencils(
+    rs: ResponseSet, speed_kmh: float, speed_uncertainty_kmh: float
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """`speed_weights` at the band's speeds, `BAND_STEP_KMH` apart or closer, ends included."""
+    g = rs.grid
+    band = (speed_kmh - speed_uncertainty_kmh, speed_kmh + speed_uncertainty_kmh)
+    for end in band:
+        if not (g.speed_min_kmh - 1e-9 <= end <= g.speed_max_kmh + 1e-9):
+            raise QueryError(
+                "speed_uncertainty_kmh",
+                f"speed band {band[0]:g}-{band[1]:g} km/h (speed_kmh +/- speed_uncertainty_kmh) "
+                f"must lie within the response set's {g.speed_min_kmh:g}-{g.speed_max_kmh:g} km/h",
+            )
+    n = max(2, math.ceil((band[1] - band[0]) / BAND_STEP_KMH - 1e-9) + 1)
+    return [speed_weights(rs, float(v)) for v in np.linspace(band[0], band[1], n)]
+
+
+def stencil_nodes(rs: ResponseSet, speed_kmh: float, speed_uncertainty_kmh: float = 0.0) -> np.ndarray:
+    """The speed nodes whose blocks a query at ``speed_kmh`` (+/- the uncertainty) reads, sorted:
+    1-4 for one speed, the union of the band's stencils for a band.  What a block store fetches
+    before the query runs; the speed checks and their errors are the query's own."""
+    if speed_uncertainty_kmh > 0:
+        return np.unique(np.concatenate([i for i, _ in _band_stencils(rs, speed_kmh, speed_uncertainty_kmh)]))
+    return np.sort(speed_weights(rs, speed_kmh)[0])
+
+
 def speed_weights(rs: ResponseSet, speed_kmh: float) -> tuple[np.ndarray, np.ndarray]:
     """Speed-node indices and cubic Lagrange weights (one node, weight 1, at a node)."""
     grid = rs.grid
@@ -345,15 +371,7 @@ def dae_curve(
     band: tuple[float, float] | None = None
     if speed_uncertainty_kmh > 0:
         band = (speed_kmh - speed_uncertainty_kmh, speed_kmh + speed_uncertainty_kmh)
-        for end in band:
-            if not (g.speed_min_kmh - 1e-9 <= end <= g.speed_max_kmh + 1e-9):
-                raise QueryError(
-                    "speed_uncertainty_kmh",
-                    f"speed band {band[0]:g}-{band[1]:g} km/h (speed_kmh +/- speed_uncertainty_kmh) "
-                    f"must lie within the response set's {g.speed_min_kmh:g}-{g.speed_max_kmh:g} km/h",
-                )
-        n = max(2, math.ceil((band[1] - band[0]) / BAND_STEP_KMH - 1e-9) + 1)
-        stencils = [speed_weights(rs, float(v)) for v in np.linspace(band[0], band[1], n)]
+        stencils = _band_stencils(rs, speed_kmh, speed_uncertainty_kmh)
         used = np.unique(np.concatenate([i for i, _ in stencils]))
         at_nodes = node_histories(rs, s, used)
         where = {int(i): k for k, i in enumerate(used)}

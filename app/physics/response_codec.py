@@ -96,8 +96,10 @@ def encode_block(block: ResponseBlock, codec: Codec = "int16") -> bytes:
     return _pack(BLOCK_MAGIC, header, payload)
 
 
-def decode_block(data: bytes) -> ResponseBlock:
-    """The block in ``data``; raises `ResponseFormatError` for anything it cannot trust."""
+def decode_block(data: bytes, *, check_payload: bool = True) -> ResponseBlock:
+    """The block in ``data``; raises `ResponseFormatError` for anything it cannot trust.
+    ``check_payload=False`` skips the payload's SHA-256 for a caller that has checked the whole of
+    ``data`` against a digest of its own (the header's checksum and the sizes are still checked)."""
     header, payload, _ = _unpack(data, BLOCK_MAGIC, "response block")
     try:
         codec = header["codec"]
@@ -115,7 +117,7 @@ def decode_block(data: bytes) -> ResponseBlock:
         raise ResponseFormatError(
             f"response block payload is {len(payload)} bytes, its shapes need {sum(sizes)}"
         )
-    if hashlib.sha256(payload).hexdigest() != digest:
+    if check_payload and hashlib.sha256(payload).hexdigest() != digest:
         raise ResponseFormatError("response block checksum mismatch: the stored bytes are corrupted")
     raw = bytes(payload)
     if codec == "int16":

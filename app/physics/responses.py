@@ -46,8 +46,10 @@ from __future__ import annotations
 
 import hashlib
 import math
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, overload
 
 import numpy as np
 
@@ -446,27 +448,67 @@ def fingerprint(vehicle: VehicleModel, bridge: Bridge) -> str:
     return h.hexdigest()
 
 
+class BlockSource(Sequence[ResponseBlock], ABC):
+    """The blocks of a complete set, each fetched when first read (a query reads the 1-4 of its
+    speed stencil, not all of them): what a store outside the physics provides
+    (app.blockstore).  ``source[i]`` is speed node i's block."""
+
+    @abstractmethod
+    def block(self, speed_index: int) -> ResponseBlock: ...
+
+    def __len__(self) -> int:
+        return self.n_speeds
+
+    @property
+    @abstractmethod
+    def n_speeds(self) -> int: ...
+
+    @overload
+    def __getitem__(self, index: int) -> ResponseBlock: ...
+    @overload
+    def __getitem__(self, index: slice) -> Sequence[ResponseBlock]: ...
+    def __getitem__(self, index: int | slice) -> ResponseBlock | Sequence[ResponseBlock]:
+        if isinstance(index, slice):
+            return [self.block(i) for i in range(*index.indices(self.n_speeds))]
+        if not -self.n_speeds <= index < self.n_speeds:
+            raise IndexError(index)
+        return self.block(index % self.n_speeds)
+
+
 @dataclass(frozen=True, eq=False)
 class ResponseSet:
-    """A complete (or partly filled) response set: grid, layout, M0 and one block per speed node."""
+    """A complete (or partly filled) response set: grid, layout, M0 and one block per speed node.
+
+    ``blocks`` is a tuple (None where a node is not computed yet), or a `BlockSource` of a complete
+    set whose blocks are read when needed."""
 
     grid: ResponseGrid
     layout: ResponseLayout
     m0_nm: float
     vehicle_name: str
     model_fingerprint: str
-    blocks: tuple[ResponseBlock | None, ...]
+    blocks: tuple[ResponseBlock | None, ...] | BlockSource
     # query helpers derived from the grid and layout (app.physics.dae), computed once per set
     _cache: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
     def complete(self) -> bool:
-        return all(b is not None for b in self.blocks)
+        return not self.missing_speed_indices()
 
     def missing_speed_indices(self) -> list[int]:
+        if isinstance(self.blocks, BlockSource):
+            return []  # complete by construction: read on demand, not looked through
         return [i for i, b in enumerate(self.blocks) if b is None]
 
+    def with_blocks(self, blocks: BlockSource) -> ResponseSet:
+        """This set (its query helpers shared) reading its blocks from ``blocks``."""
+        return ResponseSet(
+            self.grid, self.layout, self.m0_nm, self.vehicle_name, self.model_fingerprint, blocks, self._cache
+        )
+
     def with_block(self, block: ResponseBlock) -> ResponseSet:
+        if isinstance(self.blocks, BlockSource):
+            raise TypeError("a set read from a block source is complete: nothing to add")
         blocks = list(self.blocks)
         blocks[block.speed_index] = block
         return ResponseSet(
@@ -475,6 +517,9 @@ class ResponseSet:
 
     @property
     def nbytes(self) -> int:
+        """Bytes of the blocks held (0 for a block source: its store counts its own)."""
+        if isinstance(self.blocks, BlockSource):
+            return 0
         return sum(b.moment.nbytes + b.entry.nbytes for b in self.blocks if b is not None)
 
 

@@ -1,0 +1,496 @@
+"""The response blocks a query reads, one speed node at a time, shared by the API processes of a
+host.
+
+A query reads the 1-4 blocks of its speed stencil (more for a speed band), never a whole set.  A
+block comes from the database once per host: its stored bytes are checked against their SHA-256
+(a mismatch is a `CorruptedSet`: the set is withdrawn), decoded to float32, and written to a file
+of the host's cache directory; every process then maps that file read-only, so the OS page cache
+holds one copy for all of them and a query decodes nothing.
+
+Files.  ``<dir>/<set id>/<speed index>-<first 16 hex of the block's SHA-256>.blk``: a header (magic,
+length, JSON: set, node, speed, shapes, the CRC-32 of the payload) and the payload, the float32
+``moment`` then ``entry`` arrays of `app.physics.responses.ResponseBlock`, each 64-byte aligned.
+A file is written to a temporary name and renamed into place, so a reader sees a whole file or
+none.  Its name carries the stored block's digest, so a file made from other bytes (a block
+recomputed by a resumed job) is never taken for this one; each process checks a file's header and
+CRC-32 when it first maps it, and a file that fails is deleted and made again from the database:
+never served.  A lost directory is rebuilt the same way.
+
+Bounds.  ``max_bytes`` (BFD_CACHE_BYTES) bounds the block files of the directory, all processes
+together (least recently used files deleted first; a process touches a file's mtime when it maps
+it and at most every `TOUCH_EVERY_S` while it reads it).  ``max_mapped_bytes``
+(BFD_CACHE_MAPPED_BYTES) bounds what each process keeps mapped, so its share of the page cache (its
+PSS) stays bounded however many bridges it serves; a block let go is mapped again from its file in
+tens of microseconds.  A mapped file that another process deleted stays valid for the process that
+maps it until that process lets it go (Linux keeps the inode).  A process checks a file's CRC-32
+once per file (device, inode, size): files are only ever replaced whole, under a new inode.
+
+Concurrency.  Two requests for the same missing block load it once (a lock per block, taken in
+node order so that requests for overlapping stencils cannot deadlock); loads from the database
+run at most `LOADS_AT_ONCE` at a time per process, and never inside the query lane, so a cold
+bridge does not hold up the queries to blocks already mapped.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import mmap
+import os
+import secrets
+import struct
+import threading
+import time
+import zlib
+from collections import OrderedDict
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import AbstractContextManager, ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.models import ResponseBlockRecord, ResponseSetRecord
+from app.physics.response_codec import (
+    ResponseFormatError,
+    check_block_fits,
+    decode_block,
+    response_set_from_header,
+)
+from app.physics.responses import BlockSource, ResponseBlock, ResponseSet, block_nbytes
+from app.precompute import CorruptedSet, SetTooLarge, intact
+
+log = logging.getLogger(__name__)
+
+MAGIC = b"BFDBLK1\n"
+_LENGTH = struct.Struct("<Q")
+ALIGN = 64
+SUFFIX = ".blk"
+TOUCH_EVERY_S = 30.0
+LOADS_AT_ONCE = 2
+# set headers (grid, layout, block digests) a process remembers: a few kB each
+HEADERS_KEPT = 4096
+# file identities a process remembers as checked (a few tens of bytes each)
+CHECKED_KEPT = 100_000
+
+Opener = Callable[[], AbstractContextManager[Session]]
+
+
+def _align(n: int) -> int:
+    return -(-n // ALIGN) * ALIGN
+
+
+def block_file_bytes(block: ResponseBlock) -> int:
+    """The payload of a block's file (its header adds under 1 kB)."""
+    return _align(block.moment.nbytes) + block.entry.nbytes
+
+
+def write_block_file(path: Path, set_id: str, sha256: str, block: ResponseBlock) -> int:
+    """Write ``block`` to ``path`` atomically (temporary file, then rename); its size in bytes."""
+    moment = np.ascontiguousarray(block.moment, dtype=np.float32)
+    entry = np.ascontiguousarray(block.entry, dtype=np.float32)
+    pad = b"\0" * (_align(moment.nbytes) - moment.nbytes)
+    crc = zlib.crc32(entry.data, zlib.crc32(pad, zlib.crc32(moment.data)))
+    header = json.dumps(
+        {
+            "set_id": set_id,
+            "speed_index": block.speed_index,
+            "speed_kmh": block.speed_kmh,
+            "sha256": sha256,
+            "moment_shape": list(moment.shape),
+            "entry_shape": list(entry.shape),
+            "crc32": crc,
+        }
+    ).encode()
+    head = MAGIC + _LENGTH.pack(len(header)) + header
+    head += b"\0" * (_align(len(head)) - len(head))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}")
+    try:
+        with open(temporary, "wb") as out:
+            out.write(head)
+            out.write(moment.data)
+            out.write(pad)
+            out.write(entry.data)
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
+    return len(head) + len(pad) + moment.nbytes + entry.nbytes
+
+
+def map_block_file(
+    path: Path,
+    set_id: str,
+    speed_index: int,
+    sha256: str,
+    skip_crc: Callable[[tuple[int, int, int]], bool] = lambda _: False,
+) -> tuple[ResponseBlock, tuple[int, int, int]]:
+    """The block in ``path``, its arrays read-only views of the mapped file, and the file's
+    identity (device, inode, size); `ResponseFormatError` if the file is not that block, whole and
+    unchanged (header, shapes, and the CRC-32 of the payload unless ``skip_crc(identity)``);
+    FileNotFoundError if there is none."""
+    with open(path, "rb") as f:
+        st = os.fstat(f.fileno())
+        size, identity = st.st_size, (st.st_dev, st.st_ino, st.st_size)
+        if size < len(MAGIC) + _LENGTH.size:
+            raise ResponseFormatError(f"block file {path.name} is truncated ({size} bytes)")
+        view = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    if view[: len(MAGIC)] != MAGIC:
+        raise ResponseFormatError(f"block file {path.name} is not a block file")
+    (n,) = _LENGTH.unpack_from(view, len(MAGIC))
+    start = len(MAGIC) + _LENGTH.size
+    try:
+        header = json.loads(view[start : start + n])
+        mp, mr, mc = (int(v) for v in header["moment_shape"])
+        ep, er, ec = (int(v) for v in header["entry_shape"])
+        crc, speed_kmh = int(header["crc32"]), float(header["speed_kmh"])
+        same = (header["set_id"], int(header["speed_index"]), header["sha256"]) == (
+            set_id,
+            speed_index,
+            sha256,
+        )
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ResponseFormatError(f"block file {path.name} has a bad header: {exc!r}") from None
+    if not same:
+        raise ResponseFormatError(f"block file {path.name} holds another block")
+    offset = _align(start + n)
+    moment_bytes, entry_bytes = 4 * mp * mr * mc, 4 * ep * er * ec
+    if size != offset + _align(moment_bytes) + entry_bytes:
+        raise ResponseFormatError(f"block file {path.name} is {size} bytes, its header says otherwise")
+    if not skip_crc(identity) and _file_crc(path, offset) != crc:
+        raise ResponseFormatError(f"block file {path.name} fails its CRC-32")
+    moment = np.frombuffer(view, np.float32, mp * mr * mc, offset).reshape(mp, mr, mc)
+    entry = np.frombuffer(view, np.float32, ep * er * ec, offset + _align(moment_bytes)).reshape(ep, er, ec)
+    return ResponseBlock(speed_index, speed_kmh, moment, entry), identity
+
+
+def _file_crc(path: Path, offset: int) -> int:
+    """CRC-32 of the file from ``offset``, read with read() and not through the mapping: the
+    check must not make the whole block resident in this process (its PSS), only in the page
+    cache, where every process shares it."""
+    crc = 0
+    with open(path, "rb") as f:
+        f.seek(offset)
+        while chunk := f.read(1 << 20):
+            crc = zlib.crc32(chunk, crc)
+    return crc
+
+
+@dataclass(frozen=True)
+class _Header:
+    rs: ResponseSet  # no blocks: grid, layout, M0, fingerprint, and the query helpers' cache
+    digests: dict[int, str]  # speed index -> the stored block's SHA-256
+    block_bytes: int
+
+
+@dataclass
+class StoreCounts:
+    """What a store did, for tests and benchmarks."""
+
+    db_blocks: int = 0  # blocks read from the database (each once per host, unless evicted)
+    files_mapped: int = 0  # block files mapped by this process
+    files_replaced: int = 0  # files found damaged or foreign, deleted and made again
+    files_evicted: int = 0  # files this process deleted to keep the directory in its bound
+    headers: int = 0  # set headers read from the database
+    waits: int = 0  # requests that found their block being loaded by another and waited
+
+
+@dataclass
+class _Mapped:
+    block: ResponseBlock
+    path: Path
+    nbytes: int
+    touched: float
+
+
+@dataclass
+class BlockStore:
+    """Blocks of complete sets for the queries of one process, through the host's cache directory
+    (module docstring).  ``open_session`` opens a unit of work on the database (for a block read
+    outside a request's session)."""
+
+    directory: Path
+    max_bytes: int
+    open_session: Opener
+    # what this process keeps mapped: its share of the page cache (PSS) is at most this
+    max_mapped_bytes: int = 512 * 2**20
+    clock: Callable[[], float] = time.monotonic
+    counts: StoreCounts = field(default_factory=StoreCounts)
+
+    def __post_init__(self) -> None:
+        self._lock = threading.Lock()
+        self._maps: OrderedDict[tuple[str, int], _Mapped] = OrderedDict()
+        self._mapped_bytes = 0
+        self._headers: OrderedDict[str, _Header] = OrderedDict()
+        self._loading: dict[tuple[str, int], threading.Lock] = {}
+        self._loads = threading.BoundedSemaphore(LOADS_AT_ONCE)
+        # files this process has checked whole: (device, inode, size) -> path.  A file is written
+        # once and renamed into place, so another inode is another file, checked again
+        self._checked: OrderedDict[tuple[int, int, int], Path] = OrderedDict()
+
+    # ---- what the queries use ----
+
+    def response_set(self, session: Session, set_id: str) -> ResponseSet:
+        """The set, reading its blocks from this store when a query needs them."""
+        header = self._header(session, set_id)
+        return header.rs.with_blocks(_StoredBlocks(self, set_id, header.rs.grid.n_speeds))
+
+    def ensure(self, session: Session, set_id: str, speed_indices: Iterable[int]) -> None:
+        """Map the blocks of these speed nodes, reading what no file holds from the database in
+        one query: before a query runs, so that it then reads memory only."""
+        header = self._header(session, set_id)
+        wanted = sorted({int(i) for i in speed_indices})
+        if len(wanted) * header.block_bytes > self.max_bytes:
+            raise SetTooLarge(
+                f"a query of response set {set_id} reads {len(wanted)} blocks of "
+                f"{header.block_bytes / 2**20:.1f} MiB, more than the {self.max_bytes / 2**20:.1f} MiB "
+                "of BFD_CACHE_BYTES: raise it"
+            )
+        missing = [i for i in wanted if not self._hit(set_id, i)]
+        if not missing:
+            return
+        with ExitStack() as held:
+            for i in missing:  # in node order: two requests never hold each other's next lock
+                self._hold(held, set_id, i)
+            still = [
+                i for i in missing if not self._hit(set_id, i) and not self._from_file(header, set_id, i)
+            ]
+            if still:
+                self._from_database(session, header, set_id, still)
+
+    def block(self, set_id: str, speed_index: int) -> ResponseBlock:
+        """Node ``speed_index``'s block: mapped already (nearly always: `ensure` ran), else read."""
+        key = (set_id, speed_index)
+        with self._lock:
+            mapped = self._maps.get(key)
+            if mapped is not None:
+                self._maps.move_to_end(key)
+        if mapped is None:
+            with self.open_session() as session:
+                self.ensure(session, set_id, [speed_index])
+            with self._lock:
+                mapped = self._maps[key]
+        now = self.clock()
+        if now - mapped.touched > TOUCH_EVERY_S:
+            mapped.touched = now
+            _touch(mapped.path)
+        return mapped.block
+
+    def forget(self) -> None:
+        """Let go of every mapping, header and check of this process, as if it started now (the
+        files stay)."""
+        with self._lock:
+            self._maps.clear()
+            self._mapped_bytes = 0
+            self._headers.clear()
+            self._checked.clear()
+
+    @property
+    def mapped_bytes(self) -> int:
+        return self._mapped_bytes
+
+    def directory_bytes(self) -> int:
+        return sum(size for _, size, _ in self._files())
+
+    # ---- inside ----
+
+    def _header(self, session: Session, set_id: str) -> _Header:
+        with self._lock:
+            header = self._headers.get(set_id)
+            if header is not None:
+                self._headers.move_to_end(set_id)
+                return header
+        record = session.get(ResponseSetRecord, set_id)
+        if record is None:
+            raise ResponseFormatError(f"response set {set_id} is gone")
+        rs = response_set_from_header(json.loads(record.header))
+        digests = dict(
+            session.execute(
+                select(ResponseBlockRecord.speed_index, ResponseBlockRecord.sha256).where(
+                    ResponseBlockRecord.set_id == set_id
+                )
+            ).all()
+        )
+        header = _Header(rs, {int(i): str(d) for i, d in digests.items()}, block_nbytes(rs.layout, rs.grid))
+        with self._lock:
+            self.counts.headers += 1
+            self._headers[set_id] = header
+            while len(self._headers) > HEADERS_KEPT:
+                self._headers.popitem(last=False)
+        return header
+
+    def _hit(self, set_id: str, speed_index: int) -> bool:
+        with self._lock:
+            key = (set_id, speed_index)
+            if key in self._maps:
+                self._maps.move_to_end(key)
+                return True
+            return False
+
+    def _hold(self, held: ExitStack, set_id: str, speed_index: int) -> None:
+        key = (set_id, speed_index)
+        with self._lock:
+            gate = self._loading.setdefault(key, threading.Lock())
+        if not gate.acquire(blocking=False):
+            with self._lock:
+                self.counts.waits += 1
+            gate.acquire()
+        held.callback(self._release, key, gate)
+
+    def _release(self, key: tuple[str, int], gate: threading.Lock) -> None:
+        with self._lock:
+            if self._loading.get(key) is gate:
+                del self._loading[key]
+        gate.release()
+
+    def _path(self, set_id: str, speed_index: int, sha256: str) -> Path:
+        return self.directory / set_id / f"{speed_index:05d}-{sha256[:16]}{SUFFIX}"
+
+    def _from_file(self, header: _Header, set_id: str, speed_index: int) -> bool:
+        digest = header.digests.get(speed_index)
+        if digest is None:
+            raise CorruptedSet(
+                f"response set {set_id}, speed node {speed_index}: no stored block", set_id, speed_index
+            )
+        path = self._path(set_id, speed_index, digest)
+        try:
+            block, identity = map_block_file(path, set_id, speed_index, digest, skip_crc=self._checked_before)
+            check_block_fits(header.rs, block)
+        except FileNotFoundError:
+            return False
+        except (ResponseFormatError, OSError, ValueError) as exc:
+            log.warning("replacing a damaged block file: %s", exc)
+            with self._lock:
+                self.counts.files_replaced += 1
+            path.unlink(missing_ok=True)
+            return False
+        _touch(path)
+        self._remember_checked(identity, path)
+        self._keep(set_id, speed_index, block, path)
+        return True
+
+    def _from_database(
+        self, session: Session, header: _Header, set_id: str, speed_indices: list[int]
+    ) -> None:
+        with self._loads:
+            rows = session.execute(
+                select(
+                    ResponseBlockRecord.speed_index, ResponseBlockRecord.data, ResponseBlockRecord.sha256
+                ).where(
+                    ResponseBlockRecord.set_id == set_id, ResponseBlockRecord.speed_index.in_(speed_indices)
+                )
+            ).all()
+            found = {int(i): (bytes(data), str(digest)) for i, data, digest in rows}
+            for i in speed_indices:
+                data, digest = found.get(i, (b"", ""))
+                try:
+                    if i not in found:
+                        raise ResponseFormatError("the stored block is gone")
+                    if digest != header.digests.get(i) or not intact(data, digest):
+                        raise ResponseFormatError("its bytes do not match the SHA-256 stored with them")
+                    block = decode_block(data, check_payload=False)  # intact() read all of it
+                    check_block_fits(header.rs, block)
+                except ResponseFormatError as exc:
+                    raise CorruptedSet(f"response set {set_id}, speed node {i}: {exc}", set_id, i) from None
+                path = self._path(set_id, i, digest)
+                _drop_other_versions(path)
+                size = write_block_file(path, set_id, digest, block)
+                with self._lock:
+                    self.counts.db_blocks += 1
+                self._evict_files(keep=path, incoming=size)
+                # written from checked bytes a moment ago: no need to read it back for its CRC
+                mapped, identity = map_block_file(path, set_id, i, digest, skip_crc=lambda _: True)
+                self._remember_checked(identity, path)
+                self._keep(set_id, i, mapped, path)
+
+    def _checked_before(self, identity: tuple[int, int, int]) -> bool:
+        with self._lock:
+            return identity in self._checked
+
+    def _remember_checked(self, identity: tuple[int, int, int], path: Path) -> None:
+        with self._lock:
+            self._checked[identity] = path
+            self._checked.move_to_end(identity)
+            while len(self._checked) > CHECKED_KEPT:
+                self._checked.popitem(last=False)
+
+    def _keep(self, set_id: str, speed_index: int, block: ResponseBlock, path: Path) -> None:
+        nbytes = block_file_bytes(block)
+        with self._lock:
+            self.counts.files_mapped += 1
+            key = (set_id, speed_index)
+            old = self._maps.pop(key, None)
+            if old is not None:
+                self._mapped_bytes -= old.nbytes
+            self._maps[key] = _Mapped(block, path, nbytes, self.clock())
+            self._mapped_bytes += nbytes
+            while len(self._maps) > 1 and self._mapped_bytes > min(self.max_bytes, self.max_mapped_bytes):
+                _, gone = self._maps.popitem(last=False)
+                self._mapped_bytes -= gone.nbytes
+
+    def _files(self) -> Iterator[tuple[Path, int, float]]:
+        """(path, size, mtime) of every block file of the directory."""
+        try:
+            sets = list(os.scandir(self.directory))
+        except FileNotFoundError:
+            return
+        for entry in sets:
+            if not entry.is_dir():
+                continue
+            try:
+                files = list(os.scandir(entry.path))
+            except FileNotFoundError:
+                continue
+            for f in files:
+                if f.name.endswith(SUFFIX) and not f.name.startswith("."):
+                    try:
+                        st = f.stat()
+                    except FileNotFoundError:
+                        continue
+                    yield Path(f.path), st.st_size, st.st_mtime
+
+    def _evict_files(self, keep: Path, incoming: int) -> None:
+        """Delete the least recently used files until the directory is within ``max_bytes``."""
+        files = sorted(self._files(), key=lambda f: f[2])
+        total = sum(size for _, size, _ in files)
+        for path, size, _ in files:
+            if total <= self.max_bytes:
+                break
+            if path == keep:
+                continue
+            path.unlink(missing_ok=True)
+            total -= size
+            with self._lock:
+                self.counts.files_evicted += 1
+
+
+class _StoredBlocks(BlockSource):
+    def __init__(self, store: BlockStore, set_id: str, n_speeds: int) -> None:
+        self._store, self._set_id, self._n = store, set_id, n_speeds
+
+    @property
+    def n_speeds(self) -> int:
+        return self._n
+
+    def block(self, speed_index: int) -> ResponseBlock:
+        return self._store.block(self._set_id, speed_index)
+
+
+def _touch(path: Path) -> None:
+    try:
+        os.utime(path)
+    except FileNotFoundError:
+        pass
+
+
+def _drop_other_versions(path: Path) -> None:
+    """Files of the same node made from other stored bytes: never read again."""
+    prefix = path.name.split("-", 1)[0] + "-"
+    try:
+        for other in path.parent.iterdir():
+            if other.name.startswith(prefix) and other.name != path.name and other.suffix == SUFFIX:
+                other.unlink(missing_ok=True)
+    except FileNotFoundError:
+        pass

@@ -1,0 +1,461 @@
+"""The road-network benchmark (issue 13): `.venv/bin/python benchmarks/network.py`.
+
+200 bridges on PostgreSQL, each with its own rows: a bridge, a class-B profile of its own (seeded
+by its number) and a complete response set for the paper's truck over the bridge's speed band
+(60-90 km/h, 37 nodes); one set is computed by the worker, the others are row-for-row copies of
+it made by PostgreSQL (``INSERT ... SELECT``), under each bridge's own set id.  The database,
+``bfd_network`` on the server of BFD_TEST_POSTGRES_URL, is kept for the next run (``--rebuild``
+makes it again; ``DROP DATABASE bfd_network`` frees its ~22 GB).
+
+Then, each run with `bfd serve --workers 2` started afresh over an empty cache directory:
+
+* network: wrk offering ~200 requests/s, bridges drawn by a Zipf law (s = 1.1), speeds uniform
+  over the band: the first 30 s, then 90 s more; p50, p99 and max of each part, errors; then the
+  API processes' total PSS (the server and every process under it), the cache directory's size,
+  and what the block stores did (GET /v1/block-store of each process);
+* cold and hot (``--cache-bytes`` as given): the hot bridge warmed; its p99 alone (wrk, ~100/s for
+  20 s); cold queries (one at a time, each to a bridge nothing of which is in memory) alone, then
+  the hot bridge's p99 while cold queries run beside it;
+* warm in-process query: `dae_curve` on a set read from mapped block files against the same set
+  decoded whole, in this process.
+
+``--cache-bytes`` is BFD_CACHE_BYTES for the network run (default 64 GiB, more than the 200
+bridges' 42 GB of block files); ``--small-cache-bytes`` (default 2 GiB, the service's default)
+runs the network part again with a cache smaller than the bridges' data.
+"""
+
+# first: one BLAS thread, for this process and those it starts, before numpy loads
+from _common import need_wrk, percentile
+
+# isort: split
+
+import argparse
+import json
+import os
+import random
+import shutil
+import subprocess
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+from api_load import ADMIN, figures, start_server, wrk
+from sqlalchemy import create_engine, text
+from sqlalchemy.engine import make_url
+
+from app.catalog import add_profile, create_bridge, ensure_presets
+from app.db import get_engine, session_scope
+from app.inputs import BridgeIn, SpeedRange
+from app.migrate import upgrade
+from app.models import new_id
+from app.physics.synthesis import synthesize_profile
+from app.precompute import DEFAULT_SPEED_RANGE_KMH, precompute_grid, request_precompute
+from app.settings import Settings
+from tests.support.databases import PG_URL
+from workers.runner import run as run_worker
+
+TRUCK = "harris2007-5axle"
+BAND_KMH = (60.0, 90.0)
+DATABASE = "bfd_network"
+
+LUA = """
+local ids = {%(ids)s}
+local cdf = {%(cdf)s}
+math.randomseed(%(seed)d)
+wrk.method = "POST"
+wrk.headers["Content-Type"] = "application/json"
+wrk.headers["X-API-Key"] = "%(key)s"
+delay = function()
+  return %(delay_ms)d
+end
+request = function()
+  local u = math.random()
+  local lo, hi = 1, #cdf
+  while lo < hi do
+    local mid = math.floor((lo + hi) / 2)
+    if cdf[mid] < u then lo = mid + 1 else hi = mid end
+  end
+  local v = %(vmin)f + math.random() * %(vspan)f
+  local body = string.format('{"vehicle_id":"%(truck)s","speed_kmh":%%.3f}', v)
+  return wrk.format(nil, "/v1/bridges/" .. ids[lo] .. "/optimal-damping", nil, body)
+end
+"""
+
+
+def database_url() -> str:
+    return make_url(PG_URL).set(database=DATABASE).render_as_string(hide_password=False)
+
+
+def bridge_ids(url: str) -> list[str]:
+    with get_engine(url).connect() as connection:
+        rows = connection.execute(
+            text(
+                "SELECT b.id FROM bridges b JOIN response_sets s ON s.bridge_id = b.id AND s.complete "
+                "WHERE b.name LIKE 'net-%' ORDER BY b.name"
+            )
+        )
+        return [r[0] for r in rows]
+
+
+def build(url: str, n_bridges: int, rebuild: bool) -> list[str]:
+    admin = create_engine(PG_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as connection:
+        exists = connection.execute(
+            text("SELECT 1 FROM pg_database WHERE datname = :n"), {"n": DATABASE}
+        ).first()
+        if exists and rebuild:
+            connection.execute(text(f'DROP DATABASE "{DATABASE}" WITH (FORCE)'))
+            exists = None
+        if not exists:
+            connection.execute(text(f'CREATE DATABASE "{DATABASE}"'))
+    admin.dispose()
+    upgrade(url)
+    ids = bridge_ids(url)
+    if len(ids) >= n_bridges:
+        return ids[:n_bridges]
+    t0 = time.perf_counter()
+    band = SpeedRange(min=BAND_KMH[0], max=BAND_KMH[1])
+    with session_scope(url) as session:
+        ensure_presets(session=session)
+        template_bridge = None
+        if not ids:
+            template_bridge = _bridge(session, 0, band)
+            request_precompute(
+                session=session,
+                bridge_id=template_bridge,
+                vehicle_id=TRUCK,
+                grid=precompute_grid(speed_kmh=BAND_KMH, damping_kns_m=(5.0, 45.0), approach_m=50.0),
+            )
+    if template_bridge is not None:
+        run_worker(Settings(database_url=url, worker_poll_s=0.05), until_idle=True)
+        print(f"template set (60-90 km/h) computed by the worker: {time.perf_counter() - t0:.0f} s")
+    ids = bridge_ids(url)
+    engine = get_engine(url)
+    with engine.connect() as connection:
+        template = connection.execute(
+            text("SELECT id FROM response_sets WHERE bridge_id = :b AND complete"), {"b": ids[0]}
+        ).scalar_one()
+    t1 = time.perf_counter()
+    for k in range(len(ids), n_bridges):
+        with session_scope(url) as session:
+            bridge_id = _bridge(session, k, band)
+        with engine.begin() as connection:
+            set_id = new_id("rs")
+            connection.execute(
+                text(
+                    "INSERT INTO response_sets (id, bridge_id, vehicle_id, grid, header, model_fingerprint, "
+                    "n_blocks, complete, created_at, completed_at) SELECT :s, :b, vehicle_id, grid, header, "
+                    "model_fingerprint, n_blocks, true, now(), now() FROM response_sets WHERE id = :t"
+                ),
+                {"s": set_id, "b": bridge_id, "t": template},
+            )
+            connection.execute(
+                text(
+                    "INSERT INTO response_blocks (set_id, speed_index, data, sha256, created_at) "
+                    "SELECT :s, speed_index, data, sha256, now() FROM response_blocks WHERE set_id = :t"
+                ),
+                {"s": set_id, "t": template},
+            )
+        if k % 20 == 0:
+            print(f"  bridge {k}: {time.perf_counter() - t1:.0f} s", flush=True)
+    print(f"{n_bridges} bridges with their own rows: {time.perf_counter() - t0:.0f} s")
+    return bridge_ids(url)[:n_bridges]
+
+
+def _bridge(session, k: int, band: SpeedRange) -> str:
+    bridge = create_bridge(
+        session=session,
+        data=BridgeIn(
+            name=f"net-{k:04d}",
+            span_m=10.0,
+            first_frequency_hz=10.0,
+            mass_per_length_kg_m=17125.0,
+            speed_band_kmh=band,
+        ),
+    )
+    add_profile(
+        session=session,
+        bridge_id=bridge.id,
+        profile=synthesize_profile(61.0, roughness="B", seed=1000 + k, x0_m=-50.0),
+        source="benchmark",
+    )
+    return bridge.id
+
+
+def stored_bytes(url: str, set_id: str | None = None) -> tuple[int, int]:
+    """(blocks, bytes) of one stored set, as PostgreSQL holds the block bytes."""
+    with get_engine(url).connect() as connection:
+        if set_id is None:
+            set_id = connection.execute(
+                text("SELECT id FROM response_sets WHERE complete LIMIT 1")
+            ).scalar_one()
+        row = connection.execute(
+            text("SELECT count(*), sum(pg_column_size(data)) FROM response_blocks WHERE set_id = :s"),
+            {"s": set_id},
+        ).one()
+        return int(row[0]), int(row[1])
+
+
+def tree_pss_mib(pid: int) -> float:
+    """PSS of ``pid`` and every process under it, MiB (/proc/*/smaps_rollup)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(entry))
+    total_kb, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        todo.extend(children.get(p, []))
+        try:
+            with open(f"/proc/{p}/smaps_rollup") as f:
+                total_kb += next(int(line.split()[1]) for line in f if line.startswith("Pss:"))
+        except (OSError, StopIteration):
+            continue
+    return total_kb / 1024
+
+
+def store_counts(base: str) -> dict[int, dict]:
+    """GET /v1/block-store until each of the two processes has answered (newest answer each)."""
+    seen: dict[int, dict] = {}
+    with httpx.Client(base_url=base, headers={"X-API-Key": ADMIN}, timeout=30) as api:
+        for _ in range(200):
+            body = api.get("/v1/block-store").json()
+            seen[body["pid"]] = body
+            if len(seen) >= 2:
+                break
+    return seen
+
+
+def lua(path: Path, ids: list[str], seed: int, delay_ms: int, s: float = 1.1) -> None:
+    weights = [(k + 1) ** -s for k in range(len(ids))]
+    total, acc, cdf = sum(weights), 0.0, []
+    for w in weights:
+        acc += w / total
+        cdf.append(acc)
+    cdf[-1] = 1.0
+    path.write_text(
+        LUA
+        % {
+            "ids": ",".join(f'"{i}"' for i in ids),
+            "cdf": ",".join(f"{c:.9f}" for c in cdf),
+            "seed": seed,
+            "key": ADMIN,
+            "delay_ms": delay_ms,
+            "vmin": BAND_KMH[0],
+            "vspan": BAND_KMH[1] - BAND_KMH[0],
+            "truck": TRUCK,
+        }
+    )
+
+
+def wrk_line(label: str, out: str) -> None:
+    f = figures(out)
+    latency_max = next(
+        (line.split()[3] for line in out.splitlines() if line.strip().startswith("Latency")), "?"
+    )
+    print(
+        f"  {label}: p50 {f['p50']}, p99 {f['p99']}, max {latency_max}, {f['rate']} requests/s "
+        f"({f['requests']} requests), non-2xx {f['non2xx']}, socket errors: {f['socket_errors']}",
+        flush=True,
+    )
+
+
+def serve(url: str, cache_dir: Path, cache_bytes: int, log: Path) -> tuple[subprocess.Popen, str]:
+    os.environ.update(
+        {
+            "BFD_CACHE_DIR": str(cache_dir),
+            "BFD_CACHE_BYTES": str(cache_bytes),
+            "BFD_RATE_LIMIT_PER_S": "0",
+            "BFD_QUERY_QUEUE": "1024",
+            "BFD_QUERY_QUEUE_PER_KEY": "1024",
+        }
+    )
+    server, base = start_server(url, 2, log=log.open("w"))
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            if httpx.get(f"{base}/healthz", timeout=2).status_code == 200:
+                return server, base
+        except httpx.HTTPError:
+            pass
+        if time.monotonic() > deadline or server.poll() is not None:
+            raise SystemExit(f"the server did not start: see {log}")
+        time.sleep(0.2)
+
+
+def stop(server: subprocess.Popen) -> None:
+    server.terminate()
+    try:
+        server.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        server.kill()
+
+
+def network_run(url: str, ids: list[str], cache_bytes: int, work: Path, rate: int, seconds: int) -> None:
+    cache_dir = work / f"cache-{cache_bytes}"
+    shutil.rmtree(cache_dir, ignore_errors=True)
+    print(f"\nnetwork, BFD_CACHE_BYTES {cache_bytes / 2**30:.1f} GiB, starting with nothing in memory:")
+    server, base = serve(url, cache_dir, cache_bytes, work / "network-server.log")
+    try:
+        connections = 16
+        script = work / "zipf.lua"
+        lua(script, ids, seed=7, delay_ms=round(1000 * connections / rate))
+        wrk_line("first 30 s", wrk(base, script, connections, 30))
+        wrk_line(f"the {seconds - 30} s after", wrk(base, script, connections, seconds - 30))
+        print(f"  API processes' PSS, total: {tree_pss_mib(server.pid):.0f} MiB")
+        counts = store_counts(base)
+        size = sum(p.stat().st_size for p in cache_dir.rglob("*.blk"))
+        print(
+            f"  cache directory: {size / 2**20:.0f} MiB in {len(list(cache_dir.rglob('*.blk')))} block files"
+        )
+        for pid, body in sorted(counts.items()):
+            c = body["counts"]
+            print(
+                f"  process {pid}: blocks read from the database {c['db_blocks']}, files mapped "
+                f"{c['files_mapped']}, evicted {c['files_evicted']}, replaced {c['files_replaced']}, "
+                f"waits {c['waits']}, mapped now {body['mapped_bytes'] / 2**20:.0f} MiB"
+            )
+    finally:
+        stop(server)
+
+
+def cold_and_hot(url: str, ids: list[str], cache_bytes: int, work: Path) -> None:
+    cache_dir = work / "cache-cold"
+    shutil.rmtree(cache_dir, ignore_errors=True)
+    print("\ncold queries and a hot bridge (fresh server, empty cache):")
+    server, base = serve(url, cache_dir, cache_bytes, work / "cold-server.log")
+    hot, cold = ids[0], ids[1:]
+    rng = random.Random(3)
+
+    def ask(http: httpx.Client, bridge: str) -> float:
+        speed = rng.uniform(*BAND_KMH)
+        t = time.perf_counter()
+        r = http.post(f"/v1/bridges/{bridge}/optimal-damping", json={"vehicle_id": TRUCK, "speed_kmh": speed})
+        assert r.status_code == 200, r.text
+        return time.perf_counter() - t
+
+    try:
+        with httpx.Client(base_url=base, headers={"X-API-Key": ADMIN}, timeout=60) as http:
+            for _ in range(400):  # every node of the hot bridge, in both processes
+                ask(http, hot)
+            alone = [ask(http, b) for b in cold[:60]]
+        print(
+            "  cold query alone (PostgreSQL, one at a time, 60 bridges): "
+            f"p50 {1e3 * percentile(alone, 50):.1f} ms, "
+            f"p99 {1e3 * percentile(alone, 99):.1f} ms, max {1e3 * max(alone):.1f} ms"
+        )
+        script = work / "hot.lua"
+        lua(script, [hot], seed=9, delay_ms=40)  # 4 connections: ~100 requests/s
+        wrk_line("hot bridge alone, 20 s", wrk(base, script, 4, 20))
+        beside: list[float] = []
+        stop_cold = threading.Event()
+
+        def cold_client() -> None:
+            with httpx.Client(base_url=base, headers={"X-API-Key": ADMIN}, timeout=60) as http:
+                for b in cold[60:]:
+                    if stop_cold.is_set():
+                        return
+                    beside.append(ask(http, b))
+
+        thread = threading.Thread(target=cold_client)
+        thread.start()
+        out = wrk(base, script, 4, 20)
+        stop_cold.set()
+        thread.join()
+        wrk_line(f"hot bridge while {len(beside)} cold queries run, 20 s", out)
+        print(
+            f"  those cold queries: p50 {1e3 * percentile(beside, 50):.1f} ms, p99 "
+            f"{1e3 * percentile(beside, 99):.1f} ms, max {1e3 * max(beside):.1f} ms"
+        )
+    finally:
+        stop(server)
+
+
+def warm_in_process(url: str, ids: list[str], work: Path) -> None:
+    import numpy as np
+
+    from app.blockstore import BlockStore
+    from app.catalog import current_profile
+    from app.mapping import profile_physics
+    from app.physics.dae import dae_curve, stencil_nodes
+    from app.precompute import load_response_set
+
+    with session_scope(url) as session:
+        set_id = session.execute(
+            text("SELECT id FROM response_sets WHERE bridge_id = :b AND complete"), {"b": ids[0]}
+        ).scalar_one()
+        whole = load_response_set(session=session, set_id=set_id)
+        profile = profile_physics(current_profile(session=session, bridge_id=ids[0]))
+        store = BlockStore(work / "cache-warm", 8 * 2**30, lambda: session_scope(url))
+        stored = store.response_set(session, set_id)
+        store.ensure(session, set_id, range(whole.grid.n_speeds))
+    rng = np.random.default_rng(5)
+    speeds = rng.uniform(*BAND_KMH, 300)
+    for rs in (whole, stored):
+        dae_curve(rs, profile, float(speeds[0]))  # the set's query helpers, once
+    times: dict[str, list[float]] = {"decoded whole": [], "mapped block files": []}
+    for v in speeds:
+        for name, rs in (("decoded whole", whole), ("mapped block files", stored)):
+            t = time.perf_counter()
+            a = dae_curve(rs, profile, float(v))
+            times[name].append(time.perf_counter() - t)
+        assert a.optimal_damping_kns_m == dae_curve(whole, profile, float(v)).optimal_damping_kns_m
+    assert len(stencil_nodes(whole, 75.0)) == 4
+    print("\nwarm in-process query (dae_curve, 300 speeds over the band, alternating):")
+    for name, values in times.items():
+        print(
+            f"  {name}: median {1e3 * percentile(values, 50):.2f} ms, "
+            f"p99 {1e3 * percentile(values, 99):.2f} ms"
+        )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--bridges", type=int, default=200)
+    parser.add_argument("--seconds", type=int, default=120)
+    parser.add_argument("--rate", type=int, default=200, help="requests/s offered")
+    parser.add_argument("--cache-bytes", type=int, default=64 * 2**30)
+    parser.add_argument("--small-cache-bytes", type=int, default=2 * 2**30, help="0: skip that run")
+    parser.add_argument("--rebuild", action="store_true", help="make the database again")
+    parser.add_argument(
+        "--only", choices=["network", "cold", "warm", "small"], action="append", help="default: all"
+    )
+    args = parser.parse_args()
+    need_wrk()
+    only = set(args.only or ["network", "cold", "warm", "small"])
+    url = database_url()
+    ids = build(url, args.bridges, args.rebuild)
+    blocks, band_bytes = stored_bytes(url)
+    per_block = band_bytes / blocks
+    default_nodes = precompute_grid(
+        speed_kmh=DEFAULT_SPEED_RANGE_KMH, damping_kns_m=(5, 45), approach_m=50
+    ).n_speeds
+    print(
+        f"{len(ids)} bridges; stored bytes per set: {band_bytes / 2**20:.1f} MiB for the 60-90 km/h band "
+        f"({blocks} nodes), {default_nodes * per_block / 2**20:.1f} MiB for the default 60-120 km/h grid "
+        f"({default_nodes} nodes of the same {per_block / 2**20:.2f} MiB: the slowest speed sizes a block)"
+    )
+    work = Path(tempfile.mkdtemp(prefix="bfd-network-"))
+    try:
+        if "network" in only:
+            network_run(url, ids, args.cache_bytes, work, args.rate, args.seconds)
+        if "small" in only and args.small_cache_bytes:
+            network_run(url, ids, args.small_cache_bytes, work, args.rate, args.seconds)
+        if "cold" in only:
+            cold_and_hot(url, ids, args.cache_bytes, work)
+        if "warm" in only:
+            warm_in_process(url, ids, work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    print(json.dumps({"machine": os.uname().machine, "cores": os.cpu_count()}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,272 @@
+"""The block store (app.blockstore): a query reads only its speed stencil's blocks; processes of a
+host share the block files; a damaged, foreign or lost file is made again from the database and
+never served; two requests for one missing block read it once; a cold read does not hold up a
+query whose blocks are mapped."""
+
+from __future__ import annotations
+
+import shutil
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+import app.blockstore as blockstore
+from app.api.main import create_app
+from app.blockstore import SUFFIX, map_block_file, write_block_file
+from app.db import session_for
+from app.physics.response_codec import ResponseFormatError
+from app.physics.responses import ResponseBlock
+from app.precompute import load_response_set
+from app.settings import Settings
+from tests.support.seeding import live_grid, seed_small_set
+from tests.support.servers import LIVE_ADMIN
+
+H = {"X-API-Key": LIVE_ADMIN}
+TRUCK = "harris2007-5axle"
+NODES = [float(v) for v in live_grid().speed_nodes_kmh()]  # 80, 80.9975, 82 km/h
+
+
+def _app(db_url: str, cache_dir: Path, **settings) -> TestClient:
+    return TestClient(
+        create_app(
+            Settings(
+                database_url=db_url,
+                admin_api_key=LIVE_ADMIN,
+                cache_dir=str(cache_dir),
+                rate_limit_per_s=0,
+                **settings,
+            )
+        )
+    )
+
+
+def _ask(api: TestClient, bridge_id: str, speed_kmh: float, **extra) -> dict:
+    r = api.post(
+        f"/v1/bridges/{bridge_id}/optimal-damping",
+        headers=H,
+        json={"vehicle_id": TRUCK, "speed_kmh": speed_kmh, **extra},
+    )
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def _files(directory: Path) -> list[Path]:
+    return sorted(directory.rglob(f"*{SUFFIX}"))
+
+
+def test_a_block_file_round_trips_and_refuses_what_it_is_not(tmp_path):
+    rng = np.random.default_rng(3)
+    block = ResponseBlock(
+        2,
+        81.5,
+        rng.normal(size=(3, 7, 5)).astype(np.float32),  # 420 bytes: the entry array must be aligned
+        rng.normal(size=(3, 4, 6)).astype(np.float32),
+    )
+    path = tmp_path / "s" / f"00002-{'ab' * 8}{SUFFIX}"
+    size = write_block_file(path, "s", "ab" * 32, block)
+    assert size == path.stat().st_size and not [p for p in path.parent.iterdir() if p != path]
+    back, identity = map_block_file(path, "s", 2, "ab" * 32)
+    assert identity[2] == size
+    np.testing.assert_array_equal(back.moment, block.moment)
+    np.testing.assert_array_equal(back.entry, block.entry)
+    assert (back.speed_index, back.speed_kmh) == (2, 81.5) and not back.moment.flags.writeable
+    with pytest.raises(ResponseFormatError, match="another block"):
+        map_block_file(path, "s", 2, "cd" * 32)  # made from other stored bytes
+    with pytest.raises(ResponseFormatError, match="another block"):
+        map_block_file(path, "other-set", 2, "ab" * 32)
+    data = bytearray(path.read_bytes())
+    data[-3] ^= 0x10  # one bit of the entry array
+    path.write_bytes(bytes(data))
+    with pytest.raises(ResponseFormatError, match="CRC-32"):
+        map_block_file(path, "s", 2, "ab" * 32)
+    damaged, _ = map_block_file(path, "s", 2, "ab" * 32, skip_crc=lambda _: True)  # as asked
+    assert not np.array_equal(damaged.entry, block.entry)
+    path.write_bytes(bytes(data[:-8]))
+    with pytest.raises(ResponseFormatError, match="bytes"):
+        map_block_file(path, "s", 2, "ab" * 32)
+    with pytest.raises(FileNotFoundError):
+        map_block_file(tmp_path / "none.blk", "s", 2, "ab" * 32)
+
+
+def test_a_query_reads_its_stencil_only_and_the_answer_is_the_whole_sets(db_url, tmp_path):
+    bridge_id = seed_small_set(db_url)
+    with _app(db_url, tmp_path / "host") as api:
+        store = api.app.state.caches.blocks
+        at_node = _ask(api, bridge_id, NODES[2])
+        assert store.counts.db_blocks == 1 and len(_files(tmp_path / "host")) == 1
+        between = _ask(api, bridge_id, 81.3)
+        # cubic Lagrange needs 4 nodes, the set has 3: all of them, the one already mapped reused
+        assert store.counts.db_blocks == 3 and store.counts.files_mapped == 3
+        shown = api.get("/v1/block-store", headers=H).json()
+        assert shown["counts"]["db_blocks"] == 3 and shown["directory_bytes"] == store.directory_bytes() > 0
+        assert shown["mapped_bytes"] == store.mapped_bytes and shown["directory"] == str(tmp_path / "host")
+    # the same numbers as the engine on the set decoded whole, apart from the store
+    from app.physics.dae import dae_curve
+    from app.queries import road_profile
+
+    with session_for(api.app.state.settings) as session:
+        rs = load_response_set(session=session, set_id=at_node["response_set_id"])
+        caches = api.app.state.caches
+        profile, _ = road_profile(session, caches, bridge_id, TRUCK, None)
+    for speed, got in ((NODES[2], at_node), (81.3, between)):
+        expected = dae_curve(rs, profile, speed)
+        assert got["damping_kns_m"] == expected.optimal_damping_kns_m
+        assert got["curve"]["dae"] == expected.dae.tolist()
+
+
+def test_processes_of_a_host_share_the_files_and_a_second_reads_no_block(db_url, tmp_path):
+    bridge_id = seed_small_set(db_url)
+    host = tmp_path / "host"
+    with _app(db_url, host) as first, _app(db_url, host) as second:
+        a = _ask(first, bridge_id, 81.3)
+        b = _ask(second, bridge_id, 81.3)
+        assert a == b
+        assert first.app.state.caches.blocks.counts.db_blocks == 3
+        assert second.app.state.caches.blocks.counts.db_blocks == 0  # mapped the first's files
+        assert second.app.state.caches.blocks.counts.files_mapped == 3
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate", "foreign", "lost directory"])
+def test_a_damaged_foreign_or_lost_file_is_made_again_never_served(db_url, tmp_path, damage):
+    bridge_id = seed_small_set(db_url)
+    host = tmp_path / "host"
+    with _app(db_url, host) as api:
+        store = api.app.state.caches.blocks
+        good = {speed: _ask(api, bridge_id, speed) for speed in NODES}
+        files = _files(host)
+        assert len(files) == 3 and store.counts.db_blocks == 3
+        target = files[1]  # node 1's file
+        if damage == "flip":
+            data = bytearray(target.read_bytes())
+            data[len(data) // 2] ^= 0x01
+            target.write_bytes(bytes(data))
+        elif damage == "truncate":
+            target.write_bytes(target.read_bytes()[:-100])
+        elif damage == "foreign":  # another node's whole, sound file under this node's name
+            shutil.copyfile(files[0], target)
+        else:
+            shutil.rmtree(host)
+        store.forget()  # as a process that starts now: it maps the files again
+        for speed in NODES:
+            assert _ask(api, bridge_id, speed) == good[speed]
+        replaced, reread = (0, 3) if damage == "lost directory" else (1, 1)
+        assert (store.counts.files_replaced, store.counts.db_blocks - 3) == (replaced, reread)
+        assert len(_files(host)) == 3
+        for path in _files(host):  # every file is sound again
+            map_block_file(path, path.parent.name, int(path.name[:5]), _digest_of(api, path))
+
+
+def _digest_of(api: TestClient, path: Path) -> str:
+    from sqlalchemy import select
+
+    from app.models import ResponseBlockRecord
+
+    with session_for(api.app.state.settings) as session:
+        return session.scalars(
+            select(ResponseBlockRecord.sha256).where(
+                ResponseBlockRecord.set_id == path.parent.name,
+                ResponseBlockRecord.speed_index == int(path.name[:5]),
+            )
+        ).one()
+
+
+def test_requests_for_one_missing_block_read_it_once(db_url, tmp_path, monkeypatch):
+    bridge_id = seed_small_set(db_url)
+    n = 6
+    with _app(db_url, tmp_path / "host") as api:
+        store = api.app.state.caches.blocks
+        decode = blockstore.decode_block
+        all_waiting = threading.Event()
+
+        def slow_decode(data, **options):
+            # hold the first reader until every other request waits on the block's lock
+            assert all_waiting.wait(30), f"only {store.counts.waits} requests waited"
+            return decode(data, **options)
+
+        monkeypatch.setattr(blockstore, "decode_block", slow_decode)
+        results: list[dict] = []
+        errors: list[BaseException] = []
+
+        def ask() -> None:
+            try:
+                results.append(_ask(api, bridge_id, NODES[0]))
+            except BaseException as exc:
+                errors.append(exc)
+
+        threads = [threading.Thread(target=ask) for _ in range(n)]
+        for t in threads:
+            t.start()
+        _wait(lambda: store.counts.waits == n - 1)
+        all_waiting.set()
+        for t in threads:
+            t.join(60)
+        assert not errors and len(results) == n and all(r == results[0] for r in results)
+        assert store.counts.db_blocks == 1 and store.counts.waits == n - 1
+
+
+def test_a_cold_read_does_not_hold_up_a_query_whose_blocks_are_mapped(db_url, tmp_path, monkeypatch):
+    hot = seed_small_set(db_url)
+    cold = seed_small_set(db_url)
+    with _app(db_url, tmp_path / "host") as api:
+        store = api.app.state.caches.blocks
+        expected = _ask(api, hot, NODES[0])  # the hot bridge's block is mapped
+        decode = blockstore.decode_block
+        reading, release = threading.Event(), threading.Event()
+
+        def stuck_decode(data, **options):
+            reading.set()
+            assert release.wait(60)
+            return decode(data, **options)
+
+        monkeypatch.setattr(blockstore, "decode_block", stuck_decode)
+        cold_answer: list[dict] = []
+        reader = threading.Thread(target=lambda: cold_answer.append(_ask(api, cold, NODES[0])))
+        reader.start()
+        try:
+            assert reading.wait(30)  # the cold query is inside its database read now
+            # while it is stuck there, the hot bridge is answered, and from memory
+            for _ in range(3):
+                assert _ask(api, hot, NODES[0]) == expected
+            assert store.counts.db_blocks == 1 and reader.is_alive()
+        finally:
+            release.set()
+            reader.join(60)
+        assert cold_answer and store.counts.db_blocks == 2
+
+
+def test_a_query_whose_blocks_exceed_the_cache_is_refused_before_any_read(db_url, tmp_path):
+    bridge_id = seed_small_set(db_url)
+    with _app(db_url, tmp_path / "probe") as probe:
+        _ask(probe, bridge_id, NODES[0])
+        one = probe.app.state.caches.blocks.directory_bytes()
+    with _app(db_url, tmp_path / "host", cache_bytes=int(2.5 * one)) as api:
+        assert _ask(api, bridge_id, NODES[0])  # one block fits
+        r = api.post(
+            f"/v1/bridges/{bridge_id}/optimal-damping",
+            headers=H,
+            json={"vehicle_id": TRUCK, "speed_kmh": 81.3},  # three blocks do not
+        )
+        assert r.status_code == 503 and "BFD_CACHE_BYTES" in r.json()["detail"], r.text
+        assert api.app.state.caches.blocks.counts.db_blocks == 1
+
+
+def _wait(condition, timeout_s: float = 30.0) -> None:
+    from tests.support.servers import wait_until
+
+    wait_until(condition, timeout_s=timeout_s, what="the condition")
+
+
+def test_a_process_maps_at_most_its_bound_and_maps_a_file_again_without_the_database(db_url, tmp_path):
+    bridge_id = seed_small_set(db_url)
+    with _app(db_url, tmp_path / "probe") as probe:
+        _ask(probe, bridge_id, NODES[0])
+        one = probe.app.state.caches.blocks.mapped_bytes
+    with _app(db_url, tmp_path / "host", cache_mapped_bytes=int(1.5 * one)) as api:
+        store = api.app.state.caches.blocks
+        first = {speed: _ask(api, bridge_id, speed) for speed in NODES}
+        assert store.mapped_bytes <= 1.5 * one and store.directory_bytes() > 2.5 * one  # files stay
+        assert _ask(api, bridge_id, NODES[0]) == first[NODES[0]]  # let go, mapped again
+        assert (store.counts.db_blocks, store.counts.files_mapped) == (3, 4)
