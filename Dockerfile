@@ -18,7 +18,9 @@ RUN pip install --no-cache-dir uv==0.13.8 \
     && uv export --frozen --no-dev --no-emit-project -o requirements.txt \
     && pip install --no-cache-dir -r requirements.txt \
     && pip install --no-cache-dir --no-deps . \
-    && useradd --system --uid 10001 bfd
+    && useradd --system --uid 10001 bfd \
+    # the block cache's volume takes this directory's owner when it is first mounted
+    && mkdir -p /var/cache/bfd && chown bfd /var/cache/bfd
 USER bfd
 EXPOSE 8000
 CMD ["bfd", "serve", "--workers", "2"]

@@ -41,7 +41,12 @@ services:
   api:
     <<: *bfd
     command: ["bfd", "serve", "--workers", "2"]
-    environment: *bfd-env
+    environment:
+      <<: *bfd-env
+      # the host's block files, shared by the API's processes; rebuilt from the database if lost
+      BFD_CACHE_DIR: /var/cache/bfd/blocks
+    volumes:
+      - blockcache:/var/cache/bfd
     ports:
       - "8000:8000"
     depends_on:
@@ -82,3 +87,4 @@ services:
 
 volumes:
   pgdata:
+  blockcache:

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import mmap
 import os
 import secrets
@@ -44,9 +45,11 @@ import time
 import zlib
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import AbstractContextManager, ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from sqlalchemy import select
@@ -69,6 +72,7 @@ _LENGTH = struct.Struct("<Q")
 ALIGN = 64
 SUFFIX = ".blk"
 TOUCH_EVERY_S = 30.0
+RESCAN_EVERY_S = 5.0
 LOADS_AT_ONCE = 2
 # set headers (grid, layout, block digests) a process remembers: a few kB each
 HEADERS_KEPT = 4096
@@ -226,6 +230,9 @@ class BlockStore:
         self._headers: OrderedDict[str, _Header] = OrderedDict()
         self._loading: dict[tuple[str, int], threading.Lock] = {}
         self._loads = threading.BoundedSemaphore(LOADS_AT_ONCE)
+        self._pool = ThreadPoolExecutor(LOADS_AT_ONCE, thread_name_prefix="bfd-block-load")
+        self._estimate = 0  # bytes of the directory: the last scan, plus this process's writes since
+        self._scanned_at = -math.inf
         # files this process has checked whole: (device, inode, size) -> path.  A file is written
         # once and renamed into place, so another inode is another file, checked again
         self._checked: OrderedDict[tuple[int, int, int], Path] = OrderedDict()
@@ -374,36 +381,44 @@ class BlockStore:
     def _from_database(
         self, session: Session, header: _Header, set_id: str, speed_indices: list[int]
     ) -> None:
+        """Read, check and write the blocks; several at once on `LOADS_AT_ONCE` threads, each
+        with its own session (the hashing, decoding and writing release the GIL), so a cold
+        query's four blocks take about two blocks' time on an idle host."""
+        if len(speed_indices) == 1:
+            self._load(session, header, set_id, speed_indices[0])
+            return
+
+        def load_alone(i: int) -> None:
+            with self.open_session() as own:
+                self._load(own, header, set_id, i)
+
+        for future in [self._pool.submit(load_alone, i) for i in speed_indices]:
+            future.result()  # the first failure (a CorruptedSet) is the request's
+
+    def _load(self, session: Session, header: _Header, set_id: str, i: int) -> None:
         with self._loads:
-            rows = session.execute(
-                select(
-                    ResponseBlockRecord.speed_index, ResponseBlockRecord.data, ResponseBlockRecord.sha256
-                ).where(
-                    ResponseBlockRecord.set_id == set_id, ResponseBlockRecord.speed_index.in_(speed_indices)
-                )
-            ).all()
-            found = {int(i): (bytes(data), str(digest)) for i, data, digest in rows}
-            for i in speed_indices:
-                data, digest = found.get(i, (b"", ""))
-                try:
-                    if i not in found:
-                        raise ResponseFormatError("the stored block is gone")
-                    if digest != header.digests.get(i) or not intact(data, digest):
-                        raise ResponseFormatError("its bytes do not match the SHA-256 stored with them")
-                    block = decode_block(data, check_payload=False)  # intact() read all of it
-                    check_block_fits(header.rs, block)
-                except ResponseFormatError as exc:
-                    raise CorruptedSet(f"response set {set_id}, speed node {i}: {exc}", set_id, i) from None
-                path = self._path(set_id, i, digest)
-                _drop_other_versions(path)
-                size = write_block_file(path, set_id, digest, block)
-                with self._lock:
-                    self.counts.db_blocks += 1
-                self._evict_files(keep=path, incoming=size)
-                # written from checked bytes a moment ago: no need to read it back for its CRC
-                mapped, identity = map_block_file(path, set_id, i, digest, skip_crc=lambda _: True)
-                self._remember_checked(identity, path)
-                self._keep(set_id, i, mapped, path)
+            rows = _stored_blocks(session, set_id, [i])
+            data, digest = (rows[0][1], rows[0][2]) if rows else (b"", "")
+            try:
+                if not rows:
+                    raise ResponseFormatError("the stored block is gone")
+                if digest != header.digests.get(i) or not intact(data, digest):
+                    raise ResponseFormatError("its bytes do not match the SHA-256 stored with them")
+                block = decode_block(data, check_payload=False)  # intact() read all of it
+                check_block_fits(header.rs, block)
+            except ResponseFormatError as exc:
+                raise CorruptedSet(f"response set {set_id}, speed node {i}: {exc}", set_id, i) from None
+            del data
+            path = self._path(set_id, i, digest)
+            _drop_other_versions(path)
+            size = write_block_file(path, set_id, digest, block)
+            with self._lock:
+                self.counts.db_blocks += 1
+            self._evict_files(keep=path, incoming=size)
+            # written from checked bytes a moment ago: no need to read it back for its CRC
+            mapped, identity = map_block_file(path, set_id, i, digest, skip_crc=lambda _: True)
+            self._remember_checked(identity, path)
+            self._keep(set_id, i, mapped, path)
 
     def _checked_before(self, identity: tuple[int, int, int]) -> bool:
         with self._lock:
@@ -452,7 +467,18 @@ class BlockStore:
                     yield Path(f.path), st.st_size, st.st_mtime
 
     def _evict_files(self, keep: Path, incoming: int) -> None:
-        """Delete the least recently used files until the directory is within ``max_bytes``."""
+        """Delete the least recently used files until the directory is within ``max_bytes``.  The
+        directory is scanned when this process's running estimate (its last scan plus what it
+        wrote since) passes the bound, or `RESCAN_EVERY_S` after the last scan: other processes'
+        writes are seen within that time."""
+        now = self.clock()
+        with self._lock:
+            self._estimate += incoming
+            due = self._estimate > self.max_bytes or now - self._scanned_at > RESCAN_EVERY_S
+            if due:
+                self._scanned_at = now
+        if not due:
+            return
         files = sorted(self._files(), key=lambda f: f[2])
         total = sum(size for _, size, _ in files)
         for path, size, _ in files:
@@ -464,6 +490,8 @@ class BlockStore:
             total -= size
             with self._lock:
                 self.counts.files_evicted += 1
+        with self._lock:
+            self._estimate = total
 
 
 class _StoredBlocks(BlockSource):
@@ -476,6 +504,26 @@ class _StoredBlocks(BlockSource):
 
     def block(self, speed_index: int) -> ResponseBlock:
         return self._store.block(self._set_id, speed_index)
+
+
+def _stored_blocks(session: Session, set_id: str, speed_indices: list[int]) -> list[tuple[int, bytes, str]]:
+    """(speed index, bytes, SHA-256) of the set's stored blocks at these nodes.  On PostgreSQL in
+    binary form: as text, each byte of a bytea travels as two hex digits and is decoded again
+    (measured: 32 ms against 11 ms per 3 MiB block)."""
+    connection = session.connection()
+    if connection.dialect.name == "postgresql":
+        raw: Any = connection.connection.dbapi_connection  # psycopg's own connection
+        with raw.cursor(binary=True) as cursor:
+            cursor.execute(
+                "SELECT speed_index, data, sha256 FROM response_blocks "
+                "WHERE set_id = %s AND speed_index = ANY(%s)",
+                (set_id, speed_indices),
+            )
+            return [(int(i), bytes(d), str(h)) for i, d, h in cursor.fetchall()]
+    query = select(
+        ResponseBlockRecord.speed_index, ResponseBlockRecord.data, ResponseBlockRecord.sha256
+    ).where(ResponseBlockRecord.set_id == set_id, ResponseBlockRecord.speed_index.in_(speed_indices))
+    return [(int(i), bytes(d), str(h)) for i, d, h in session.execute(query).all()]
 
 
 def _touch(path: Path) -> None:

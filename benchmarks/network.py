@@ -224,12 +224,11 @@ def tree_pss_mib(pid: int) -> float:
 def store_counts(base: str) -> dict[int, dict]:
     """GET /v1/block-store until each of the two processes has answered (newest answer each)."""
     seen: dict[int, dict] = {}
-    with httpx.Client(base_url=base, headers={"X-API-Key": ADMIN}, timeout=30) as api:
-        for _ in range(200):
-            body = api.get("/v1/block-store").json()
-            seen[body["pid"]] = body
-            if len(seen) >= 2:
-                break
+    for _ in range(200):  # a new connection each time: a kept-alive one stays with one process
+        body = httpx.get(f"{base}/v1/block-store", headers={"X-API-Key": ADMIN}, timeout=30).json()
+        seen[body["pid"]] = body
+        if len(seen) >= 2:
+            break
     return seen
 
 

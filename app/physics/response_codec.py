@@ -123,7 +123,7 @@ def decode_block(data: bytes, *, check_payload: bool = True) -> ResponseBlock:
     if codec == "int16":
         scale = np.frombuffer(raw, np.float32, mp * mc, 0).reshape(mp, 1, mc)
         q = np.frombuffer(raw, np.int16, n_moment, sizes[0]).reshape(mp, mr, mc)
-        moment = (q * scale).astype(np.float32)
+        moment = np.multiply(q, scale, dtype=np.float32)  # one pass, no float64 or second copy
         entry = np.frombuffer(raw, np.float32, n_entry, sizes[0] + sizes[1]).reshape(ep, er, ec).copy()
     else:
         moment = np.frombuffer(raw, np.float32, n_moment, 0).reshape(mp, mr, mc).copy()
