@@ -26,13 +26,15 @@ maps it until that process lets it go (Linux keeps the inode).  A process checks
 once per file (device, inode, size): files are only ever replaced whole, under a new inode.
 
 Concurrency.  Two requests for the same missing block load it once (a lock per block, taken in
-node order so that requests for overlapping stencils cannot deadlock); loads from the database
+node order so that requests for overlapping stencils cannot deadlock, and a file lock beside the
+block's file, so that two processes of a host do not both read it); loads from the database
 run at most `LOADS_AT_ONCE` at a time per process, and never inside the query lane, so a cold
 bridge does not hold up the queries to blocks already mapped.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import logging
 import math
@@ -46,7 +48,7 @@ import zlib
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import AbstractContextManager, ExitStack
+from contextlib import AbstractContextManager, ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -396,7 +398,10 @@ class BlockStore:
             future.result()  # the first failure (a CorruptedSet) is the request's
 
     def _load(self, session: Session, header: _Header, set_id: str, i: int) -> None:
-        with self._loads:
+        with self._loads, _host_lock(self._path(set_id, i, header.digests.get(i, "")).with_suffix(".lock")):
+            # another process of the host may have written it while this one waited for the lock
+            if self._from_file(header, set_id, i):
+                return
             rows = _stored_blocks(session, set_id, [i])
             data, digest = (rows[0][1], rows[0][2]) if rows else (b"", "")
             try:
@@ -524,6 +529,19 @@ def _stored_blocks(session: Session, set_id: str, speed_indices: list[int]) -> l
         ResponseBlockRecord.speed_index, ResponseBlockRecord.data, ResponseBlockRecord.sha256
     ).where(ResponseBlockRecord.set_id == set_id, ResponseBlockRecord.speed_index.in_(speed_indices))
     return [(int(i), bytes(d), str(h)) for i, d, h in session.execute(query).all()]
+
+
+@contextmanager
+def _host_lock(path: Path) -> Iterator[None]:
+    """An exclusive lock on ``path`` among the processes of a host (flock: per open file, so the
+    threads of one process, already serialised per block by the store, do not share it)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
 def _touch(path: Path) -> None:

@@ -67,6 +67,7 @@ math.randomseed(%(seed)d)
 wrk.method = "POST"
 wrk.headers["Content-Type"] = "application/json"
 wrk.headers["X-API-Key"] = "%(key)s"
+%(close)s
 delay = function()
   return %(delay_ms)d
 end
@@ -232,7 +233,10 @@ def store_counts(base: str) -> dict[int, dict]:
     return seen
 
 
-def lua(path: Path, ids: list[str], seed: int, delay_ms: int, s: float = 1.1) -> None:
+def lua(path: Path, ids: list[str], seed: int, delay_ms: int, s: float = 1.1, close: bool = True) -> None:
+    """wrk's script; ``close``: a new connection per request, as trucks each calling once would
+    (kept-alive connections stay with the API process that accepted them: the kernel handed
+    most of 16 of them to one of the two processes, which then did most of the work)."""
     weights = [(k + 1) ** -s for k in range(len(ids))]
     total, acc, cdf = sum(weights), 0.0, []
     for w in weights:
@@ -250,6 +254,7 @@ def lua(path: Path, ids: list[str], seed: int, delay_ms: int, s: float = 1.1) ->
             "vmin": BAND_KMH[0],
             "vspan": BAND_KMH[1] - BAND_KMH[0],
             "truck": TRUCK,
+            "close": 'wrk.headers["Connection"] = "close"' if close else "",
         }
     )
 
@@ -396,18 +401,20 @@ def warm_in_process(url: str, ids: list[str], work: Path) -> None:
         stored = store.response_set(session, set_id)
         store.ensure(session, set_id, range(whole.grid.n_speeds))
     rng = np.random.default_rng(5)
-    speeds = rng.uniform(*BAND_KMH, 300)
+    speeds = rng.uniform(*BAND_KMH, 1000)
     for rs in (whole, stored):
         dae_curve(rs, profile, float(speeds[0]))  # the set's query helpers, once
     times: dict[str, list[float]] = {"decoded whole": [], "mapped block files": []}
+    pairs = [("decoded whole", whole), ("mapped block files", stored)]
     for v in speeds:
-        for name, rs in (("decoded whole", whole), ("mapped block files", stored)):
+        rng.shuffle(pairs)  # in a fixed order the one measured second ran ~10 % slower, either way
+        for name, rs in pairs:
             t = time.perf_counter()
             a = dae_curve(rs, profile, float(v))
             times[name].append(time.perf_counter() - t)
         assert a.optimal_damping_kns_m == dae_curve(whole, profile, float(v)).optimal_damping_kns_m
     assert len(stencil_nodes(whole, 75.0)) == 4
-    print("\nwarm in-process query (dae_curve, 300 speeds over the band, alternating):")
+    print("\nwarm in-process query (dae_curve, 1000 speeds over the band, the two in random order):")
     for name, values in times.items():
         print(
             f"  {name}: median {1e3 * percentile(values, 50):.2f} ms, "

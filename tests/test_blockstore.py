@@ -270,3 +270,38 @@ def test_a_process_maps_at_most_its_bound_and_maps_a_file_again_without_the_data
         assert store.mapped_bytes <= 1.5 * one and store.directory_bytes() > 2.5 * one  # files stay
         assert _ask(api, bridge_id, NODES[0]) == first[NODES[0]]  # let go, mapped again
         assert (store.counts.db_blocks, store.counts.files_mapped) == (3, 4)
+
+
+def test_two_processes_of_a_host_read_a_missing_block_once(db_url, tmp_path, monkeypatch):
+    """Two stores over one directory open their own lock files, as two processes would."""
+    bridge_id = seed_small_set(db_url)
+    host = tmp_path / "host"
+    with _app(db_url, host) as first, _app(db_url, host) as second:
+        decode, lock = blockstore.decode_block, blockstore._host_lock
+        entered, release = [], threading.Event()
+
+        def held_decode(data, **options):
+            assert release.wait(60)
+            return decode(data, **options)
+
+        def counted_lock(path):
+            entered.append(path)
+            return lock(path)
+
+        monkeypatch.setattr(blockstore, "decode_block", held_decode)
+        monkeypatch.setattr(blockstore, "_host_lock", counted_lock)
+        answers: list[dict] = []
+        threads = [
+            threading.Thread(target=lambda a=a: answers.append(_ask(a, bridge_id, NODES[0])))
+            for a in (first, second)
+        ]
+        threads[0].start()
+        _wait(lambda: len(entered) == 1)  # the first holds the block's lock, reading it
+        threads[1].start()
+        _wait(lambda: len(entered) == 2)  # the second waits on that lock
+        release.set()
+        for t in threads:
+            t.join(60)
+        assert len(answers) == 2 and answers[0] == answers[1]
+        reads = [a.app.state.caches.blocks.counts.db_blocks for a in (first, second)]
+        assert sorted(reads) == [0, 1], reads  # the second mapped the file the first wrote
