@@ -17,6 +17,14 @@ from tests.support.seeding import in_process_dask, seed_small_set  # noqa: E402
 from tests.support.servers import LiveServer  # noqa: E402
 
 
+@pytest.fixture(autouse=True)
+def block_cache_dir(tmp_path, monkeypatch):
+    """Each test's block files in its own directory (its apps and servers share it, as the
+    processes of one host do), not in the default one per database under /tmp, which would
+    outlive the test's database."""
+    monkeypatch.setenv("BFD_CACHE_DIR", str(tmp_path / "block-cache"))
+
+
 @pytest.fixture(scope="session")
 def truck():
     """The paper's Table 1 tractor/semi-trailer."""

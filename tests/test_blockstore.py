@@ -305,3 +305,13 @@ def test_two_processes_of_a_host_read_a_missing_block_once(db_url, tmp_path, mon
         assert len(answers) == 2 and answers[0] == answers[1]
         reads = [a.app.state.caches.blocks.counts.db_blocks for a in (first, second)]
         assert sorted(reads) == [0, 1], reads  # the second mapped the file the first wrote
+
+
+def test_the_default_cache_directory_is_one_per_database(monkeypatch, tmp_path):
+    import tempfile
+
+    monkeypatch.delenv("BFD_CACHE_DIR", raising=False)
+    a = Settings(database_url="sqlite:///a.sqlite3").block_cache_dir
+    b = Settings(database_url="sqlite:///b.sqlite3").block_cache_dir
+    assert a != b and a.parent == b.parent == Path(tempfile.gettempdir()) / "bfd-blocks"
+    assert Settings(database_url="sqlite:///a.sqlite3", cache_dir=str(tmp_path)).block_cache_dir == tmp_path
