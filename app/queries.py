@@ -220,32 +220,6 @@ def answer(query: PreparedQuery) -> Answer:
     return Answer(result, query.response_set_id, query.profile_version)
 
 
-def optimal_damping(
-    session: Session,
-    caches: Caches,
-    bridge_id: str,
-    vehicle_id: str,
-    profile: RoadProfile | None,
-    speed_kmh: float,
-    *,
-    passive_damping_kns_m: float,
-    speed_uncertainty_kmh: float = 0.0,
-) -> Answer:
-    """`prepare_optimal_damping` then `answer`, in one go (for callers without a lane)."""
-    return answer(
-        prepare_optimal_damping(
-            session,
-            caches,
-            bridge_id,
-            vehicle_id,
-            profile,
-            speed_kmh,
-            passive_damping_kns_m=passive_damping_kns_m,
-            speed_uncertainty_kmh=speed_uncertainty_kmh,
-        )
-    )
-
-
 def verify_plan(
     session: Session,
     caches: Caches,
