@@ -43,10 +43,15 @@ services:
     command: ["bfd", "serve", "--workers", "2"]
     environment:
       <<: *bfd-env
-      # the host's block files, shared by the API's processes; rebuilt from the database if lost
+      # the host's block files, shared by the API's processes; rebuilt from the database if lost,
+      # so in memory (tmpfs: a block is written at every cold read, 5x faster than to a disk)
       BFD_CACHE_DIR: /var/cache/bfd/blocks
+      BFD_CACHE_BYTES: "2147483648"
     volumes:
-      - blockcache:/var/cache/bfd
+      - type: tmpfs
+        target: /var/cache/bfd
+        tmpfs:
+          size: 2415919104  # BFD_CACHE_BYTES and room for the files being written
     ports:
       - "8000:8000"
     depends_on:
@@ -87,4 +92,3 @@ services:
 
 volumes:
   pgdata:
-  blockcache:

@@ -201,12 +201,13 @@ class StoreCounts:
     files_evicted: int = 0  # files this process deleted to keep the directory in its bound
     headers: int = 0  # set headers read from the database
     waits: int = 0  # requests that found their block being loaded by another and waited
+    files_unwritten: int = 0  # blocks kept in this process's memory: their file could not be written
 
 
 @dataclass
 class _Mapped:
     block: ResponseBlock
-    path: Path
+    path: Path | None  # None: decoded in this process's memory (its file could not be written)
     nbytes: int
     touched: float
 
@@ -282,7 +283,7 @@ class BlockStore:
             with self._lock:
                 mapped = self._maps[key]
         now = self.clock()
-        if now - mapped.touched > TOUCH_EVERY_S:
+        if now - mapped.touched > TOUCH_EVERY_S and mapped.path is not None:
             mapped.touched = now
             _touch(mapped.path)
         return mapped.block
@@ -367,7 +368,7 @@ class BlockStore:
         try:
             block, identity = map_block_file(path, set_id, speed_index, digest, skip_crc=self._checked_before)
             check_block_fits(header.rs, block)
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):
             return False
         except (ResponseFormatError, OSError, ValueError) as exc:
             log.warning("replacing a damaged block file: %s", exc)
@@ -416,9 +417,17 @@ class BlockStore:
             del data
             path = self._path(set_id, i, digest)
             _drop_other_versions(path)
-            size = write_block_file(path, set_id, digest, block)
             with self._lock:
                 self.counts.db_blocks += 1
+            try:
+                size = write_block_file(path, set_id, digest, block)
+            except OSError as exc:
+                # a full or read-only directory costs this process memory, not the answer
+                log.warning("serving block %s/%d from memory: its file cannot be written: %s", set_id, i, exc)
+                with self._lock:
+                    self.counts.files_unwritten += 1
+                self._keep(set_id, i, block, None)
+                return
             self._evict_files(keep=path, incoming=size)
             # written from checked bytes a moment ago: no need to read it back for its CRC
             mapped, identity = map_block_file(path, set_id, i, digest, skip_crc=lambda _: True)
@@ -436,7 +445,7 @@ class BlockStore:
             while len(self._checked) > CHECKED_KEPT:
                 self._checked.popitem(last=False)
 
-    def _keep(self, set_id: str, speed_index: int, block: ResponseBlock, path: Path) -> None:
+    def _keep(self, set_id: str, speed_index: int, block: ResponseBlock, path: Path | None) -> None:
         nbytes = block_file_bytes(block)
         with self._lock:
             self.counts.files_mapped += 1
@@ -454,7 +463,7 @@ class BlockStore:
         """(path, size, mtime) of every block file of the directory."""
         try:
             sets = list(os.scandir(self.directory))
-        except FileNotFoundError:
+        except OSError:  # none yet, or not a directory at all
             return
         for entry in sets:
             if not entry.is_dir():
@@ -535,8 +544,14 @@ def _stored_blocks(session: Session, set_id: str, speed_indices: list[int]) -> l
 def _host_lock(path: Path) -> Iterator[None]:
     """An exclusive lock on ``path`` among the processes of a host (flock: per open file, so the
     threads of one process, already serialised per block by the store, do not share it)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a") as f:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        f = open(path, "a")
+    except OSError as exc:  # no file to share then (see `BlockStore._load`): nothing to lock
+        log.warning("no host lock for %s: %s", path.name, exc)
+        yield
+        return
+    with f:
         fcntl.flock(f.fileno(), fcntl.LOCK_EX)
         try:
             yield
@@ -558,5 +573,5 @@ def _drop_other_versions(path: Path) -> None:
         for other in path.parent.iterdir():
             if other.name.startswith(prefix) and other.name != path.name and other.suffix == SUFFIX:
                 other.unlink(missing_ok=True)
-    except FileNotFoundError:
+    except OSError:  # no directory (yet, or at all): nothing to drop
         pass

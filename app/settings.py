@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import os
 import tempfile
 from functools import lru_cache
 from pathlib import Path
@@ -12,6 +13,27 @@ from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from app.keys import is_burned
+
+SHM = Path("/dev/shm")
+
+
+def default_cache_dir(name: str, needed_bytes: int, shm: Path = SHM) -> Path:
+    """``shm/bfd-blocks/name`` (a tmpfs) when it is there already, or when ``shm`` is writable
+    and has room for ``needed_bytes``; else the same under the system's temporary directory.
+    Block files are written at every cold read and rebuilt from the database when lost, so a disk
+    buys them nothing: measured on this project's 2-core machine, writing a 5.7 MiB block took
+    10 ms to ext4 and 1.8 ms to tmpfs (benchmarks/network.py --only profile).  Docker's /dev/shm
+    is 64 MiB unless the container says otherwise: too small, so not taken."""
+    in_memory = shm / "bfd-blocks" / name
+    if in_memory.is_dir():  # a full cache leaves little room: still this one
+        return in_memory
+    try:
+        room = os.statvfs(shm)
+    except OSError:
+        room = None
+    if room is not None and os.access(shm, os.W_OK) and room.f_bavail * room.f_frsize >= needed_bytes:
+        return in_memory
+    return Path(tempfile.gettempdir()) / "bfd-blocks" / name
 
 
 class Settings(BaseSettings):
@@ -33,7 +55,8 @@ class Settings(BaseSettings):
     worker_poll_s: float = Field(default=1.0, gt=0)
     # the response blocks a host keeps for its queries: the float32 block files of cache_dir, all
     # API processes together (and, apart, what each process maps); see app/blockstore.py.  The
-    # directory defaults to one per database under the system's temporary directory
+    # directory defaults to one per database, in memory (/dev/shm) where it has room for
+    # cache_bytes, else under the system's temporary directory
     cache_bytes: int = Field(default=2 * 2**30, ge=0)
     cache_dir: str | None = None
     # what each API process keeps mapped of those files (its PSS share of the page cache)
@@ -84,7 +107,7 @@ class Settings(BaseSettings):
         if self.cache_dir:
             return Path(self.cache_dir)
         database = hashlib.sha256(self.database_url.encode()).hexdigest()[:16]
-        return Path(tempfile.gettempdir()) / "bfd-blocks" / database
+        return default_cache_dir(database, self.cache_bytes)
 
     @property
     def cors_origin_list(self) -> list[str]:

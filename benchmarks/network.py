@@ -19,9 +19,12 @@ Then, each run with `bfd serve --workers 2` started afresh over an empty cache d
 * warm in-process query: `dae_curve` on a set read from mapped block files against the same set
   decoded whole, in this process.
 
-``--cache-bytes`` is BFD_CACHE_BYTES for the network run (default 64 GiB, more than the 200
-bridges' 42 GB of block files); ``--small-cache-bytes`` (default 2 GiB, the service's default)
-runs the network part again with a cache smaller than the bridges' data.
+``--cache-bytes`` is BFD_CACHE_BYTES for the network run (default 12 GiB: the cache directory is
+where the service would put it, in memory (/dev/shm) when it has room, so it must leave memory to
+PostgreSQL on a 24 GiB machine; the 200 bridges' block files would be 42 GB);
+``--small-cache-bytes`` (default 2 GiB, the service's default) runs the network part again with a
+cache smaller still.  ``--only profile``: what one cold block costs, step by step, with the cache
+directory in memory and on disk.
 """
 
 # first: one BLAS thread, for this process and those it starts, before numpy loads
@@ -52,7 +55,7 @@ from app.migrate import upgrade
 from app.models import new_id
 from app.physics.synthesis import synthesize_profile
 from app.precompute import DEFAULT_SPEED_RANGE_KMH, precompute_grid, request_precompute
-from app.settings import Settings
+from app.settings import Settings, default_cache_dir
 from tests.support.databases import PG_URL
 from workers.runner import run as run_worker
 
@@ -422,20 +425,104 @@ def warm_in_process(url: str, ids: list[str], work: Path) -> None:
         )
 
 
+def cold_profile(url: str, ids: list[str], n_sets: int = 20) -> None:
+    """What one cold block costs, step by step, with the store's own functions, the cache
+    directory in memory (/dev/shm) and on the disk of the system's temporary directory."""
+    memory = default_cache_dir("x", 2**30).parent  # /dev/shm's, where it has a GiB free
+    memory.mkdir(parents=True, exist_ok=True)
+    dirs = [Path(tempfile.mkdtemp(prefix="bfd-network-", dir=d)) for d in (memory, None)]
+    try:
+        for where, directory in zip(("in memory", "on disk"), dirs, strict=True):
+            _cold_profile(url, ids, directory, where, n_sets)
+    finally:
+        for d in dirs:
+            shutil.rmtree(d, ignore_errors=True)
+
+
+def _cold_profile(url: str, ids: list[str], work: Path, where: str, n_sets: int) -> None:
+    """(Wall time, this process alone; the database server's share of the fetch included.)"""
+    import numpy as np
+
+    from app.blockstore import BlockStore, _file_crc, _stored_blocks, map_block_file, write_block_file
+    from app.physics.response_codec import decode_block
+    from app.precompute import intact
+
+    steps: dict[str, list[float]] = {
+        k: []
+        for k in ("set header", "fetch", "sha-256", "decode", "write file", "map", "crc-32 (2nd process)")
+    }
+    ensure1: list[float] = []
+    ensure4: list[float] = []
+    rng = np.random.default_rng(11)
+    for k, bridge in enumerate(ids[-n_sets:]):
+        store = BlockStore(work / f"cache-profile-{k}", 8 * 2**30, lambda: session_scope(url))
+        with session_scope(url) as session:
+            set_id = session.execute(
+                text("SELECT id FROM response_sets WHERE bridge_id = :b AND complete"), {"b": bridge}
+            ).scalar_one()
+            t = time.perf_counter()
+            header = store._header(session, set_id)
+            steps["set header"].append(time.perf_counter() - t)
+            n = header.rs.grid.n_speeds
+            i = int(rng.integers(n))
+            t = time.perf_counter()
+            ((_, data, digest),) = _stored_blocks(session, set_id, [i])
+            steps["fetch"].append(time.perf_counter() - t)
+            t = time.perf_counter()
+            assert intact(data, digest)
+            steps["sha-256"].append(time.perf_counter() - t)
+            t = time.perf_counter()
+            block = decode_block(data, check_payload=False)
+            steps["decode"].append(time.perf_counter() - t)
+            path = work / f"profile-{k}.blk"
+            t = time.perf_counter()
+            write_block_file(path, set_id, digest, block)
+            steps["write file"].append(time.perf_counter() - t)
+            t = time.perf_counter()
+            map_block_file(path, set_id, i, digest, skip_crc=lambda _: True)
+            steps["map"].append(time.perf_counter() - t)
+            t = time.perf_counter()
+            _file_crc(path, 0)
+            steps["crc-32 (2nd process)"].append(time.perf_counter() - t)
+            # the store's whole path, other nodes of the same set (its header known)
+            others = [j for j in range(n) if j != i]
+            t = time.perf_counter()
+            store.ensure(session, set_id, [others[0]])
+            ensure1.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            store.ensure(session, set_id, others[1:5])
+            ensure4.append(time.perf_counter() - t)
+    print(
+        f"\ncold block, step by step, cache directory {where} ({work}; {n_sets} sets, one block "
+        "each; medians):"
+    )
+    for name, values in steps.items():
+        print(f"  {name}: {1e3 * percentile(values, 50):.1f} ms (max {1e3 * max(values):.1f})")
+    total = sum(percentile(v, 50) for name, v in steps.items() if name != "crc-32 (2nd process)")
+    print(f"  sum of the medians but the 2nd process's crc: {1e3 * total:.1f} ms")
+    print(
+        f"  BlockStore.ensure, header known: 1 block {1e3 * percentile(ensure1, 50):.1f} ms, "
+        f"4 blocks {1e3 * percentile(ensure4, 50):.1f} ms (max {1e3 * max(ensure4):.1f})"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--bridges", type=int, default=200)
     parser.add_argument("--seconds", type=int, default=120)
     parser.add_argument("--rate", type=int, default=200, help="requests/s offered")
-    parser.add_argument("--cache-bytes", type=int, default=64 * 2**30)
+    parser.add_argument("--cache-bytes", type=int, default=12 * 2**30)
     parser.add_argument("--small-cache-bytes", type=int, default=2 * 2**30, help="0: skip that run")
     parser.add_argument("--rebuild", action="store_true", help="make the database again")
     parser.add_argument(
-        "--only", choices=["network", "cold", "warm", "small"], action="append", help="default: all"
+        "--only",
+        choices=["network", "cold", "warm", "small", "profile"],
+        action="append",
+        help="default: all",
     )
     args = parser.parse_args()
     need_wrk()
-    only = set(args.only or ["network", "cold", "warm", "small"])
+    only = set(args.only or ["network", "cold", "warm", "small", "profile"])
     url = database_url()
     ids = build(url, args.bridges, args.rebuild)
     blocks, band_bytes = stored_bytes(url)
@@ -448,7 +535,10 @@ def main() -> None:
         f"({blocks} nodes), {default_nodes * per_block / 2**20:.1f} MiB for the default 60-120 km/h grid "
         f"({default_nodes} nodes of the same {per_block / 2**20:.2f} MiB: the slowest speed sizes a block)"
     )
-    work = Path(tempfile.mkdtemp(prefix="bfd-network-"))
+    # where the service would put its cache directory (in memory, if /dev/shm has room)
+    root = default_cache_dir("x", args.cache_bytes).parent
+    root.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix="bfd-network-", dir=root))
     try:
         if "network" in only:
             network_run(url, ids, args.cache_bytes, work, args.rate, args.seconds)
@@ -458,6 +548,8 @@ def main() -> None:
             cold_and_hot(url, ids, args.cache_bytes, work)
         if "warm" in only:
             warm_in_process(url, ids, work)
+        if "profile" in only:
+            cold_profile(url, ids)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print(json.dumps({"machine": os.uname().machine, "cores": os.cpu_count()}))

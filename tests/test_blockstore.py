@@ -5,6 +5,7 @@ query whose blocks are mapped."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import threading
 from pathlib import Path
@@ -307,11 +308,40 @@ def test_two_processes_of_a_host_read_a_missing_block_once(db_url, tmp_path, mon
         assert sorted(reads) == [0, 1], reads  # the second mapped the file the first wrote
 
 
-def test_the_default_cache_directory_is_one_per_database(monkeypatch, tmp_path):
+def test_a_cache_directory_that_cannot_be_written_costs_memory_not_the_answer(db_url, tmp_path):
+    bridge_id = seed_small_set(db_url)
+    (tmp_path / "a-file").write_text("not a directory")
+    with _app(db_url, tmp_path / "a-file" / "cache") as api:
+        store = api.app.state.caches.blocks
+        first = _ask(api, bridge_id, 81.3)
+        assert store.counts.files_unwritten == store.counts.db_blocks == 3
+        again = _ask(api, bridge_id, 81.3)
+        assert store.counts.db_blocks == 3 and again == first  # from this process's memory
+        assert store.mapped_bytes > 0
+        shown = api.get("/v1/block-store", headers=H)
+        assert shown.status_code == 200 and shown.json()["counts"]["files_unwritten"] == 3
+    with _app(db_url, tmp_path / "host") as api:
+        assert _ask(api, bridge_id, 81.3) == first
+
+
+def test_the_default_cache_directory_is_one_per_database_in_memory_where_it_has_room(monkeypatch, tmp_path):
     import tempfile
+
+    from app.settings import default_cache_dir
 
     monkeypatch.delenv("BFD_CACHE_DIR", raising=False)
     a = Settings(database_url="sqlite:///a.sqlite3").block_cache_dir
     b = Settings(database_url="sqlite:///b.sqlite3").block_cache_dir
-    assert a != b and a.parent == b.parent == Path(tempfile.gettempdir()) / "bfd-blocks"
+    assert a != b and a.parent == b.parent and a.parent.name == "bfd-blocks"
     assert Settings(database_url="sqlite:///a.sqlite3", cache_dir=str(tmp_path)).block_cache_dir == tmp_path
+    # the rule itself, on a directory standing for /dev/shm
+    shm = tmp_path / "shm"
+    shm.mkdir()
+    room = os.statvfs(shm).f_bavail * os.statvfs(shm).f_frsize
+    assert default_cache_dir("db1", room // 2, shm) == shm / "bfd-blocks" / "db1"
+    elsewhere = Path(tempfile.gettempdir()) / "bfd-blocks" / "db1"
+    assert default_cache_dir("db1", room * 2, shm) == elsewhere  # no room: not in memory
+    assert default_cache_dir("db1", 1, tmp_path / "no-such-shm") == elsewhere
+    # a cache that filled its tmpfs stays where it is (it would be made again elsewhere)
+    (shm / "bfd-blocks" / "db1").mkdir(parents=True)
+    assert default_cache_dir("db1", room * 2, shm) == shm / "bfd-blocks" / "db1"

@@ -62,3 +62,10 @@ def test_dockerfile_copies_what_exists_and_runs_bfd():
     cmd = re.search(r'^CMD \["(\w+)", "(\w+)"', text, re.M)
     assert cmd is not None and cmd.group(1) == "bfd" and cmd.group(2) == "serve"
     assert "uv==" in text and "--frozen" in text  # the same locked versions as the tests
+
+
+def test_the_apis_block_cache_is_a_tmpfs_with_room_for_its_bound():
+    api = COMPOSE["services"]["api"]
+    cache_dir, bound = api["environment"]["BFD_CACHE_DIR"], int(api["environment"]["BFD_CACHE_BYTES"])
+    mounts = [v for v in api["volumes"] if isinstance(v, dict) and v["type"] == "tmpfs"]
+    assert any(cache_dir.startswith(m["target"] + "/") and m["tmpfs"]["size"] > bound for m in mounts)
