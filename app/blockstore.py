@@ -3,13 +3,15 @@ host.
 
 A query reads the 1-4 blocks of its speed stencil (more for a speed band), never a whole set.  A
 block comes from the database once per host: its stored bytes are checked against their SHA-256
-(a mismatch is a `CorruptedSet`: the set is withdrawn), decoded to float32, and written to a file
-of the host's cache directory; every process then maps that file read-only, so the OS page cache
-holds one copy for all of them and a query decodes nothing.
+(a mismatch is a `CorruptedSet`: the set is withdrawn), its coarse rows decoded to float32, and
+written to a file of the host's cache directory; every process then maps that file read-only, so
+the OS page cache (or the tmpfs) holds one copy for all of them and a query decodes nothing.
 
 Files.  ``<dir>/<set id>/<speed index>-<first 16 hex of the block's SHA-256>.blk``: a header (magic,
-length, JSON: set, node, speed, shapes, the CRC-32 of the payload) and the payload, the float32
-``moment`` then ``entry`` arrays of `app.physics.responses.ResponseBlock`, each 64-byte aligned.
+length, JSON: set, node, speed, each array's dtype and shape, the CRC-32 of the payload) and the
+payload, the arrays of `app.physics.responses.SplitBlock` (coarse rows float32, fine rows int16 as
+stored, their scales, the entry states), each 64-byte aligned: 3.7 MiB for a block that decodes to
+5.7 MiB.
 A file is written to a temporary name and renamed into place, so a reader sees a whole file or
 none.  Its name carries the stored block's digest, so a file made from other bytes (a block
 recomputed by a resumed job) is never taken for this one; each process checks a file's header and
@@ -61,15 +63,22 @@ from app.models import ResponseBlockRecord, ResponseSetRecord
 from app.physics.response_codec import (
     ResponseFormatError,
     check_block_fits,
-    decode_block,
+    decode_split_block,
     response_set_from_header,
 )
-from app.physics.responses import BlockSource, ResponseBlock, ResponseSet, block_nbytes
+from app.physics.responses import (
+    AnyBlock,
+    BlockSource,
+    ResponseGrid,
+    ResponseLayout,
+    ResponseSet,
+    SplitBlock,
+)
 from app.precompute import CorruptedSet, SetTooLarge, intact
 
 log = logging.getLogger(__name__)
 
-MAGIC = b"BFDBLK1\n"
+MAGIC = b"BFDBLK2\n"  # 1: the decoded float32 block (files of it are refused, then replaced)
 _LENGTH = struct.Struct("<Q")
 ALIGN = 64
 SUFFIX = ".blk"
@@ -88,25 +97,40 @@ def _align(n: int) -> int:
     return -(-n // ALIGN) * ALIGN
 
 
-def block_file_bytes(block: ResponseBlock) -> int:
+_ARRAYS = ("coarse", "fine", "fine_scale", "entry")
+
+
+def block_file_bytes(block: SplitBlock) -> int:
     """The payload of a block's file (its header adds under 1 kB)."""
-    return _align(block.moment.nbytes) + block.entry.nbytes
+    return sum(_align(getattr(block, name).nbytes) for name in _ARRAYS)
 
 
-def write_block_file(path: Path, set_id: str, sha256: str, block: ResponseBlock) -> int:
+def planned_file_bytes(layout: ResponseLayout, grid: ResponseGrid) -> int:
+    """`block_file_bytes` of a set's blocks stored with the int16 codec (the workers' own)."""
+    p, c = grid.n_dampings, layout.n_columns
+    fine_rows = layout.n_rows - layout.n_coarse
+    return (
+        _align(4 * p * layout.n_coarse * c)
+        + _align(2 * p * fine_rows * c)
+        + _align(4 * p * c)
+        + 4 * p * layout.n_ramps * layout.n_state
+    )
+
+
+def write_block_file(path: Path, set_id: str, sha256: str, block: SplitBlock) -> int:
     """Write ``block`` to ``path`` atomically (temporary file, then rename); its size in bytes."""
-    moment = np.ascontiguousarray(block.moment, dtype=np.float32)
-    entry = np.ascontiguousarray(block.entry, dtype=np.float32)
-    pad = b"\0" * (_align(moment.nbytes) - moment.nbytes)
-    crc = zlib.crc32(entry.data, zlib.crc32(pad, zlib.crc32(moment.data)))
+    arrays = [np.ascontiguousarray(getattr(block, name)) for name in _ARRAYS]
+    pads = [b"\0" * (_align(a.nbytes) - a.nbytes) for a in arrays]
+    crc = 0
+    for a, pad in zip(arrays, pads, strict=True):
+        crc = zlib.crc32(pad, zlib.crc32(a.data, crc))
     header = json.dumps(
         {
             "set_id": set_id,
             "speed_index": block.speed_index,
             "speed_kmh": block.speed_kmh,
             "sha256": sha256,
-            "moment_shape": list(moment.shape),
-            "entry_shape": list(entry.shape),
+            "arrays": [[name, a.dtype.str, list(a.shape)] for name, a in zip(_ARRAYS, arrays, strict=True)],
             "crc32": crc,
         }
     ).encode()
@@ -117,13 +141,17 @@ def write_block_file(path: Path, set_id: str, sha256: str, block: ResponseBlock)
     try:
         with open(temporary, "wb") as out:
             out.write(head)
-            out.write(moment.data)
-            out.write(pad)
-            out.write(entry.data)
+            for a, pad in zip(arrays, pads, strict=True):
+                out.write(a.data)
+                out.write(pad)
         os.replace(temporary, path)
     finally:
         temporary.unlink(missing_ok=True)
-    return len(head) + len(pad) + moment.nbytes + entry.nbytes
+    return len(head) + sum(a.nbytes + len(pad) for a, pad in zip(arrays, pads, strict=True))
+
+
+# what a file's arrays may be: anything else is not a file this build wrote
+_DTYPES = {"coarse": {"<f4"}, "fine": {"<i2", "<f4"}, "fine_scale": {"<f4"}, "entry": {"<f4"}}
 
 
 def map_block_file(
@@ -132,7 +160,7 @@ def map_block_file(
     speed_index: int,
     sha256: str,
     skip_crc: Callable[[tuple[int, int, int]], bool] = lambda _: False,
-) -> tuple[ResponseBlock, tuple[int, int, int]]:
+) -> tuple[SplitBlock, tuple[int, int, int]]:
     """The block in ``path``, its arrays read-only views of the mapped file, and the file's
     identity (device, inode, size); `ResponseFormatError` if the file is not that block, whole and
     unchanged (header, shapes, and the CRC-32 of the payload unless ``skip_crc(identity)``);
@@ -144,32 +172,41 @@ def map_block_file(
             raise ResponseFormatError(f"block file {path.name} is truncated ({size} bytes)")
         view = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
     if view[: len(MAGIC)] != MAGIC:
-        raise ResponseFormatError(f"block file {path.name} is not a block file")
+        raise ResponseFormatError(f"block file {path.name} is not a block file of this build")
     (n,) = _LENGTH.unpack_from(view, len(MAGIC))
     start = len(MAGIC) + _LENGTH.size
     try:
         header = json.loads(view[start : start + n])
-        mp, mr, mc = (int(v) for v in header["moment_shape"])
-        ep, er, ec = (int(v) for v in header["entry_shape"])
+        specs = [(str(name), str(dtype), [int(v) for v in shape]) for name, dtype, shape in header["arrays"]]
         crc, speed_kmh = int(header["crc32"]), float(header["speed_kmh"])
         same = (header["set_id"], int(header["speed_index"]), header["sha256"]) == (
             set_id,
             speed_index,
             sha256,
         )
+        if [name for name, _, _ in specs] != list(_ARRAYS) or any(
+            dtype not in _DTYPES[name] or len(shape) != (2 if name == "fine_scale" else 3) or min(shape) < 0
+            for name, dtype, shape in specs
+        ):
+            raise ValueError("arrays not as written")
     except (ValueError, KeyError, TypeError) as exc:
         raise ResponseFormatError(f"block file {path.name} has a bad header: {exc!r}") from None
     if not same:
         raise ResponseFormatError(f"block file {path.name} holds another block")
     offset = _align(start + n)
-    moment_bytes, entry_bytes = 4 * mp * mr * mc, 4 * ep * er * ec
-    if size != offset + _align(moment_bytes) + entry_bytes:
+    arrays, at = {}, offset
+    for name, dtype, shape in specs:
+        count = math.prod(shape)
+        nbytes = count * np.dtype(dtype).itemsize
+        if at + nbytes > size:
+            raise ResponseFormatError(f"block file {path.name} is {size} bytes, its header says otherwise")
+        arrays[name] = np.frombuffer(view, dtype, count, at).reshape(shape)
+        at += _align(nbytes)
+    if size != at:
         raise ResponseFormatError(f"block file {path.name} is {size} bytes, its header says otherwise")
     if not skip_crc(identity) and _file_crc(path, offset) != crc:
         raise ResponseFormatError(f"block file {path.name} fails its CRC-32")
-    moment = np.frombuffer(view, np.float32, mp * mr * mc, offset).reshape(mp, mr, mc)
-    entry = np.frombuffer(view, np.float32, ep * er * ec, offset + _align(moment_bytes)).reshape(ep, er, ec)
-    return ResponseBlock(speed_index, speed_kmh, moment, entry), identity
+    return SplitBlock(speed_index, speed_kmh, **arrays), identity
 
 
 def _file_crc(path: Path, offset: int) -> int:
@@ -206,7 +243,7 @@ class StoreCounts:
 
 @dataclass
 class _Mapped:
-    block: ResponseBlock
+    block: SplitBlock
     path: Path | None  # None: decoded in this process's memory (its file could not be written)
     nbytes: int
     touched: float
@@ -270,7 +307,7 @@ class BlockStore:
             if still:
                 self._from_database(session, header, set_id, still)
 
-    def block(self, set_id: str, speed_index: int) -> ResponseBlock:
+    def block(self, set_id: str, speed_index: int) -> SplitBlock:
         """Node ``speed_index``'s block: mapped already (nearly always: `ensure` ran), else read."""
         key = (set_id, speed_index)
         with self._lock:
@@ -323,7 +360,9 @@ class BlockStore:
                 )
             ).all()
         )
-        header = _Header(rs, {int(i): str(d) for i, d in digests.items()}, block_nbytes(rs.layout, rs.grid))
+        header = _Header(
+            rs, {int(i): str(d) for i, d in digests.items()}, planned_file_bytes(rs.layout, rs.grid)
+        )
         with self._lock:
             self.counts.headers += 1
             self._headers[set_id] = header
@@ -410,7 +449,7 @@ class BlockStore:
                     raise ResponseFormatError("the stored block is gone")
                 if digest != header.digests.get(i) or not intact(data, digest):
                     raise ResponseFormatError("its bytes do not match the SHA-256 stored with them")
-                block = decode_block(data, check_payload=False)  # intact() read all of it
+                block = decode_split_block(data, header.rs.layout.n_coarse, check_payload=False)
                 check_block_fits(header.rs, block)
             except ResponseFormatError as exc:
                 raise CorruptedSet(f"response set {set_id}, speed node {i}: {exc}", set_id, i) from None
@@ -445,7 +484,7 @@ class BlockStore:
             while len(self._checked) > CHECKED_KEPT:
                 self._checked.popitem(last=False)
 
-    def _keep(self, set_id: str, speed_index: int, block: ResponseBlock, path: Path | None) -> None:
+    def _keep(self, set_id: str, speed_index: int, block: SplitBlock, path: Path | None) -> None:
         nbytes = block_file_bytes(block)
         with self._lock:
             self.counts.files_mapped += 1
@@ -516,7 +555,7 @@ class _StoredBlocks(BlockSource):
     def n_speeds(self) -> int:
         return self._n
 
-    def block(self, speed_index: int) -> ResponseBlock:
+    def block(self, speed_index: int) -> AnyBlock:
         return self._store.block(self._set_id, speed_index)
 
 

@@ -408,15 +408,23 @@ def warm_in_process(url: str, ids: list[str], work: Path) -> None:
     for rs in (whole, stored):
         dae_curve(rs, profile, float(speeds[0]))  # the set's query helpers, once
     times: dict[str, list[float]] = {"decoded whole": [], "mapped block files": []}
+    d_c: list[float] = []
+    d_dae: list[float] = []
     pairs = [("decoded whole", whole), ("mapped block files", stored)]
     for v in speeds:
         rng.shuffle(pairs)  # in a fixed order the one measured second ran ~10 % slower, either way
         for name, rs in pairs:
             t = time.perf_counter()
-            a = dae_curve(rs, profile, float(v))
+            dae_curve(rs, profile, float(v))
             times[name].append(time.perf_counter() - t)
-        assert a.optimal_damping_kns_m == dae_curve(whole, profile, float(v)).optimal_damping_kns_m
+        a, b = dae_curve(stored, profile, float(v)), dae_curve(whole, profile, float(v))
+        d_c.append(abs(a.optimal_damping_kns_m - b.optimal_damping_kns_m))
+        d_dae.append(abs(a.dae_optimal - b.dae_optimal))
     assert len(stencil_nodes(whole, 75.0)) == 4
+    print(
+        f"  the two answers (the files keep the fine rows int16): max |c_hat difference| {max(d_c):.2e} "
+        f"kNs/m, max |DAE difference| {max(d_dae):.2e}"
+    )
     print("\nwarm in-process query (dae_curve, 1000 speeds over the band, the two in random order):")
     for name, values in times.items():
         print(
@@ -444,7 +452,7 @@ def _cold_profile(url: str, ids: list[str], work: Path, where: str, n_sets: int)
     import numpy as np
 
     from app.blockstore import BlockStore, _file_crc, _stored_blocks, map_block_file, write_block_file
-    from app.physics.response_codec import decode_block
+    from app.physics.response_codec import decode_split_block
     from app.precompute import intact
 
     steps: dict[str, list[float]] = {
@@ -472,7 +480,7 @@ def _cold_profile(url: str, ids: list[str], work: Path, where: str, n_sets: int)
             assert intact(data, digest)
             steps["sha-256"].append(time.perf_counter() - t)
             t = time.perf_counter()
-            block = decode_block(data, check_payload=False)
+            block = decode_split_block(data, header.rs.layout.n_coarse, check_payload=False)
             steps["decode"].append(time.perf_counter() - t)
             path = work / f"profile-{k}.blk"
             t = time.perf_counter()

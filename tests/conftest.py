@@ -8,6 +8,8 @@ one_blas_thread()  # before numpy loads
 # tests/support/databases.py) stay
 drop_service_settings()
 
+import os  # noqa: E402
+
 import pytest  # noqa: E402
 
 from app.physics.beam import Bridge  # noqa: E402
@@ -15,6 +17,15 @@ from app.physics.presets import build_vehicle  # noqa: E402
 from tests.support.databases import drop_postgres_database, fresh_postgres_database, migrated  # noqa: E402
 from tests.support.seeding import in_process_dask, seed_small_set  # noqa: E402
 from tests.support.servers import LiveServer  # noqa: E402
+
+
+@pytest.fixture(scope="session", autouse=True)
+def session_block_cache_dir(tmp_path_factory):
+    """Block files of servers that module fixtures start (before any test's own directory is
+    set) under the session's temporary directory, not the default one per database."""
+    os.environ["BFD_CACHE_DIR"] = str(tmp_path_factory.mktemp("block-cache"))
+    yield
+    os.environ.pop("BFD_CACHE_DIR", None)
 
 
 @pytest.fixture(autouse=True)

@@ -18,8 +18,8 @@ import app.blockstore as blockstore
 from app.api.main import create_app
 from app.blockstore import SUFFIX, map_block_file, write_block_file
 from app.db import session_for
-from app.physics.response_codec import ResponseFormatError
-from app.physics.responses import ResponseBlock
+from app.physics.response_codec import ResponseFormatError, decode_block, decode_split_block, encode_block
+from app.physics.responses import ResponseBlock, SplitBlock
 from app.precompute import load_response_set
 from app.settings import Settings
 from tests.support.seeding import live_grid, seed_small_set
@@ -60,10 +60,12 @@ def _files(directory: Path) -> list[Path]:
 
 def test_a_block_file_round_trips_and_refuses_what_it_is_not(tmp_path):
     rng = np.random.default_rng(3)
-    block = ResponseBlock(
+    block = SplitBlock(
         2,
         81.5,
-        rng.normal(size=(3, 7, 5)).astype(np.float32),  # 420 bytes: the entry array must be aligned
+        rng.normal(size=(3, 7, 5)).astype(np.float32),  # 420 bytes: the next array must be aligned
+        rng.integers(-32767, 32767, size=(3, 9, 5)).astype(np.int16),
+        rng.uniform(1e-5, 1e-4, size=(3, 5)).astype(np.float32),
         rng.normal(size=(3, 4, 6)).astype(np.float32),
     )
     path = tmp_path / "s" / f"00002-{'ab' * 8}{SUFFIX}"
@@ -71,15 +73,16 @@ def test_a_block_file_round_trips_and_refuses_what_it_is_not(tmp_path):
     assert size == path.stat().st_size and not [p for p in path.parent.iterdir() if p != path]
     back, identity = map_block_file(path, "s", 2, "ab" * 32)
     assert identity[2] == size
-    np.testing.assert_array_equal(back.moment, block.moment)
-    np.testing.assert_array_equal(back.entry, block.entry)
-    assert (back.speed_index, back.speed_kmh) == (2, 81.5) and not back.moment.flags.writeable
+    for name in ("coarse", "fine", "fine_scale", "entry"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(block, name))
+        assert getattr(back, name).dtype == getattr(block, name).dtype
+    assert (back.speed_index, back.speed_kmh) == (2, 81.5) and not back.fine.flags.writeable
     with pytest.raises(ResponseFormatError, match="another block"):
         map_block_file(path, "s", 2, "cd" * 32)  # made from other stored bytes
     with pytest.raises(ResponseFormatError, match="another block"):
         map_block_file(path, "other-set", 2, "ab" * 32)
     data = bytearray(path.read_bytes())
-    data[-3] ^= 0x10  # one bit of the entry array
+    data[-(32 + 3)] ^= 0x10  # one bit of the entry array (288 bytes, then 32 of padding)
     path.write_bytes(bytes(data))
     with pytest.raises(ResponseFormatError, match="CRC-32"):
         map_block_file(path, "s", 2, "ab" * 32)
@@ -90,6 +93,40 @@ def test_a_block_file_round_trips_and_refuses_what_it_is_not(tmp_path):
         map_block_file(path, "s", 2, "ab" * 32)
     with pytest.raises(FileNotFoundError):
         map_block_file(tmp_path / "none.blk", "s", 2, "ab" * 32)
+
+
+@pytest.mark.parametrize("codec", ["int16", "float32"])
+def test_a_split_block_gives_the_decoded_blocks_rows_times_a_vector(codec):
+    rng = np.random.default_rng(8)
+    moment = rng.normal(size=(4, 30, 11)).astype(np.float32) * rng.uniform(0.1, 10, size=(1, 1, 11))
+    stored = encode_block(
+        ResponseBlock(1, 70.0, moment.astype(np.float32), np.zeros((4, 3, 2), np.float32)), codec
+    )
+    whole, split = decode_block(stored), decode_split_block(stored, 12)
+    assert split.coarse.dtype == np.float32 and split.fine.dtype == (
+        np.int16 if codec == "int16" else np.float32
+    )
+    z = rng.normal(size=(4, 11)).astype(np.float32)
+    for rows in (
+        slice(None),
+        slice(0, 12),
+        slice(3, 9),
+        slice(12, 30),
+        slice(20, 25),
+        slice(10, 15),
+        slice(5, 5),
+    ):
+        expected = np.einsum("prc,pc->pr", whole.moment[:, rows].astype(np.float64), z)
+        got = split.rows_dot(rows, z)
+        assert got.shape == expected.shape and got.dtype == np.float32
+        np.testing.assert_allclose(got, expected, rtol=2e-5, atol=2e-5 * np.abs(expected).max(initial=1.0))
+        np.testing.assert_allclose(
+            whole.rows_dot(rows, z), expected, rtol=2e-5, atol=2e-5 * np.abs(expected).max(initial=1.0)
+        )
+    with pytest.raises(ValueError, match="contiguous"):
+        split.rows_dot(slice(0, 30, 2), z)
+    with pytest.raises(ResponseFormatError, match="coarse"):
+        decode_split_block(stored, 31)
 
 
 def test_a_query_reads_its_stencil_only_and_the_answer_is_the_whole_sets(db_url, tmp_path):
@@ -114,8 +151,10 @@ def test_a_query_reads_its_stencil_only_and_the_answer_is_the_whole_sets(db_url,
         profile, _ = road_profile(session, caches, bridge_id, TRUCK, None)
     for speed, got in ((NODES[2], at_node), (81.3, between)):
         expected = dae_curve(rs, profile, speed)
-        assert got["damping_kns_m"] == expected.optimal_damping_kns_m
-        assert got["curve"]["dae"] == expected.dae.tolist()
+        # the fine rows stay int16 with their scale in the query's vector: float32 rounding apart
+        np.testing.assert_allclose(got["curve"]["dae"], expected.dae, rtol=1e-6)
+        assert got["dae"] == pytest.approx(expected.dae_optimal, rel=1e-6)
+        assert got["damping_kns_m"] == pytest.approx(expected.optimal_damping_kns_m, abs=0.01)
 
 
 def test_processes_of_a_host_share_the_files_and_a_second_reads_no_block(db_url, tmp_path):
@@ -179,15 +218,15 @@ def test_requests_for_one_missing_block_read_it_once(db_url, tmp_path, monkeypat
     n = 6
     with _app(db_url, tmp_path / "host") as api:
         store = api.app.state.caches.blocks
-        decode = blockstore.decode_block
+        decode = blockstore.decode_split_block
         all_waiting = threading.Event()
 
-        def slow_decode(data, **options):
+        def slow_decode(data, *args, **options):
             # hold the first reader until every other request waits on the block's lock
             assert all_waiting.wait(30), f"only {store.counts.waits} requests waited"
-            return decode(data, **options)
+            return decode(data, *args, **options)
 
-        monkeypatch.setattr(blockstore, "decode_block", slow_decode)
+        monkeypatch.setattr(blockstore, "decode_split_block", slow_decode)
         results: list[dict] = []
         errors: list[BaseException] = []
 
@@ -214,15 +253,15 @@ def test_a_cold_read_does_not_hold_up_a_query_whose_blocks_are_mapped(db_url, tm
     with _app(db_url, tmp_path / "host") as api:
         store = api.app.state.caches.blocks
         expected = _ask(api, hot, NODES[0])  # the hot bridge's block is mapped
-        decode = blockstore.decode_block
+        decode = blockstore.decode_split_block
         reading, release = threading.Event(), threading.Event()
 
-        def stuck_decode(data, **options):
+        def stuck_decode(data, *args, **options):
             reading.set()
             assert release.wait(60)
-            return decode(data, **options)
+            return decode(data, *args, **options)
 
-        monkeypatch.setattr(blockstore, "decode_block", stuck_decode)
+        monkeypatch.setattr(blockstore, "decode_split_block", stuck_decode)
         cold_answer: list[dict] = []
         reader = threading.Thread(target=lambda: cold_answer.append(_ask(api, cold, NODES[0])))
         reader.start()
@@ -278,18 +317,18 @@ def test_two_processes_of_a_host_read_a_missing_block_once(db_url, tmp_path, mon
     bridge_id = seed_small_set(db_url)
     host = tmp_path / "host"
     with _app(db_url, host) as first, _app(db_url, host) as second:
-        decode, lock = blockstore.decode_block, blockstore._host_lock
+        decode, lock = blockstore.decode_split_block, blockstore._host_lock
         entered, release = [], threading.Event()
 
-        def held_decode(data, **options):
+        def held_decode(data, *args, **options):
             assert release.wait(60)
-            return decode(data, **options)
+            return decode(data, *args, **options)
 
         def counted_lock(path):
             entered.append(path)
             return lock(path)
 
-        monkeypatch.setattr(blockstore, "decode_block", held_decode)
+        monkeypatch.setattr(blockstore, "decode_split_block", held_decode)
         monkeypatch.setattr(blockstore, "_host_lock", counted_lock)
         answers: list[dict] = []
         threads = [

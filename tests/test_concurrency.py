@@ -117,12 +117,17 @@ def test_answers_come_from_one_profile_version_and_one_complete_set(db_url, tmp_
     beyond = [a for a in answers if a[1] > 82.0]
     assert any(a[0] > fresh_after for a in beyond)
     assert all(a[2]["response_set_id"] == new_set for a in beyond)
-    # every answer is exactly what its profile version and its set give
+    # every answer is what its profile version and its set give (to float32 rounding: the block
+    # store keeps the fine rows int16 with their scale in the query's vector), and not what the
+    # other version gives
     for _, speed, body, _ in answers:
-        expected = dae_curve(sets[body["response_set_id"]], profiles[body["profile_version"]], speed)
-        assert body["damping_kns_m"] == pytest.approx(expected.optimal_damping_kns_m, abs=1e-9), body
-        assert body["dae"] == pytest.approx(expected.dae_optimal, abs=1e-12)
-        np.testing.assert_allclose(body["curve"]["dae"], expected.dae, rtol=0, atol=1e-12)
+        rs = sets[body["response_set_id"]]
+        expected = dae_curve(rs, profiles[body["profile_version"]], speed)
+        other = dae_curve(rs, profiles[3 - body["profile_version"]], speed)
+        assert np.abs(other.dae - expected.dae).max() > 1e-3  # the tolerance below tells them apart
+        assert body["damping_kns_m"] == pytest.approx(expected.optimal_damping_kns_m, abs=0.01), body
+        assert body["dae"] == pytest.approx(expected.dae_optimal, rel=1e-6)
+        np.testing.assert_allclose(body["curve"]["dae"], expected.dae, rtol=1e-6, atol=0)
 
 
 class FakeClock:

@@ -230,15 +230,14 @@ def _rows_at(
     speed_indices: np.ndarray,
     weights: np.ndarray,
     z: list[np.ndarray],
-    rows: slice | np.ndarray,
+    rows: slice,
 ) -> np.ndarray:
     """(P, rows): the sum over the speed nodes of weight x (the block's rows @ z)."""
     total: np.ndarray | None = None
     for i, w, zi in zip(speed_indices, weights, z, strict=True):
         block = rs.blocks[int(i)]
         assert block is not None  # checked by _node_vectors
-        moment = block.moment
-        part = w * np.matmul(moment[:, rows], zi[:, :, None])[:, :, 0]
+        part = w * block.rows_dot(rows, zi)
         total = part if total is None else total + part
     assert total is not None
     return total

@@ -24,7 +24,14 @@ from typing import Any, Literal
 
 import numpy as np
 
-from app.physics.responses import ResponseBlock, ResponseGrid, ResponseLayout, ResponseSet
+from app.physics.responses import (
+    AnyBlock,
+    ResponseBlock,
+    ResponseGrid,
+    ResponseLayout,
+    ResponseSet,
+    SplitBlock,
+)
 
 FORMAT_VERSION = 1
 BLOCK_MAGIC = b"BFDRB"
@@ -96,10 +103,12 @@ def encode_block(block: ResponseBlock, codec: Codec = "int16") -> bytes:
     return _pack(BLOCK_MAGIC, header, payload)
 
 
-def decode_block(data: bytes, *, check_payload: bool = True) -> ResponseBlock:
-    """The block in ``data``; raises `ResponseFormatError` for anything it cannot trust.
-    ``check_payload=False`` skips the payload's SHA-256 for a caller that has checked the whole of
-    ``data`` against a digest of its own (the header's checksum and the sizes are still checked)."""
+def _block_arrays(
+    data: bytes, check_payload: bool
+) -> tuple[int, float, np.ndarray | None, np.ndarray, np.ndarray]:
+    """(speed index, speed, scale (P, 1, columns) or None, moment as stored (int16 or float32),
+    entry): read-only views of one copy of the payload; `ResponseFormatError` for anything that
+    cannot be trusted (see `decode_block`)."""
     header, payload, _ = _unpack(data, BLOCK_MAGIC, "response block")
     try:
         codec = header["codec"]
@@ -123,12 +132,36 @@ def decode_block(data: bytes, *, check_payload: bool = True) -> ResponseBlock:
     if codec == "int16":
         scale = np.frombuffer(raw, np.float32, mp * mc, 0).reshape(mp, 1, mc)
         q = np.frombuffer(raw, np.int16, n_moment, sizes[0]).reshape(mp, mr, mc)
-        moment = np.multiply(q, scale, dtype=np.float32)  # one pass, no float64 or second copy
-        entry = np.frombuffer(raw, np.float32, n_entry, sizes[0] + sizes[1]).reshape(ep, er, ec).copy()
+        entry = np.frombuffer(raw, np.float32, n_entry, sizes[0] + sizes[1]).reshape(ep, er, ec)
+        return speed_index, speed_kmh, scale, q, entry
+    moment = np.frombuffer(raw, np.float32, n_moment, 0).reshape(mp, mr, mc)
+    entry = np.frombuffer(raw, np.float32, n_entry, sizes[0]).reshape(ep, er, ec)
+    return speed_index, speed_kmh, None, moment, entry
+
+
+def decode_block(data: bytes, *, check_payload: bool = True) -> ResponseBlock:
+    """The block in ``data``; raises `ResponseFormatError` for anything it cannot trust.
+    ``check_payload=False`` skips the payload's SHA-256 for a caller that has checked the whole of
+    ``data`` against a digest of its own (the header's checksum and the sizes are still checked)."""
+    speed_index, speed_kmh, scale, stored, entry = _block_arrays(data, check_payload)
+    if scale is not None:
+        moment = np.multiply(stored, scale, dtype=np.float32)  # one pass, no float64 or second copy
     else:
-        moment = np.frombuffer(raw, np.float32, n_moment, 0).reshape(mp, mr, mc).copy()
-        entry = np.frombuffer(raw, np.float32, n_entry, sizes[0]).reshape(ep, er, ec).copy()
-    return ResponseBlock(speed_index, speed_kmh, moment, entry)
+        moment = stored.copy()
+    return ResponseBlock(speed_index, speed_kmh, moment, entry.copy())
+
+
+def decode_split_block(data: bytes, n_coarse: int, *, check_payload: bool = True) -> SplitBlock:
+    """The block in ``data`` as `SplitBlock`: its first ``n_coarse`` rows decoded to float32, the
+    others left as stored (views of ``data``'s payload, read-only); refusals as `decode_block`."""
+    speed_index, speed_kmh, scale, stored, entry = _block_arrays(data, check_payload)
+    if not 0 < n_coarse <= stored.shape[1]:
+        raise ResponseFormatError(f"response block has {stored.shape[1]} rows, not {n_coarse} coarse ones")
+    if scale is None:
+        coarse, fine_scale = stored[:, :n_coarse], np.ones((stored.shape[0], stored.shape[2]), np.float32)
+    else:
+        coarse, fine_scale = np.multiply(stored[:, :n_coarse], scale, dtype=np.float32), scale[:, 0]
+    return SplitBlock(speed_index, speed_kmh, coarse, stored[:, n_coarse:], fine_scale, entry)
 
 
 def set_header(rs: ResponseSet) -> dict[str, Any]:
@@ -218,7 +251,7 @@ def response_set_from_header(header: dict[str, Any]) -> ResponseSet:
         raise ResponseFormatError(f"response set header is invalid: {exc!r}") from None
 
 
-def check_block_fits(rs: ResponseSet, block: ResponseBlock) -> None:
+def check_block_fits(rs: ResponseSet, block: AnyBlock) -> None:
     """Refuse a block whose node or shapes do not belong to ``rs``."""
     lay, g = rs.layout, rs.grid
     if not 0 <= block.speed_index < g.n_speeds:
@@ -226,19 +259,26 @@ def check_block_fits(rs: ResponseSet, block: ResponseBlock) -> None:
     expected = float(g.speed_nodes_kmh()[block.speed_index])
     if not abs(block.speed_kmh - expected) <= 1e-9 * expected:  # also refuses NaN
         raise ResponseFormatError(f"block speed {block.speed_kmh} km/h is not the set's node {expected} km/h")
-    if block.moment.shape != (g.n_dampings, lay.n_rows, lay.n_columns) or block.entry.shape != (
+    if isinstance(block, SplitBlock) and block.coarse.shape[1] != lay.n_coarse:
+        raise ResponseFormatError(f"block has {block.coarse.shape[1]} coarse rows, the set {lay.n_coarse}")
+    if block.moment_shape != (g.n_dampings, lay.n_rows, lay.n_columns) or block.entry.shape != (
         g.n_dampings,
         lay.n_ramps,
         lay.n_state,
     ):
         raise ResponseFormatError(
-            f"block shapes {block.moment.shape} and {block.entry.shape} do not fit the set's layout"
+            f"block shapes {block.moment_shape} and {block.entry.shape} do not fit the set's layout"
         )
 
 
 def encode_set(rs: ResponseSet, codec: Codec = "int16") -> bytes:
     """A complete or partial set; missing blocks are simply absent."""
-    blocks = [encode_block(b, codec) for b in rs.blocks if b is not None]
+    blocks = []
+    for b in rs.blocks:
+        if isinstance(b, SplitBlock):
+            raise TypeError("a set read through a block store is encoded by the database, not here")
+        if b is not None:
+            blocks.append(encode_block(b, codec))
     header = set_header(rs) | {"block_bytes": [len(b) for b in blocks]}
     return _pack(SET_MAGIC, header, b"".join(blocks))
 

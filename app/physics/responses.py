@@ -322,6 +322,61 @@ class ResponseBlock:
     moment: np.ndarray
     entry: np.ndarray
 
+    @property
+    def moment_shape(self) -> tuple[int, int, int]:
+        p, r, c = self.moment.shape
+        return p, r, c
+
+    def rows_dot(self, rows: slice, z: np.ndarray) -> np.ndarray:
+        """(P, n): ``moment[:, rows] @ z`` per damping node, z (P, columns) float32: the sum of
+        (18) over the columns at these rows."""
+        return np.matmul(self.moment[:, rows], z[:, :, None])[:, :, 0]
+
+
+@dataclass(frozen=True, eq=False)
+class SplitBlock:
+    """A block as a host's cache file holds it (app.blockstore): the ``coarse`` rows (P, n_coarse,
+    columns) float32, as every query reads them all; the ``fine`` rows (P, rows - n_coarse,
+    columns) as the database stores them, int16 with a float32 ``fine_scale`` (P, columns) per
+    damping node and column (ones for float32 rows), since a query reads ~65 of their ~700.  The
+    scale goes into the query's vector, ``(q s) z = q (s z)``, so the fine rows are never decoded:
+    the file is ~35 % smaller than the decoded block and the values are the database's own.
+    ``entry`` as in `ResponseBlock`."""
+
+    speed_index: int
+    speed_kmh: float
+    coarse: np.ndarray
+    fine: np.ndarray
+    fine_scale: np.ndarray
+    entry: np.ndarray
+
+    @property
+    def moment_shape(self) -> tuple[int, int, int]:
+        p, nc, c = self.coarse.shape
+        return p, nc + self.fine.shape[1], c
+
+    def rows_dot(self, rows: slice, z: np.ndarray) -> np.ndarray:
+        """As `ResponseBlock.rows_dot`, for a contiguous slice of rows."""
+        n_coarse = self.coarse.shape[1]
+        start, stop, step = rows.indices(self.moment_shape[1])
+        if step != 1:
+            raise ValueError("rows must be a contiguous slice")
+        parts = []
+        if start < n_coarse:
+            parts.append(np.matmul(self.coarse[:, start : min(stop, n_coarse)], z[:, :, None])[:, :, 0])
+        if stop > n_coarse:
+            a, b = max(start, n_coarse) - n_coarse, stop - n_coarse
+            scaled = (self.fine_scale * z)[:, :, None]
+            parts.append(np.matmul(self.fine[:, a:b], scaled, dtype=np.float32)[:, :, 0])
+        if len(parts) == 1:
+            return parts[0]
+        if not parts:
+            return np.empty((self.coarse.shape[0], 0), dtype=np.float32)
+        return np.concatenate(parts, axis=1)
+
+
+AnyBlock = ResponseBlock | SplitBlock
+
 
 class _DeckColumns:
     """Road input of a block's deck run: the smooth road with the static loads, 2nv flat columns
@@ -448,13 +503,13 @@ def fingerprint(vehicle: VehicleModel, bridge: Bridge) -> str:
     return h.hexdigest()
 
 
-class BlockSource(Sequence[ResponseBlock], ABC):
+class BlockSource(Sequence[AnyBlock], ABC):
     """The blocks of a complete set, each fetched when first read (a query reads the 1-4 of its
     speed stencil, not all of them): what a store outside the physics provides
     (app.blockstore).  ``source[i]`` is speed node i's block."""
 
     @abstractmethod
-    def block(self, speed_index: int) -> ResponseBlock: ...
+    def block(self, speed_index: int) -> AnyBlock: ...
 
     def __len__(self) -> int:
         return self.n_speeds
@@ -464,10 +519,10 @@ class BlockSource(Sequence[ResponseBlock], ABC):
     def n_speeds(self) -> int: ...
 
     @overload
-    def __getitem__(self, index: int) -> ResponseBlock: ...
+    def __getitem__(self, index: int) -> AnyBlock: ...
     @overload
-    def __getitem__(self, index: slice) -> Sequence[ResponseBlock]: ...
-    def __getitem__(self, index: int | slice) -> ResponseBlock | Sequence[ResponseBlock]:
+    def __getitem__(self, index: slice) -> Sequence[AnyBlock]: ...
+    def __getitem__(self, index: int | slice) -> AnyBlock | Sequence[AnyBlock]:
         if isinstance(index, slice):
             return [self.block(i) for i in range(*index.indices(self.n_speeds))]
         if not -self.n_speeds <= index < self.n_speeds:
