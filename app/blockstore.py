@@ -84,6 +84,10 @@ ALIGN = 64
 SUFFIX = ".blk"
 TOUCH_EVERY_S = 30.0
 RESCAN_EVERY_S = 5.0
+# a scan that finds the directory over its bound deletes down to this fraction of it: with the
+# cache full, every block written would otherwise scan (and stat) the whole directory again
+# (measured: directory scans were a tenth of a cold read's CPU with 1100 files)
+EVICT_TO = 0.9
 LOADS_AT_ONCE = 2
 # set headers (grid, layout, block digests) a process remembers: a few kB each
 HEADERS_KEPT = 4096
@@ -119,11 +123,16 @@ def planned_file_bytes(layout: ResponseLayout, grid: ResponseGrid) -> int:
 
 def write_block_file(path: Path, set_id: str, sha256: str, block: SplitBlock) -> int:
     """Write ``block`` to ``path`` atomically (temporary file, then rename); its size in bytes."""
-    arrays = [np.ascontiguousarray(getattr(block, name)) for name in _ARRAYS]
+    arrays = [getattr(block, name) for name in _ARRAYS]
     pads = [b"\0" * (_align(a.nbytes) - a.nbytes) for a in arrays]
+    # the fine rows are a view that skips each damping node's coarse rows: written node by node,
+    # not copied whole first (2 MiB a block)
+    pieces = [[np.ascontiguousarray(x).data for x in (a if a.ndim == 3 else [a])] for a in arrays]
     crc = 0
-    for a, pad in zip(arrays, pads, strict=True):
-        crc = zlib.crc32(pad, zlib.crc32(a.data, crc))
+    for parts, pad in zip(pieces, pads, strict=True):
+        for part in parts:
+            crc = zlib.crc32(part, crc)
+        crc = zlib.crc32(pad, crc)
     header = json.dumps(
         {
             "set_id": set_id,
@@ -141,8 +150,9 @@ def write_block_file(path: Path, set_id: str, sha256: str, block: SplitBlock) ->
     try:
         with open(temporary, "wb") as out:
             out.write(head)
-            for a, pad in zip(arrays, pads, strict=True):
-                out.write(a.data)
+            for parts, pad in zip(pieces, pads, strict=True):
+                for part in parts:
+                    out.write(part)
                 out.write(pad)
         os.replace(temporary, path)
     finally:
@@ -239,6 +249,7 @@ class StoreCounts:
     headers: int = 0  # set headers read from the database
     waits: int = 0  # requests that found their block being loaded by another and waited
     files_unwritten: int = 0  # blocks kept in this process's memory: their file could not be written
+    scans: int = 0  # scans of the directory to keep it within its bound
 
 
 @dataclass
@@ -520,10 +531,10 @@ class BlockStore:
                     yield Path(f.path), st.st_size, st.st_mtime
 
     def _evict_files(self, keep: Path, incoming: int) -> None:
-        """Delete the least recently used files until the directory is within ``max_bytes``.  The
-        directory is scanned when this process's running estimate (its last scan plus what it
-        wrote since) passes the bound, or `RESCAN_EVERY_S` after the last scan: other processes'
-        writes are seen within that time."""
+        """Delete the least recently used files until the directory is within ``max_bytes`` (down
+        to `EVICT_TO` of it, once over).  The directory is scanned when this process's running
+        estimate (its last scan plus what it wrote since) passes the bound, or `RESCAN_EVERY_S`
+        after the last scan: other processes' writes are seen within that time."""
         now = self.clock()
         with self._lock:
             self._estimate += incoming
@@ -534,8 +545,11 @@ class BlockStore:
             return
         files = sorted(self._files(), key=lambda f: f[2])
         total = sum(size for _, size, _ in files)
+        with self._lock:
+            self.counts.scans += 1
+        target = self.max_bytes * EVICT_TO if total > self.max_bytes else self.max_bytes
         for path, size, _ in files:
-            if total <= self.max_bytes:
+            if total <= target:
                 break
             if path == keep:
                 continue

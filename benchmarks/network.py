@@ -204,6 +204,31 @@ def stored_bytes(url: str, set_id: str | None = None) -> tuple[int, int]:
 
 def tree_pss_mib(pid: int) -> float:
     """PSS of ``pid`` and every process under it, MiB (/proc/*/smaps_rollup)."""
+    total_kb = 0
+    for p in tree_pids(pid):
+        try:
+            with open(f"/proc/{p}/smaps_rollup") as f:
+                total_kb += next(int(line.split()[1]) for line in f if line.startswith("Pss:"))
+        except (OSError, StopIteration):
+            continue
+    return total_kb / 1024
+
+
+def cpu_seconds(pids: list[int]) -> tuple[float, float]:
+    """(user, system) CPU seconds of these processes so far (those gone count 0)."""
+    tick, user, system = os.sysconf("SC_CLK_TCK"), 0, 0
+    for p in pids:
+        try:
+            with open(f"/proc/{p}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            user, system = user + int(fields[11]), system + int(fields[12])
+        except (OSError, IndexError, ValueError):
+            continue
+    return user / tick, system / tick
+
+
+def tree_pids(pid: int) -> list[int]:
+    """``pid`` and every process under it."""
     children: dict[int, list[int]] = {}
     for entry in os.listdir("/proc"):
         if entry.isdigit():
@@ -213,16 +238,19 @@ def tree_pss_mib(pid: int) -> float:
             except (OSError, IndexError, ValueError):
                 continue
             children.setdefault(ppid, []).append(int(entry))
-    total_kb, todo = 0, [pid]
+    out, todo = [], [pid]
     while todo:
         p = todo.pop()
+        out.append(p)
         todo.extend(children.get(p, []))
-        try:
-            with open(f"/proc/{p}/smaps_rollup") as f:
-                total_kb += next(int(line.split()[1]) for line in f if line.startswith("Pss:"))
-        except (OSError, StopIteration):
-            continue
-    return total_kb / 1024
+    return out
+
+
+def machine_ticks() -> tuple[int, int]:
+    """(busy, all) CPU ticks of the machine so far (/proc/stat; idle and I/O wait are not busy)."""
+    with open("/proc/stat") as f:
+        values = [int(v) for v in f.readline().split()[1:]]
+    return sum(values) - values[3] - values[4], sum(values)
 
 
 def store_counts(base: str) -> dict[int, dict]:
@@ -234,6 +262,11 @@ def store_counts(base: str) -> dict[int, dict]:
         if len(seen) >= 2:
             break
     return seen
+
+
+def db_blocks(base: str) -> int:
+    """Blocks read from the database by the API processes so far."""
+    return sum(body["counts"]["db_blocks"] for body in store_counts(base).values())
 
 
 def lua(path: Path, ids: list[str], seed: int, delay_ms: int, s: float = 1.1, close: bool = True) -> None:
@@ -315,7 +348,21 @@ def network_run(url: str, ids: list[str], cache_bytes: int, work: Path, rate: in
         script = work / "zipf.lua"
         lua(script, ids, seed=7, delay_ms=round(1000 * connections / rate))
         wrk_line("first 30 s", wrk(base, script, connections, 30))
-        wrk_line(f"the {seconds - 30} s after", wrk(base, script, connections, seconds - 30))
+        api = tree_pids(server.pid)
+        before = cpu_seconds(api), machine_ticks(), db_blocks(base)
+        out = wrk(base, script, connections, seconds - 30)
+        wrk_line(f"the {seconds - 30} s after", out)
+        (user, system), (busy_ticks, all_ticks) = cpu_seconds(api), machine_ticks()
+        user, system = user - before[0][0], system - before[0][1]
+        api_s, busy = user + system, (busy_ticks - before[1][0]) / max(all_ticks - before[1][1], 1)
+        blocks, served = db_blocks(base) - before[2], int(figures(out)["requests"].replace("?", "0"))
+        print(
+            f"  CPU in those {seconds - 30} s: API processes {api_s:.0f} s "
+            f"({100 * api_s / (seconds - 30):.0f} % of a core; system {system:.0f} s of it), the machine "
+            f"{100 * busy:.0f} % busy; {served} "
+            f"requests and {blocks} blocks read from the database: "
+            f"{1e3 * api_s / max(served, 1):.1f} ms of API CPU a request"
+        )
         print(f"  API processes' PSS, total: {tree_pss_mib(server.pid):.0f} MiB")
         counts = store_counts(base)
         size = sum(p.stat().st_size for p in cache_dir.rglob("*.blk"))

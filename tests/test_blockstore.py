@@ -347,6 +347,36 @@ def test_two_processes_of_a_host_read_a_missing_block_once(db_url, tmp_path, mon
         assert sorted(reads) == [0, 1], reads  # the second mapped the file the first wrote
 
 
+def test_a_full_cache_is_not_scanned_again_at_every_block_written(tmp_path):
+    from app.blockstore import EVICT_TO, BlockStore
+
+    rng = np.random.default_rng(4)
+
+    def block(i: int) -> SplitBlock:
+        return SplitBlock(
+            i,
+            80.0,
+            rng.normal(size=(2, 8, 8)).astype(np.float32),
+            rng.integers(-9, 9, size=(2, 24, 8)).astype(np.int16),
+            np.ones((2, 8), np.float32),
+            np.zeros((2, 4, 2), np.float32),
+        )
+
+    size = write_block_file(tmp_path / "probe.blk", "s", "ab" * 32, block(0))
+    now = [0.0]
+    store = BlockStore(tmp_path / "host", 20 * size, lambda: None, clock=lambda: now[0])  # type: ignore[arg-type,return-value]
+    for i in range(200):
+        path = tmp_path / "host" / "s" / f"{i:05d}-{'ab' * 8}{SUFFIX}"
+        write_block_file(path, "s", "ab" * 32, block(i))
+        store._evict_files(keep=path, incoming=size)
+        assert store.directory_bytes() <= store.max_bytes
+    # over the bound, a scan deletes down to EVICT_TO of it: one scan per ~2 files written here,
+    # not one per file; and the newest files are the ones kept
+    assert store.counts.scans <= 200 / ((1 - EVICT_TO) * 20) + 2
+    kept = sorted(int(p.name[:5]) for p in _files(tmp_path / "host"))
+    assert kept[-1] == 199 and len(kept) >= EVICT_TO * 20 and kept == list(range(kept[0], 200))
+
+
 def test_a_cache_directory_that_cannot_be_written_costs_memory_not_the_answer(db_url, tmp_path):
     bridge_id = seed_small_set(db_url)
     (tmp_path / "a-file").write_text("not a directory")
