@@ -38,6 +38,7 @@ import os
 import random
 import shutil
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -480,6 +481,87 @@ def warm_in_process(url: str, ids: list[str], work: Path) -> None:
         )
 
 
+# run by another checkout's Python (``--against``): its own code's query on the set decoded
+# whole, at the speeds given, one median per round
+AGAINST = """
+import json, sys, time
+import numpy as np
+from sqlalchemy import text
+from app.catalog import current_profile
+from app.db import session_scope
+from app.mapping import profile_physics
+from app.physics.dae import dae_curve
+from app.precompute import load_response_set
+url, bridge, speeds, rounds = sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), int(sys.argv[4])
+with session_scope(url) as session:
+    set_id = session.execute(
+        text("SELECT id FROM response_sets WHERE bridge_id = :b AND complete"), {"b": bridge}
+    ).scalar_one()
+    rs = load_response_set(session=session, set_id=set_id)
+    profile = profile_physics(current_profile(session=session, bridge_id=bridge))
+dae_curve(rs, profile, speeds[0])
+for line in sys.stdin:  # one round per line read: the caller alternates with its own rounds
+    times = []
+    for v in speeds:
+        t = time.perf_counter()
+        dae_curve(rs, profile, v)
+        times.append(time.perf_counter() - t)
+    print(float(np.median(times)), flush=True)
+"""
+
+
+def warm_against(url: str, ids: list[str], work: Path, checkout: Path, rounds: int = 6) -> None:
+    """The warm query of ``checkout`` (another revision's work tree, its set decoded whole) and this
+    one's on mapped block files, in alternating rounds of the same 500 speeds in one run."""
+    import numpy as np
+
+    from app.blockstore import BlockStore
+    from app.catalog import current_profile
+    from app.mapping import profile_physics
+    from app.physics.dae import dae_curve
+
+    speeds = [float(v) for v in np.random.default_rng(6).uniform(*BAND_KMH, 500)]
+    with session_scope(url) as session:
+        set_id = session.execute(
+            text("SELECT id FROM response_sets WHERE bridge_id = :b AND complete"), {"b": ids[0]}
+        ).scalar_one()
+        profile = profile_physics(current_profile(session=session, bridge_id=ids[0]))
+        store = BlockStore(work / "cache-against", 8 * 2**30, lambda: session_scope(url))
+        stored = store.response_set(session, set_id)
+        store.ensure(session, set_id, range(stored.grid.n_speeds))
+    dae_curve(stored, profile, speeds[0])
+    env = {**os.environ, "PYTHONPATH": str(checkout)}
+    other = subprocess.Popen(
+        [sys.executable, "-c", AGAINST, url, ids[0], json.dumps(speeds), str(rounds)],
+        cwd=checkout,
+        env=env,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert other.stdin is not None and other.stdout is not None
+    theirs, ours = [], []
+    for _ in range(rounds):
+        other.stdin.write("go\n")
+        other.stdin.flush()
+        theirs.append(float(other.stdout.readline()))
+        times = []
+        for v in speeds:
+            t = time.perf_counter()
+            dae_curve(stored, profile, v)
+            times.append(time.perf_counter() - t)
+        ours.append(float(np.median(times)))
+    other.stdin.close()
+    other.wait()
+    print(
+        f"\nwarm in-process query, {checkout} (decoded whole) against this checkout (mapped files), "
+        f"{rounds} alternating rounds of 500 speeds, median of each round:"
+    )
+    for name, values in ((str(checkout), theirs), ("this checkout", ours)):
+        rounds_ms = ", ".join(f"{1e3 * t:.2f}" for t in values)
+        print(f"  {name}: {rounds_ms} ms; median {1e3 * np.median(values):.2f} ms")
+
+
 def cold_profile(url: str, ids: list[str], n_sets: int = 20) -> None:
     """What one cold block costs, step by step, with the store's own functions, the cache
     directory in memory (/dev/shm) and on the disk of the system's temporary directory."""
@@ -570,6 +652,9 @@ def main() -> None:
     parser.add_argument("--small-cache-bytes", type=int, default=2 * 2**30, help="0: skip that run")
     parser.add_argument("--rebuild", action="store_true", help="make the database again")
     parser.add_argument(
+        "--against", type=Path, help="another revision's work tree (git worktree add): its warm query too"
+    )
+    parser.add_argument(
         "--only",
         choices=["network", "cold", "warm", "small", "profile"],
         action="append",
@@ -603,6 +688,8 @@ def main() -> None:
             cold_and_hot(url, ids, args.cache_bytes, work)
         if "warm" in only:
             warm_in_process(url, ids, work)
+            if args.against:
+                warm_against(url, ids, work, args.against)
         if "profile" in only:
             cold_profile(url, ids)
     finally:

@@ -31,7 +31,7 @@ from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, CrossingResult, ProfileRoad, simulate_crossing
 from app.physics.profile import RoadProfile
 from app.physics.ramps import unit_ramp_coefficients
-from app.physics.responses import QueryError, ResponseError, ResponseSet, fingerprint
+from app.physics.responses import AnyBlock, QueryError, ResponseError, ResponseSet, fingerprint
 from app.physics.road import KNOT_SPACING_M, elevation_at
 from app.physics.vehicle import VehicleModel
 
@@ -208,15 +208,24 @@ def _curve_dampings(rs: ResponseSet) -> tuple[np.ndarray, np.ndarray]:
     return c_grid, weights
 
 
-def _node_vectors(rs: ResponseSet, s: np.ndarray, speed_indices: np.ndarray) -> list[np.ndarray]:
-    """Per speed node the (P, columns) vectors ``[1, E^T s, s_direct]`` of (18)."""
-    lay = rs.layout
-    s32 = np.asarray(s, dtype=np.float32)
+def _blocks(rs: ResponseSet, speed_indices: np.ndarray) -> list[AnyBlock]:
+    """The blocks at these speed nodes, looked up once per query (a block store's lookup takes
+    a lock: measured, looking up again at every row range cost 6 % of a warm query)."""
     out = []
     for i in speed_indices:
         block = rs.blocks[int(i)]
         if block is None:
             raise ResponseError(f"the response set has no block for speed node {int(i)} yet")
+        out.append(block)
+    return out
+
+
+def _node_vectors(rs: ResponseSet, s: np.ndarray, blocks: list[AnyBlock]) -> list[np.ndarray]:
+    """Per speed node the (P, columns) vectors ``[1, E^T s, s_direct]`` of (18)."""
+    lay = rs.layout
+    s32 = np.asarray(s, dtype=np.float32)
+    out = []
+    for block in blocks:
         z = np.empty((rs.grid.n_dampings, lay.n_columns), dtype=np.float32)
         z[:, 0] = 1.0
         z[:, 1 : 1 + lay.n_state] = s32 @ block.entry  # (P, ns)
@@ -225,18 +234,10 @@ def _node_vectors(rs: ResponseSet, s: np.ndarray, speed_indices: np.ndarray) -> 
     return out
 
 
-def _rows_at(
-    rs: ResponseSet,
-    speed_indices: np.ndarray,
-    weights: np.ndarray,
-    z: list[np.ndarray],
-    rows: slice,
-) -> np.ndarray:
+def _rows_at(blocks: list[AnyBlock], weights: np.ndarray, z: list[np.ndarray], rows: slice) -> np.ndarray:
     """(P, rows): the sum over the speed nodes of weight x (the block's rows @ z)."""
     total: np.ndarray | None = None
-    for i, w, zi in zip(speed_indices, weights, z, strict=True):
-        block = rs.blocks[int(i)]
-        assert block is not None  # checked by _node_vectors
+    for block, w, zi in zip(blocks, weights, z, strict=True):
         part = w * block.rows_dot(rows, zi)
         total = part if total is None else total + part
     assert total is not None
@@ -245,19 +246,16 @@ def _rows_at(
 
 def node_histories(rs: ResponseSet, s: np.ndarray, speed_indices: np.ndarray) -> np.ndarray:
     """(len(speed_indices), P, rows): the moment / M0 of (18) at speed and damping nodes, all rows."""
-    z = _node_vectors(rs, s, speed_indices)
-    return np.stack(
-        [
-            _rows_at(rs, np.array([i]), np.ones(1), [zi], slice(None))
-            for i, zi in zip(speed_indices, z, strict=True)
-        ]
-    )
+    blocks = _blocks(rs, speed_indices)
+    z = _node_vectors(rs, s, blocks)
+    return np.stack([_rows_at([b], np.ones(1), [zi], slice(None)) for b, zi in zip(blocks, z, strict=True)])
 
 
 def histories_at_speed(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> np.ndarray:
     """(P, rows): the moment / M0 at the damping nodes, interpolated to ``speed_kmh``, all rows."""
     idx, w = speed_weights(rs, speed_kmh)
-    return _rows_at(rs, idx, w, _node_vectors(rs, s, idx), slice(None))
+    blocks = _blocks(rs, idx)
+    return _rows_at(blocks, w, _node_vectors(rs, s, blocks), slice(None))
 
 
 def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndarray, np.ndarray]:
@@ -275,8 +273,9 @@ def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndar
     """
     lay = rs.layout
     idx, w = speed_weights(rs, speed_kmh)
-    z = _node_vectors(rs, s, idx)
-    coarse = _rows_at(rs, idx, w, z, slice(0, lay.n_coarse))
+    blocks = _blocks(rs, idx)
+    z = _node_vectors(rs, s, blocks)
+    coarse = _rows_at(blocks, w, z, slice(0, lay.n_coarse))
     if "detect" not in rs._cache:
         g = rs.grid
         theta = np.linspace(g.theta(g.damping_min_kns_m), g.theta(g.damping_max_kns_m), DETECT_POINTS)
@@ -284,8 +283,10 @@ def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndar
     m = rs._cache["detect"] @ coarse  # (dampings, coarse rows)
     # a row that peaks between two detection dampings is within twice the histories' change there
     # of the peak at both
-    change = np.abs(np.diff(m, axis=0)).max(axis=1)
-    near = np.maximum(np.r_[change, 0.0], np.r_[0.0, change])
+    change = np.abs(m[1:] - m[:-1]).max(axis=1)
+    near = np.zeros(len(m))  # the larger change next to each detection damping
+    near[:-1] = change
+    np.maximum(near[1:], change, out=near[1:])
     hot = (m >= (m.max(axis=1) - COARSE_MARGIN - 2.0 * near)[:, None]).any(axis=0)
     # interval i + 1 (of n_coarse + 1, with the two open ends) lies between coarse rows i and i + 1
     hot_interval = np.zeros(lay.n_coarse + 1, dtype=bool)
@@ -297,12 +298,14 @@ def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndar
         rs._cache["fine_bounds"] = lay.n_coarse + np.concatenate([[0], np.cumsum(counts)])
     bounds = rs._cache["fine_bounds"]
     # runs of hot intervals are contiguous slices of rows: views, no copies
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], hot_interval.astype(np.int8), [0]])))
+    flags = np.zeros(len(hot_interval) + 2, dtype=np.int8)
+    flags[1:-1] = hot_interval
+    edges = np.flatnonzero(flags[1:] != flags[:-1])
     parts, rows = [coarse], [np.arange(lay.n_coarse)]
     for first, stop in zip(edges[::2], edges[1::2], strict=True):
         a, b = int(bounds[first]), int(bounds[stop])
         if b > a:
-            parts.append(_rows_at(rs, idx, w, z, slice(a, b)))
+            parts.append(_rows_at(blocks, w, z, slice(a, b)))
             rows.append(np.arange(a, b))
     return np.concatenate(parts, axis=1), np.concatenate(rows)
 

@@ -358,7 +358,7 @@ class SplitBlock:
     def rows_dot(self, rows: slice, z: np.ndarray) -> np.ndarray:
         """As `ResponseBlock.rows_dot`, for a contiguous slice of rows."""
         n_coarse = self.coarse.shape[1]
-        start, stop, step = rows.indices(self.moment_shape[1])
+        start, stop, step = rows.indices(n_coarse + self.fine.shape[1])
         if step != 1:
             raise ValueError("rows must be a contiguous slice")
         parts = []
