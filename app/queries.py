@@ -104,6 +104,9 @@ class VerifyPlan:
     response_set_id: str | None
     profile_version: int | None
     cost_s: float
+    # the DAE's minimiser over the set's damping range: the simulation brackets its refinement
+    # with it (app.physics.verify.sweep_daf); None with no set
+    guess_kns_m: float | None = None
 
 
 def road_profile(
@@ -243,17 +246,20 @@ def verify_plan(
     except NotPrecomputed:
         set_id = None
     dae: list[float | None] = [None] * len(dampings)
+    guess: float | None = None
     try:
         if set_id is not None:
             rs = response_set(session, caches, set_id, speed_kmh)
             crossing, road = simulation_inputs(vehicle, deck, rs, road_in, speed_kmh)
             g = rs.grid
             inside = [c for c in dampings if g.damping_min_kns_m <= c <= g.damping_max_kns_m]
-            if inside:
-                with _withdrawing(caches):
+            with _withdrawing(caches):
+                if inside:
                     values = dae_at_dampings(rs, road_in, speed_kmh, inside)
-                lookup = dict(zip(inside, values.tolist(), strict=True))
-                dae = [lookup.get(c) for c in dampings]
+                    lookup = dict(zip(inside, values.tolist(), strict=True))
+                    dae = [lookup.get(c) for c in dampings]
+                curve = dae_curve(rs, road_in, speed_kmh, passive_damping_kns_m=g.damping_min_kns_m)
+                guess = curve.optimal_damping_kns_m
         else:
             crossing, road = inputs_without_set(road_in, deck.span_m, speed_kmh, MAX_SIMULATED_APPROACH_M)
     except QueryError as exc:
@@ -269,4 +275,4 @@ def verify_plan(
             f"{max_s:g} s allowed (BFD_VERIFY_MAX_S): send fewer damping_kns_m, a "
             "higher speed_kmh or a profile that starts nearer the deck",
         )
-    return VerifyPlan(vehicle, deck, crossing, road, dampings, dae, set_id, version, cost_s)
+    return VerifyPlan(vehicle, deck, crossing, road, dampings, dae, set_id, version, cost_s, guess)

@@ -176,7 +176,9 @@ async def verify(
         if plan.cost_s > VERIFY_INCLUDED_S:  # the route's weight covers a usual verify
             extra = (plan.cost_s - VERIFY_INCLUDED_S) * VERIFY_TOKENS / VERIFY_INCLUDED_S
             _charge(request, extra, "this verify")
-        sweep = await pool.run(sweep_daf, plan.vehicle, plan.bridge, plan.crossing, plan.road, plan.dampings)
+        sweep = await pool.run(
+            sweep_daf, plan.vehicle, plan.bridge, plan.crossing, plan.road, plan.dampings, plan.guess_kns_m
+        )
     return VerifyOut(
         results=[
             VerifyResult(damping_kns_m=c, daf=f, dae=d)
