@@ -295,9 +295,10 @@ class BlockStore:
         header = self._header(session, set_id)
         return header.rs.with_blocks(_StoredBlocks(self, set_id, header.rs.grid.n_speeds))
 
-    def ensure(self, session: Session, set_id: str, speed_indices: Iterable[int]) -> None:
-        """Map the blocks of these speed nodes, reading what no file holds from the database in
-        one query: before a query runs, so that it then reads memory only."""
+    def ensure(self, session: Session, set_id: str, speed_indices: Iterable[int]) -> dict[int, SplitBlock]:
+        """Map the blocks of these speed nodes, reading what no file holds from the database: before
+        a query runs, so that it then reads memory only.  Returns them: a query that holds them
+        reads them even if this process lets them go meanwhile (its mapped bound)."""
         header = self._header(session, set_id)
         wanted = sorted({int(i) for i in speed_indices})
         if len(wanted) * header.block_bytes > self.max_bytes:
@@ -307,16 +308,26 @@ class BlockStore:
                 "of BFD_CACHE_BYTES: raise it"
             )
         missing = [i for i in wanted if not self._hit(set_id, i)]
-        if not missing:
-            return
-        with ExitStack() as held:
-            for i in missing:  # in node order: two requests never hold each other's next lock
-                self._hold(held, set_id, i)
-            still = [
-                i for i in missing if not self._hit(set_id, i) and not self._from_file(header, set_id, i)
-            ]
-            if still:
-                self._from_database(session, header, set_id, still)
+        if missing:
+            with ExitStack() as held:
+                for i in missing:  # in node order: two requests never hold each other's next lock
+                    self._hold(held, set_id, i)
+                still = [
+                    i for i in missing if not self._hit(set_id, i) and not self._from_file(header, set_id, i)
+                ]
+                if still:
+                    self._from_database(session, header, set_id, still)
+        with self._lock:
+            found = {i: m.block for i in wanted if (m := self._maps.get((set_id, i))) is not None}
+        for i in wanted:
+            if i not in found:  # let go again by this process since (its bound): mapped afresh
+                found[i] = self.block(set_id, i)
+        return found
+
+    def pinned(self, rs: ResponseSet, set_id: str, blocks: dict[int, SplitBlock]) -> ResponseSet:
+        """``rs`` (from `response_set`) reading ``blocks`` (from `ensure`) without a lookup, and
+        any other node from this store."""
+        return rs.with_blocks(_StoredBlocks(self, set_id, rs.grid.n_speeds, blocks))
 
     def block(self, set_id: str, speed_index: int) -> SplitBlock:
         """Node ``speed_index``'s block: mapped already (nearly always: `ensure` ran), else read."""
@@ -327,9 +338,7 @@ class BlockStore:
                 self._maps.move_to_end(key)
         if mapped is None:
             with self.open_session() as session:
-                self.ensure(session, set_id, [speed_index])
-            with self._lock:
-                mapped = self._maps[key]
+                return self.ensure(session, set_id, [speed_index])[speed_index]
         now = self.clock()
         if now - mapped.touched > TOUCH_EVERY_S and mapped.path is not None:
             mapped.touched = now
@@ -562,15 +571,18 @@ class BlockStore:
 
 
 class _StoredBlocks(BlockSource):
-    def __init__(self, store: BlockStore, set_id: str, n_speeds: int) -> None:
-        self._store, self._set_id, self._n = store, set_id, n_speeds
+    def __init__(
+        self, store: BlockStore, set_id: str, n_speeds: int, pinned: dict[int, SplitBlock] | None = None
+    ) -> None:
+        self._store, self._set_id, self._n, self._pinned = store, set_id, n_speeds, pinned or {}
 
     @property
     def n_speeds(self) -> int:
         return self._n
 
     def block(self, speed_index: int) -> AnyBlock:
-        return self._store.block(self._set_id, speed_index)
+        found = self._pinned.get(speed_index)
+        return found if found is not None else self._store.block(self._set_id, speed_index)
 
 
 def _stored_blocks(session: Session, set_id: str, speed_indices: list[int]) -> list[tuple[int, bytes, str]]:

@@ -170,8 +170,8 @@ def response_set(
             nodes = stencil_nodes(rs, speed_kmh, speed_uncertainty_kmh)
         except QueryError as exc:
             raise Invalid(exc.argument, str(exc)) from None
-        caches.blocks.ensure(session, set_id, nodes.tolist())
-    return rs
+        blocks = caches.blocks.ensure(session, set_id, nodes.tolist())
+    return caches.blocks.pinned(rs, set_id, blocks)
 
 
 @contextmanager

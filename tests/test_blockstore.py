@@ -312,6 +312,26 @@ def test_a_process_maps_at_most_its_bound_and_maps_a_file_again_without_the_data
         assert (store.counts.db_blocks, store.counts.files_mapped) == (3, 4)
 
 
+def test_a_query_reads_the_blocks_it_was_given_even_once_the_process_let_them_go(db_url, tmp_path):
+    from app.physics.dae import dae_curve
+    from app.queries import response_set, road_profile
+
+    bridge_id = seed_small_set(db_url)
+    with _app(db_url, tmp_path / "host") as api:
+        expected = _ask(api, bridge_id, 81.3)
+        caches = api.app.state.caches
+        store = caches.blocks
+        with session_for(api.app.state.settings) as session:
+            rs = response_set(session, caches, expected["response_set_id"], 81.3)
+            profile, _ = road_profile(session, caches, bridge_id, TRUCK, None)
+        store.forget()  # every mapping let go, as the process's bound would
+        shutil.rmtree(tmp_path / "host")  # and no file to map again
+        counts = (store.counts.db_blocks, store.counts.files_mapped)
+        got = dae_curve(rs, profile, 81.3)  # in the query lane: no lookup, no read
+        assert (store.counts.db_blocks, store.counts.files_mapped) == counts
+        assert got.dae.tolist() == expected["curve"]["dae"]
+
+
 def test_two_processes_of_a_host_read_a_missing_block_once(db_url, tmp_path, monkeypatch):
     """Two stores over one directory open their own lock files, as two processes would."""
     bridge_id = seed_small_set(db_url)
