@@ -48,6 +48,16 @@ def stopping(task: BlockTask) -> bytes:
     return compute_block_bytes(task)
 
 
+STALL = threading.Event()
+
+
+def stalled(task: BlockTask) -> bytes:
+    """A cluster that stops making progress once the worker is told to stop."""
+    STOP.set()
+    STALL.wait(60)
+    return compute_block_bytes(task)
+
+
 # the database `broken` watches (module state, as CALLS: the cluster runs in this process)
 BROKEN_DB: dict[str, str] = {}
 
@@ -151,6 +161,27 @@ def test_a_stopping_worker_gives_its_job_back_and_it_resumes(db_url, client, exp
     state, _, _, blocks_after, _ = _stored(db_url, job_id)
     assert state == "done" and blocks_after == expected
     assert len(CALLS) == GRID.n_speeds - len(blocks)  # only the missing blocks
+
+
+def test_a_stopping_worker_whose_cluster_stalls_gives_its_job_back_within_the_grace_time(
+    db_url, client, monkeypatch
+):
+    import workers.runner as runner
+
+    monkeypatch.setattr(runner, "STOP_GRACE_S", 1.0)
+    job_id = _job(db_url)
+    STOP.clear()
+    STALL.clear()
+    try:
+        t = time.monotonic()
+        assert run(_settings(db_url), client=client, stop=STOP, until_idle=True, compute=stalled) == 1
+        assert time.monotonic() - t < 20  # not the 60 s the stalled blocks would take
+        state, _, _, blocks, _ = _stored(db_url, job_id)
+        assert state == "queued" and not blocks  # nothing finished, nothing lost: queued again
+        with session_scope(db_url) as session:
+            assert get_job(session=session, job_id=job_id).worker is None
+    finally:
+        STALL.set()  # let the cluster's threads go
 
 
 def test_a_failing_block_is_retried_then_fails_the_job(db_url, client, expected):

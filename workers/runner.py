@@ -15,7 +15,7 @@ import os
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from sqlalchemy.exc import OperationalError, SQLAlchemyError
@@ -67,6 +67,34 @@ def worker_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
+# how long a stopping worker waits for the block in hand (a default block takes ~5 s of CPU)
+STOP_GRACE_S = 60.0
+CLOSE_TIMEOUT_S = 30.0
+
+
+def _completed(futures: list[Any], stop: threading.Event | None) -> Iterator[Any]:
+    """The futures as they finish (as `distributed.as_completed`), then None once ``stop`` has been
+    set for `STOP_GRACE_S` with none finishing: a wait that a stop can end."""
+    from distributed import wait
+
+    pending, stopping_since = set(futures), None
+    while pending:
+        try:
+            done = wait(list(pending), timeout=1.0, return_when="FIRST_COMPLETED").done
+        except TimeoutError:
+            done = set()
+        for future in done:
+            pending.discard(future)
+            yield future
+        if stop is not None and stop.is_set():
+            now = time.monotonic()
+            if done or stopping_since is None:
+                stopping_since = now
+            elif now - stopping_since > STOP_GRACE_S:
+                yield None
+                return
+
+
 def run_job(
     job_id: str,
     client: Any,
@@ -76,8 +104,9 @@ def run_job(
 ) -> str:
     """Compute and store the missing blocks of a claimed job; returns its final state.  Once
     ``stop`` is set it stores the block in hand, cancels the rest and gives the job back to the
-    queue ("queued"): a stopping worker finishes in about one block's time and loses nothing."""
-    from distributed import as_completed
+    queue ("queued"): a stopping worker finishes in about one block's time and loses nothing.
+    If no block finishes within `STOP_GRACE_S` of the stop (a stalled cluster), it gives the job
+    back without waiting longer: the blocks stored stay, the rest are computed by the next run."""
 
     if compute is None:
         from workers.tasks import compute_block_bytes
@@ -103,7 +132,16 @@ def run_job(
     }
     task: BlockTask | None = None
     try:
-        for future in as_completed(futures):
+        for future in _completed(list(futures), stop):
+            if future is None:  # stopping, and no block finished within the grace time
+                for pending in futures:
+                    pending.cancel()
+                with session_scope(url, timeout) as session:
+                    release_job(session=session, job_id=job_id)
+                log.warning(
+                    "job %s: stopping; no block finished in %.0f s, back in the queue", job_id, STOP_GRACE_S
+                )
+                return "queued"
             task = futures[future]
             data = future.result()
             with session_scope(url, timeout) as session:
@@ -193,9 +231,12 @@ def run(
     finally:
         if own_client:
             cluster = getattr(client, "cluster", None)
-            client.close()
+            client.close(timeout=CLOSE_TIMEOUT_S)
             if cluster is not None:
-                cluster.close()
+                try:  # a stalled cluster must not keep a stopping worker alive
+                    cluster.close(timeout=CLOSE_TIMEOUT_S)
+                except TimeoutError:
+                    log.warning("the Dask cluster did not close in %.0f s", CLOSE_TIMEOUT_S)
     return n
 
 
