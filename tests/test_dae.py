@@ -440,3 +440,21 @@ def test_peak_rows_hold_the_max_of_every_curve_damping(small_set):
         np.testing.assert_allclose((L @ part).max(axis=1), (L @ every).max(axis=1), rtol=0, atol=1e-6)
         selected.append(len(rows) / small_set.layout.n_rows)
     assert max(selected) < 0.9  # otherwise the two stages save nothing
+
+
+def test_ramp_scale_factors_are_kept_per_profile_object_while_it_lives(small_set):
+    import gc
+
+    profile = synthesize_profile(70.0, roughness="B", seed=9, x0_m=-55.0)
+    first = ramp_scale_factors(small_set, profile)
+    assert ramp_scale_factors(small_set, profile) is first and not first.flags.writeable
+    twin = RoadProfile(profile.x0_m, profile.dx_m, profile.elevation_m)  # equal values, another object
+    again = ramp_scale_factors(small_set, twin)
+    assert again is not first and np.array_equal(again, first)
+    other = RoadProfile(profile.x0_m, profile.dx_m, profile.elevation_m + 0.01)
+    assert not np.array_equal(ramp_scale_factors(small_set, other), first)  # never another's factors
+    scales = small_set._cache["scales"]
+    n = len(scales)
+    del twin, other, again
+    gc.collect()
+    assert len(scales) == n - 2  # gone with their profiles

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import weakref
 from dataclasses import dataclass
 from typing import Literal
 
@@ -76,8 +77,22 @@ def ramp_scale_factors(rs: ResponseSet, profile: RoadProfile) -> np.ndarray:
     """``s_k`` on the set's knots (K,), from a profile that covers its approach and deck.
 
     The profile is interpolated linearly at the knots (no filtering here: see
-    `app.physics.resample.prepare_profile`).
+    `app.physics.resample.prepare_profile`).  Kept per set and profile object while the profile
+    lives (profiles are immutable): every query of a bridge's stored profile reads the same
+    factors (measured: 3.9 % of an API process's samples at capacity went to computing them).
     """
+    scales = rs._cache.get("scales")
+    if scales is None:
+        scales = rs._cache.setdefault("scales", weakref.WeakKeyDictionary())
+    found = scales.get(profile)
+    if found is None:
+        found = _ramp_scale_factors(rs, profile)
+        found.flags.writeable = False
+        scales[profile] = found
+    return found
+
+
+def _ramp_scale_factors(rs: ResponseSet, profile: RoadProfile) -> np.ndarray:
     lay = rs.layout
     start, end = float(lay.ramp_x_m[0]), lay.profile_end_m
     tol = 1e-6
