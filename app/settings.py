@@ -53,7 +53,7 @@ class Settings(BaseSettings):
     # a running job whose worker has not reported for this long is taken over by another worker
     job_lease_s: float = Field(default=120.0, gt=0)
     worker_poll_s: float = Field(default=1.0, gt=0)
-    # the response blocks a host keeps for its queries: the float32 block files of cache_dir, all
+    # the response blocks a host keeps for its queries: the block files of cache_dir, all
     # API processes together (and, apart, what each process maps); see app/blockstore.py.  The
     # directory defaults to one per database, in memory (/dev/shm) where it has room for
     # cache_bytes, else under the system's temporary directory
