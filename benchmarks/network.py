@@ -34,6 +34,7 @@ from _common import need_wrk, percentile
 
 import argparse
 import json
+import math
 import os
 import random
 import shutil
@@ -433,24 +434,33 @@ def cold_and_hot(url: str, ids: list[str], cache_bytes: int, work: Path) -> None
         stop(server)
 
 
-def warm_in_process(url: str, ids: list[str], work: Path) -> None:
-    import numpy as np
-
+def _mapped_set(url: str, bridge: str, directory: Path):
+    """(set id, the bridge's stored profile, its set read from block files in ``directory``, every
+    node mapped and pinned as a query's are)."""
     from app.blockstore import BlockStore
     from app.catalog import current_profile
     from app.mapping import profile_physics
-    from app.physics.dae import dae_curve, stencil_nodes
-    from app.precompute import load_response_set
 
     with session_scope(url) as session:
         set_id = session.execute(
-            text("SELECT id FROM response_sets WHERE bridge_id = :b AND complete"), {"b": ids[0]}
+            text("SELECT id FROM response_sets WHERE bridge_id = :b AND complete"), {"b": bridge}
         ).scalar_one()
+        profile = profile_physics(current_profile(session=session, bridge_id=bridge))
+        store = BlockStore(directory, 8 * 2**30, lambda: session_scope(url))
+        rs = store.response_set(session, set_id)
+        stored = store.pinned(rs, set_id, store.ensure(session, set_id, range(rs.grid.n_speeds)))
+    return set_id, profile, stored
+
+
+def warm_in_process(url: str, ids: list[str], work: Path) -> None:
+    import numpy as np
+
+    from app.physics.dae import dae_curve, stencil_nodes
+    from app.precompute import load_response_set
+
+    set_id, profile, stored = _mapped_set(url, ids[0], work / "cache-warm")
+    with session_scope(url) as session:
         whole = load_response_set(session=session, set_id=set_id)
-        profile = profile_physics(current_profile(session=session, bridge_id=ids[0]))
-        store = BlockStore(work / "cache-warm", 8 * 2**30, lambda: session_scope(url))
-        stored = store.response_set(session, set_id)
-        store.ensure(session, set_id, range(whole.grid.n_speeds))
     rng = np.random.default_rng(5)
     speeds = rng.uniform(*BAND_KMH, 1000)
     for rs in (whole, stored):
@@ -469,16 +479,16 @@ def warm_in_process(url: str, ids: list[str], work: Path) -> None:
         d_c.append(abs(a.optimal_damping_kns_m - b.optimal_damping_kns_m))
         d_dae.append(abs(a.dae_optimal - b.dae_optimal))
     assert len(stencil_nodes(whole, 75.0)) == 4
-    print(
-        f"  the two answers (the files keep the fine rows int16): max |c_hat difference| {max(d_c):.2e} "
-        f"kNs/m, max |DAE difference| {max(d_dae):.2e}"
-    )
     print("\nwarm in-process query (dae_curve, 1000 speeds over the band, the two in random order):")
     for name, values in times.items():
         print(
             f"  {name}: median {1e3 * percentile(values, 50):.2f} ms, "
             f"p99 {1e3 * percentile(values, 99):.2f} ms"
         )
+    print(
+        f"  the two answers (the files keep the fine rows int16): max |c_hat difference| {max(d_c):.2e} "
+        f"kNs/m, max |DAE difference| {max(d_dae):.2e}"
+    )
 
 
 # run by another checkout's Python (``--against``): its own code's query on the set decoded
@@ -492,7 +502,7 @@ from app.db import session_scope
 from app.mapping import profile_physics
 from app.physics.dae import dae_curve
 from app.precompute import load_response_set
-url, bridge, speeds, rounds = sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), int(sys.argv[4])
+url, bridge, speeds = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
 with session_scope(url) as session:
     set_id = session.execute(
         text("SELECT id FROM response_sets WHERE bridge_id = :b AND complete"), {"b": bridge}
@@ -515,24 +525,14 @@ def warm_against(url: str, ids: list[str], work: Path, checkout: Path, rounds: i
     one's on mapped block files, in alternating rounds of the same 500 speeds in one run."""
     import numpy as np
 
-    from app.blockstore import BlockStore
-    from app.catalog import current_profile
-    from app.mapping import profile_physics
     from app.physics.dae import dae_curve
 
     speeds = [float(v) for v in np.random.default_rng(6).uniform(*BAND_KMH, 500)]
-    with session_scope(url) as session:
-        set_id = session.execute(
-            text("SELECT id FROM response_sets WHERE bridge_id = :b AND complete"), {"b": ids[0]}
-        ).scalar_one()
-        profile = profile_physics(current_profile(session=session, bridge_id=ids[0]))
-        store = BlockStore(work / "cache-against", 8 * 2**30, lambda: session_scope(url))
-        stored = store.response_set(session, set_id)
-        store.ensure(session, set_id, range(stored.grid.n_speeds))
+    _, profile, stored = _mapped_set(url, ids[0], work / "cache-against")
     dae_curve(stored, profile, speeds[0])
     env = {**os.environ, "PYTHONPATH": str(checkout)}
     other = subprocess.Popen(
-        [sys.executable, "-c", AGAINST, url, ids[0], json.dumps(speeds), str(rounds)],
+        [sys.executable, "-c", AGAINST, url, ids[0], json.dumps(speeds)],
         cwd=checkout,
         env=env,
         stdin=subprocess.PIPE,
@@ -560,6 +560,55 @@ def warm_against(url: str, ids: list[str], work: Path, checkout: Path, rounds: i
     for name, values in ((str(checkout), theirs), ("this checkout", ours)):
         rounds_ms = ", ".join(f"{1e3 * t:.2f}" for t in values)
         print(f"  {name}: {rounds_ms} ms; median {1e3 * np.median(values):.2f} ms")
+
+
+def simulate_traffic(url: str, n_bridges: int, rate: int, seconds: int, cache_gib: list[float]) -> None:
+    """The network run's traffic on paper (Zipf s = 1.1 over the bridges, speeds uniform over the
+    band, every request reading its speed stencil of 4 nodes): how many of the requests after the
+    first 30 s need a block no process has read, with an unbounded cache and with LRU caches of
+    these sizes in block files.  No server: what the cache can do at best."""
+    from collections import OrderedDict
+
+    import numpy as np
+
+    from app.blockstore import planned_file_bytes
+    from app.physics.response_codec import response_set_from_header
+
+    with get_engine(url).connect() as connection:
+        header = connection.execute(
+            text("SELECT header FROM response_sets WHERE complete LIMIT 1")
+        ).scalar_one()
+    rs = response_set_from_header(json.loads(header))
+    file_bytes, g = planned_file_bytes(rs.layout, rs.grid), rs.grid
+    rng = np.random.default_rng(1)
+    p = 1.0 / np.arange(1, n_bridges + 1) ** 1.1
+    n = rate * seconds
+    bridges = rng.choice(n_bridges, size=n, p=p / p.sum())
+    # the first node of each speed's cubic stencil (as app.physics.dae.speed_weights picks it)
+    t = np.log(rng.uniform(*BAND_KMH, n) / g.speed_min_kmh) / np.log(g.speed_max_kmh / g.speed_min_kmh)
+    first = np.clip(np.floor(t * (g.n_speeds - 1)).astype(int) - 1, 0, g.n_speeds - 4)
+    after = np.arange(n) >= 30 * rate
+    size_mib = file_bytes / 2**20
+    print(f"\ntraffic on paper ({n_bridges} bridges, {rate}/s for {seconds} s, {size_mib:.2f} MiB files):")
+    for gib in [float("inf"), *cache_gib]:
+        capacity = math.inf if gib == float("inf") else int(gib * 2**30 // file_bytes)
+        lru: OrderedDict[tuple[int, int], None] = OrderedDict()
+        cold = np.zeros(n, dtype=bool)
+        for k in range(n):
+            for j in range(4):
+                key = (int(bridges[k]), int(first[k]) + j)
+                if key in lru:
+                    lru.move_to_end(key)
+                else:
+                    cold[k] = True
+                    lru[key] = None
+                    if len(lru) > capacity:
+                        lru.popitem(last=False)
+        label = "unbounded" if capacity == math.inf else f"{gib:g} GiB ({capacity} files)"
+        print(
+            f"  cache {label}: {100 * cold[after].mean():.1f} % of requests after 30 s need a new block; "
+            f"{len(lru) if capacity == math.inf else capacity} blocks held"
+        )
 
 
 def cold_profile(url: str, ids: list[str], n_sets: int = 20) -> None:
@@ -656,13 +705,13 @@ def main() -> None:
     )
     parser.add_argument(
         "--only",
-        choices=["network", "cold", "warm", "small", "profile"],
+        choices=["network", "cold", "warm", "small", "profile", "simulate"],
         action="append",
         help="default: all",
     )
     args = parser.parse_args()
     need_wrk()
-    only = set(args.only or ["network", "cold", "warm", "small", "profile"])
+    only = set(args.only or ["network", "cold", "warm", "small", "profile", "simulate"])
     url = database_url()
     ids = build(url, args.bridges, args.rebuild)
     blocks, band_bytes = stored_bytes(url)
@@ -692,6 +741,8 @@ def main() -> None:
                 warm_against(url, ids, work, args.against)
         if "profile" in only:
             cold_profile(url, ids)
+        if "simulate" in only:
+            simulate_traffic(url, len(ids), args.rate, args.seconds, [args.cache_bytes / 2**30, 2.0])
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print(json.dumps({"machine": os.uname().machine, "cores": os.cpu_count()}))

@@ -8,7 +8,8 @@ a random speed between nodes; the simulation is the API's (the set's crossing an
 random order: without a guess (the bounded search between the sweep's neighbours: what verify did
 before) and with the DAE's minimiser as the guess (what it does now).  Prints per case the two
 optima and times, then the medians, their ratio, how often the bracket held, and the largest
-differences of the optima (in damping and in DAF: the full simulation is the judge of both).
+differences of the optima (in damping and in DAF: the full simulation is the judge of both), and
+what one simulation costs for 1, 3, 9 and 12 dampings.
 """
 
 # first: one BLAS thread, for this process and those it starts, before numpy loads
@@ -24,6 +25,7 @@ import numpy as np
 from dae_accuracy import profiles
 
 from app.physics.beam import Bridge
+from app.physics.crossing import simulate_crossing
 from app.physics.dae import dae_curve, simulation_inputs
 from app.physics.presets import build_vehicle
 from app.physics.response_codec import decode_set
@@ -71,6 +73,22 @@ def main() -> None:
             f"{times['DAE bracket'][-1]:.2f} | {b.refined_by} |",
             flush=True,
         )
+    # what one simulation costs against its number of dampings (the last case's crossing)
+    cost = {}
+    for n in (1, 3, 9, 12):
+        cs = np.linspace(5e3, 45e3, n)
+        runs = []
+        for _ in range(3):
+            t = time.perf_counter()
+            simulate_crossing(truck, bridge, crossing, road, cs, detail=False)
+            runs.append(time.perf_counter() - t)
+        cost[n] = min(runs)
+    per_damping = (cost[12] - cost[1]) / 11
+    print(
+        "\none simulation (best of 3): "
+        + ", ".join(f"{n} dampings {1e3 * c:.0f} ms" for n, c in cost.items())
+        + f"; {1e3 * per_damping:.0f} ms per damping beyond the first"
+    )
     old, new = (percentile(times[k], 50) for k in ("bounded search", "DAE bracket"))
     print(
         f"\nverify's simulation, {args.cases} cases: median {old:.3f} s (bounded search) against {new:.3f} s "
