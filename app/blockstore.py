@@ -324,6 +324,10 @@ class BlockStore:
                 found[i] = self.block(set_id, i)
         return found
 
+    def block_digests(self, session: Session, set_id: str) -> dict[int, str]:
+        """The SHA-256 of each stored block of the set, by speed node."""
+        return self._header(session, set_id).digests
+
     def pinned(self, rs: ResponseSet, set_id: str, blocks: dict[int, SplitBlock]) -> ResponseSet:
         """``rs`` (from `response_set`) reading ``blocks`` (from `ensure`) without a lookup, and
         any other node from this store."""

@@ -137,6 +137,24 @@ class ResponseBlockRecord(Base):
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 
+class ProfileHistoryRecord(Base):
+    """One speed node of a set summed over its columns for one stored profile: the (P, rows)
+    float32 histories a query of that profile reads (app.histories).  Derived data, made again
+    from ``block_sha256``'s block whenever it is missing, damaged or made from another block."""
+
+    __tablename__ = "profile_histories"
+    __table_args__ = (UniqueConstraint("set_id", "profile_id", "speed_index"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    set_id: Mapped[str] = mapped_column(ForeignKey("response_sets.id", ondelete="CASCADE"), index=True)
+    profile_id: Mapped[str] = mapped_column(ForeignKey("road_profiles.id", ondelete="CASCADE"), index=True)
+    speed_index: Mapped[int] = mapped_column(Integer)
+    block_sha256: Mapped[str] = mapped_column(String(64))
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+    sha256: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
 class Job(Base):
     """A precompute job.  ``request_key`` identifies what it computes: at most one queued or running
     job per key (a partial unique index), so a repeated request gets the existing job."""

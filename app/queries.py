@@ -6,19 +6,23 @@ routes of `app.api.compute` only admit, charge and shape."""
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import cast
 
+import numpy as np
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.blockstore import BlockStore
 from app.cache import LruCache, TtlCache
-from app.catalog import current_profile_ref, get_bridge, get_profile, get_vehicle
+from app.catalog import current_profile, current_profile_ref, get_bridge, get_profile, get_vehicle
 from app.db import session_for
 from app.errors import Invalid, NotPrecomputed
+from app.histories import HistoryStore
 from app.mapping import beam, profile_physics, vehicle_model
+from app.models import ResponseSetRecord
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, ProfileRoad
 from app.physics.dae import DaeResult, dae_at_dampings, dae_curve, simulation_inputs, stencil_nodes
@@ -46,10 +50,12 @@ VERIFY_SECONDS_PER_UNIT = 200e-6
 @dataclass(frozen=True)
 class Caches:
     """What one API process remembers between requests: the response blocks (through the host's
-    block store, app.blockstore), profile samples by row id (rows never change: an upload is a new
-    row), and for `LOOKUP_TTL_S` which profile row is newest and which sets are complete."""
+    block store, app.blockstore), the stored profiles' histories (app.histories), profile samples
+    by row id (rows never change: an upload is a new row), and for `LOOKUP_TTL_S` which profile
+    row is newest and which sets are complete."""
 
     blocks: BlockStore
+    histories: HistoryStore
     profiles: LruCache
     lookups: TtlCache
 
@@ -61,7 +67,9 @@ class Caches:
             lambda: session_for(settings),
             max_mapped_bytes=settings.cache_mapped_bytes,
         )
-        return cls(store, LruCache(PROFILE_CACHE_ITEMS), TtlCache(LOOKUP_TTL_S))
+        return cls(
+            store, HistoryStore(settings.history_bytes), LruCache(PROFILE_CACHE_ITEMS), TtlCache(LOOKUP_TTL_S)
+        )
 
     def forget_profile(self, bridge_id: str) -> None:
         """This process uses a bridge's new profile at once (others within `LOOKUP_TTL_S`)."""
@@ -77,8 +85,9 @@ class Answer:
 
 @dataclass(frozen=True)
 class PreparedQuery:
-    """An optimal-damping query with everything it reads in memory: its blocks mapped, its
-    profile decoded.  What is left (`answer`) is arithmetic, for the query lane."""
+    """An optimal-damping query with everything it reads in memory: its profile decoded, and its
+    blocks mapped or, for a stored profile, the profile's histories at its speed nodes.  What is
+    left (`answer`) is arithmetic, for the query lane."""
 
     caches: Caches
     rs: ResponseSet
@@ -88,6 +97,7 @@ class PreparedQuery:
     speed_uncertainty_kmh: float
     response_set_id: str
     profile_version: int | None
+    histories: Mapping[int, np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -111,10 +121,11 @@ class VerifyPlan:
 
 def road_profile(
     session: Session, caches: Caches, bridge_id: str, vehicle_id: str, sent: RoadProfile | None
-) -> tuple[RoadProfile, int | None]:
-    """The profile sent, or the bridge's newest stored version (and its version number)."""
+) -> tuple[RoadProfile, int | None, str | None]:
+    """The profile sent, or the bridge's newest stored version (and its version number and row
+    id)."""
     if sent is not None:
-        return sent, None
+        return sent, None, None
     ref = caches.lookups.get(
         ("profile", bridge_id), lambda: current_profile_ref(session=session, bridge_id=bridge_id)
     )
@@ -132,7 +143,7 @@ def road_profile(
         profile_id, lambda: profile_physics(get_profile(session=session, profile_id=profile_id))
     )
     assert isinstance(profile, RoadProfile)
-    return profile, version
+    return profile, version, profile_id
 
 
 def covering_set(
@@ -199,12 +210,41 @@ def prepare_optimal_damping(
 ) -> PreparedQuery:
     """The lookups and the reads of an optimal-damping query: outside the query lane, so a cold
     block (read from the database) never holds up the queries whose blocks are mapped."""
-    road, version = road_profile(session, caches, bridge_id, vehicle_id, profile)
+    road, version, profile_id = road_profile(session, caches, bridge_id, vehicle_id, profile)
     set_id = covering_set(session, caches, bridge_id, vehicle_id, speed_kmh, speed_uncertainty_kmh)
-    rs = response_set(session, caches, set_id, speed_kmh, speed_uncertainty_kmh)
+    histories = None
+    if profile_id is None:
+        rs = response_set(session, caches, set_id, speed_kmh, speed_uncertainty_kmh)
+    else:
+        rs, histories = stored_histories(
+            session, caches, set_id, profile_id, road, speed_kmh, speed_uncertainty_kmh
+        )
     return PreparedQuery(
-        caches, rs, road, speed_kmh, passive_damping_kns_m, speed_uncertainty_kmh, set_id, version
+        caches, rs, road, speed_kmh, passive_damping_kns_m, speed_uncertainty_kmh, set_id, version, histories
     )
+
+
+def stored_histories(
+    session: Session,
+    caches: Caches,
+    set_id: str,
+    profile_id: str,
+    profile: RoadProfile,
+    speed_kmh: float,
+    speed_uncertainty_kmh: float = 0.0,
+) -> tuple[ResponseSet, dict[int, np.ndarray]]:
+    """The set (no block mapped) and the stored profile's histories at the query's speed nodes;
+    a block read for them that fails its checksum withdraws the set, as in `response_set`."""
+    with _withdrawing(caches):
+        rs = caches.blocks.response_set(session, set_id)
+        try:
+            nodes = stencil_nodes(rs, speed_kmh, speed_uncertainty_kmh)
+            histories = caches.histories.ensure(
+                session, caches.blocks, rs, set_id, profile_id, profile, nodes.tolist()
+            )
+        except QueryError as exc:
+            raise Invalid(exc.argument, str(exc)) from None
+    return rs, histories
 
 
 def answer(query: PreparedQuery) -> Answer:
@@ -217,6 +257,7 @@ def answer(query: PreparedQuery) -> Answer:
                 query.speed_kmh,
                 passive_damping_kns_m=query.passive_damping_kns_m,
                 speed_uncertainty_kmh=query.speed_uncertainty_kmh,
+                histories=query.histories,
             )
         except QueryError as exc:
             raise Invalid(exc.argument, str(exc)) from None
@@ -239,7 +280,7 @@ def verify_plan(
     point.  A plan estimated over ``max_s`` seconds is refused, naming what would shorten it."""
     bridge = get_bridge(session=session, bridge_id=bridge_id)
     vehicle, deck = vehicle_model(get_vehicle(session=session, vehicle_id=vehicle_id)), beam(bridge)
-    road_in, version = road_profile(session, caches, bridge_id, vehicle_id, profile)
+    road_in, version, _ = road_profile(session, caches, bridge_id, vehicle_id, profile)
     dampings = sorted(set(damping_kns_m or DEFAULT_SWEEP_KNS_M))
     try:
         set_id: str | None = covering_set(session, caches, bridge_id, vehicle_id, speed_kmh)
@@ -276,3 +317,35 @@ def verify_plan(
             "higher speed_kmh or a profile that starts nearer the deck",
         )
     return VerifyPlan(vehicle, deck, crossing, road, dampings, dae, set_id, version, cost_s, guess)
+
+
+def fill_histories(caches: Caches, session: Session, bridge_id: str, set_ids: list[str] | None = None) -> int:
+    """Make every node's histories of the bridge's newest stored profile for these complete sets
+    (default: all of the bridge's), so that no query of that profile waits for a block: after a
+    precompute finishes, after an upload.  Best effort, as the histories are derived: a set that
+    cannot be read or that the profile does not cover is logged and left to the queries (which
+    answer or refuse it themselves).  Returns how many nodes were made."""
+    row = current_profile(session=session, bridge_id=bridge_id)
+    if row is None:
+        return 0
+    if set_ids is None:
+        set_ids = list(
+            session.scalars(
+                select(ResponseSetRecord.id).where(
+                    ResponseSetRecord.bridge_id == bridge_id, ResponseSetRecord.complete
+                )
+            )
+        )
+    profile = caches.profiles.get(
+        row.id, lambda: profile_physics(get_profile(session=session, profile_id=row.id))
+    )
+    assert isinstance(profile, RoadProfile)
+    made = 0
+    for set_id in set_ids:
+        try:
+            with _withdrawing(caches):
+                rs = caches.blocks.response_set(session, set_id)
+                made += caches.histories.fill(session, caches.blocks, rs, set_id, row.id, profile)
+        except (QueryError, ResponseFormatError) as exc:
+            log.warning("histories of set %s for bridge %s's profile not made: %s", set_id, bridge_id, exc)
+    return made

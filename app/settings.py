@@ -61,6 +61,9 @@ class Settings(BaseSettings):
     cache_dir: str | None = None
     # what each API process keeps mapped of those files (its PSS share of the page cache)
     cache_mapped_bytes: int = Field(default=512 * 2**20, ge=0)
+    # the stored profiles' histories each API process keeps (app/histories.py): 25.7 KB per speed
+    # node of a default-grid set, so the default holds ~5000 nodes (130 bridges' 60-90 km/h sets)
+    history_bytes: int = Field(default=128 * 2**20, ge=0)
     # a precompute request is refused (422) when its estimate exceeds these (app.precompute
     # check_budget) or the cache: the decoded set (the default grid's is 347 MiB), the memory of
     # computing one block (the default's 130 MiB) and the whole set on one core (the default's ~100 s)

@@ -6,10 +6,15 @@ benchmarks/.cache/default-set.bfdrs (written by benchmarks/dae_engine.py) throug
 store_block path the worker uses.  Then starts `bfd serve --workers N`, warms every worker process
 up, and measures:
 
-* optimal-damping at random speeds over 60-120 km/h on the stored profile: wrk with 16 connections
-  that together offer about 300 requests/s for 60 s (latency percentiles, requests/s, errors),
-  then the same connections without pause for 20 s (the capacity);
+* optimal-damping at random speeds over 60-120 km/h on the stored profile: one connection for
+  10 s (the latency with no load), then wrk with 16 connections that together offer about 300
+  requests/s for 60 s (latency percentiles, requests/s, errors), then the same connections
+  without pause for 20 s (the capacity);
 * verify with the default 9 dampings: 10 requests one after another (median, max).
+
+Another revision side by side, on the same machine: ``git worktree add /tmp/old <commit>``, then
+``cd /tmp/old && PYTHONPATH=/tmp/old /work/main/.venv/bin/python /work/main/benchmarks/api_load.py``
+runs this script against that revision's code (its server too), for the same figures.
 """
 
 # first: one BLAS thread, for this process and those it starts, before numpy loads
@@ -149,6 +154,7 @@ def main() -> None:
             # the same load over many connections
             wrk(base, flat, args.connections, 5)
             print(f"warm-up (every process loads the set once): {time.perf_counter() - first:.1f} s")
+            summary("optimal-damping, 1 connection, no load, 10 s", wrk(base, flat, 1, 10))
             out = wrk(base, paced, args.connections, args.seconds)
             print(out)
             summary(

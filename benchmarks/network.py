@@ -340,6 +340,37 @@ def stop(server: subprocess.Popen) -> None:
         server.kill()
 
 
+def histories(url: str, ids: list[str], made: bool, work: Path) -> None:
+    """No stored histories (``made`` False: the first queries of each node read its block, as on
+    the day after a bulk import), or every bridge's made ahead as the product makes them (the
+    worker when a set finishes, the API after an upload: `app.queries.fill_histories`), timed."""
+    from app.queries import Caches, fill_histories
+
+    engine = get_engine(url)
+    if not made:
+        with engine.begin() as connection:
+            gone = connection.execute(text("DELETE FROM profile_histories")).rowcount
+        print(f"\nstored histories deleted ({gone} speed nodes)")
+        return
+    directory = work / "cache-fill"
+    caches = Caches.for_settings(Settings(database_url=url, cache_dir=str(directory), cache_bytes=2 * 2**30))
+    t0, made_nodes = time.perf_counter(), 0
+    for bridge in ids:
+        with session_scope(url) as session:
+            made_nodes += fill_histories(caches, session, bridge)
+    elapsed = time.perf_counter() - t0
+    shutil.rmtree(directory, ignore_errors=True)
+    with engine.connect() as connection:
+        rows, size = connection.execute(
+            text("SELECT count(*), coalesce(sum(pg_column_size(data)), 0) FROM profile_histories")
+        ).one()
+    print(
+        f"\nhistories made for {len(ids)} bridges' stored profiles in one process: {made_nodes} speed "
+        f"nodes in {elapsed:.0f} s ({1e3 * elapsed / max(made_nodes, 1):.1f} ms a node, a block read "
+        f"each); stored: {rows} rows, {size / 2**20:.0f} MiB"
+    )
+
+
 def network_run(url: str, ids: list[str], cache_bytes: int, work: Path, rate: int, seconds: int) -> None:
     cache_dir = work / f"cache-{cache_bytes}"
     shutil.rmtree(cache_dir, ignore_errors=True)
@@ -372,11 +403,13 @@ def network_run(url: str, ids: list[str], cache_bytes: int, work: Path, rate: in
             f"  cache directory: {size / 2**20:.0f} MiB in {len(list(cache_dir.rglob('*.blk')))} block files"
         )
         for pid, body in sorted(counts.items()):
-            c = body["counts"]
+            c, h = body["counts"], body["history_counts"]
             print(
                 f"  process {pid}: blocks read from the database {c['db_blocks']}, files mapped "
                 f"{c['files_mapped']}, evicted {c['files_evicted']}, replaced {c['files_replaced']}, "
-                f"waits {c['waits']}, mapped now {body['mapped_bytes'] / 2**20:.0f} MiB"
+                f"waits {c['waits']}, mapped now {body['mapped_bytes'] / 2**20:.0f} MiB; histories "
+                f"(speed nodes) kept {h['hits']}, read {h['db_rows']}, made {h['computed']}, "
+                f"{body['history_bytes'] / 2**20:.0f} MiB kept now"
             )
     finally:
         stop(server)
@@ -437,19 +470,30 @@ def cold_and_hot(url: str, ids: list[str], cache_bytes: int, work: Path) -> None
 def _mapped_set(url: str, bridge: str, directory: Path):
     """(set id, the bridge's stored profile, its set read from block files in ``directory``, every
     node mapped and pinned as a query's are)."""
+    set_id, profile, stored, _ = _mapped_set_and_histories(url, bridge, directory)
+    return set_id, profile, stored
+
+
+def _mapped_set_and_histories(url: str, bridge: str, directory: Path):
+    """`_mapped_set`, and the stored profile's histories at every node (app.histories)."""
     from app.blockstore import BlockStore
     from app.catalog import current_profile
+    from app.histories import HistoryStore
     from app.mapping import profile_physics
 
     with session_scope(url) as session:
         set_id = session.execute(
             text("SELECT id FROM response_sets WHERE bridge_id = :b AND complete"), {"b": bridge}
         ).scalar_one()
-        profile = profile_physics(current_profile(session=session, bridge_id=bridge))
+        row = current_profile(session=session, bridge_id=bridge)
+        profile = profile_physics(row)
         store = BlockStore(directory, 8 * 2**30, lambda: session_scope(url))
         rs = store.response_set(session, set_id)
         stored = store.pinned(rs, set_id, store.ensure(session, set_id, range(rs.grid.n_speeds)))
-    return set_id, profile, stored
+        kept = HistoryStore(2**30).ensure(
+            session, store, rs, set_id, row.id, profile, range(rs.grid.n_speeds)
+        )
+    return set_id, profile, stored, kept
 
 
 def warm_in_process(url: str, ids: list[str], work: Path) -> None:
@@ -458,37 +502,45 @@ def warm_in_process(url: str, ids: list[str], work: Path) -> None:
     from app.physics.dae import dae_curve, stencil_nodes
     from app.precompute import load_response_set
 
-    set_id, profile, stored = _mapped_set(url, ids[0], work / "cache-warm")
+    set_id, profile, stored, kept = _mapped_set_and_histories(url, ids[0], work / "cache-warm")
     with session_scope(url) as session:
         whole = load_response_set(session=session, set_id=set_id)
     rng = np.random.default_rng(5)
     speeds = rng.uniform(*BAND_KMH, 1000)
-    for rs in (whole, stored):
-        dae_curve(rs, profile, float(speeds[0]))  # the set's query helpers, once
-    times: dict[str, list[float]] = {"decoded whole": [], "mapped block files": []}
-    d_c: list[float] = []
-    d_dae: list[float] = []
-    pairs = [("decoded whole", whole), ("mapped block files", stored)]
+    ways = {
+        "decoded whole": lambda v: dae_curve(whole, profile, v),
+        "mapped block files": lambda v: dae_curve(stored, profile, v),
+        "stored profile's histories": lambda v: dae_curve(stored, profile, v, histories=kept),
+    }
+    for ask in ways.values():
+        ask(float(speeds[0]))  # the set's query helpers, once
+    times: dict[str, list[float]] = {name: [] for name in ways}
+    d_c: dict[str, list[float]] = {"mapped block files": [], "stored profile's histories": []}
+    d_dae: dict[str, list[float]] = {name: [] for name in d_c}
+    order = list(ways)
     for v in speeds:
-        rng.shuffle(pairs)  # in a fixed order the one measured second ran ~10 % slower, either way
-        for name, rs in pairs:
+        rng.shuffle(order)  # in a fixed order the one measured second ran ~10 % slower, either way
+        for name in order:
             t = time.perf_counter()
-            dae_curve(rs, profile, float(v))
+            ways[name](float(v))
             times[name].append(time.perf_counter() - t)
-        a, b = dae_curve(stored, profile, float(v)), dae_curve(whole, profile, float(v))
-        d_c.append(abs(a.optimal_damping_kns_m - b.optimal_damping_kns_m))
-        d_dae.append(abs(a.dae_optimal - b.dae_optimal))
+        b = ways["decoded whole"](float(v))
+        for name in d_c:
+            a = ways[name](float(v))
+            d_c[name].append(abs(a.optimal_damping_kns_m - b.optimal_damping_kns_m))
+            d_dae[name].append(abs(a.dae_optimal - b.dae_optimal))
     assert len(stencil_nodes(whole, 75.0)) == 4
-    print("\nwarm in-process query (dae_curve, 1000 speeds over the band, the two in random order):")
+    print("\nwarm in-process query (dae_curve, 1000 speeds over the band, the three in random order):")
     for name, values in times.items():
         print(
             f"  {name}: median {1e3 * percentile(values, 50):.2f} ms, "
             f"p99 {1e3 * percentile(values, 99):.2f} ms"
         )
-    print(
-        f"  the two answers (the files keep the fine rows int16): max |c_hat difference| {max(d_c):.2e} "
-        f"kNs/m, max |DAE difference| {max(d_dae):.2e}"
-    )
+    for name in d_c:
+        print(
+            f"  {name} against the set decoded whole: max |c_hat difference| {max(d_c[name]):.2e} "
+            f"kNs/m, max |DAE difference| {max(d_dae[name]):.2e}"
+        )
 
 
 # run by another checkout's Python (``--against``): its own code's query on the set decoded
@@ -528,8 +580,9 @@ def warm_against(url: str, ids: list[str], work: Path, checkout: Path, rounds: i
     from app.physics.dae import dae_curve
 
     speeds = [float(v) for v in np.random.default_rng(6).uniform(*BAND_KMH, 500)]
-    _, profile, stored = _mapped_set(url, ids[0], work / "cache-against")
+    _, profile, stored, kept = _mapped_set_and_histories(url, ids[0], work / "cache-against")
     dae_curve(stored, profile, speeds[0])
+    dae_curve(stored, profile, speeds[0], histories=kept)
     env = {**os.environ, "PYTHONPATH": str(checkout)}
     other = subprocess.Popen(
         [sys.executable, "-c", AGAINST, url, ids[0], json.dumps(speeds)],
@@ -540,24 +593,29 @@ def warm_against(url: str, ids: list[str], work: Path, checkout: Path, rounds: i
         text=True,
     )
     assert other.stdin is not None and other.stdout is not None
-    theirs, ours = [], []
+    theirs, ours, ours_kept = [], [], []
     for _ in range(rounds):
         other.stdin.write("go\n")
         other.stdin.flush()
         theirs.append(float(other.stdout.readline()))
-        times = []
-        for v in speeds:
-            t = time.perf_counter()
-            dae_curve(stored, profile, v)
-            times.append(time.perf_counter() - t)
-        ours.append(float(np.median(times)))
+        for series, given in ((ours, None), (ours_kept, kept)):
+            times = []
+            for v in speeds:
+                t = time.perf_counter()
+                dae_curve(stored, profile, v, histories=given)
+                times.append(time.perf_counter() - t)
+            series.append(float(np.median(times)))
     other.stdin.close()
     other.wait()
     print(
-        f"\nwarm in-process query, {checkout} (decoded whole) against this checkout (mapped files), "
-        f"{rounds} alternating rounds of 500 speeds, median of each round:"
+        f"\nwarm in-process query, {checkout} (decoded whole) against this checkout (mapped files; "
+        f"the stored profile's histories), {rounds} alternating rounds of 500 speeds, median of each round:"
     )
-    for name, values in ((str(checkout), theirs), ("this checkout", ours)):
+    for name, values in (
+        (str(checkout), theirs),
+        ("this checkout, mapped block files", ours),
+        ("this checkout, the stored profile's histories", ours_kept),
+    ):
         rounds_ms = ", ".join(f"{1e3 * t:.2f}" for t in values)
         print(f"  {name}: {rounds_ms} ms; median {1e3 * np.median(values):.2f} ms")
 
@@ -705,13 +763,13 @@ def main() -> None:
     )
     parser.add_argument(
         "--only",
-        choices=["network", "cold", "warm", "small", "profile", "simulate"],
+        choices=["network", "cold", "warm", "small", "profile", "simulate", "made"],
         action="append",
         help="default: all",
     )
     args = parser.parse_args()
     need_wrk()
-    only = set(args.only or ["network", "cold", "warm", "small", "profile", "simulate"])
+    only = set(args.only or ["network", "cold", "warm", "small", "profile", "simulate", "made"])
     url = database_url()
     ids = build(url, args.bridges, args.rebuild)
     blocks, band_bytes = stored_bytes(url)
@@ -730,10 +788,17 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="bfd-network-", dir=root))
     try:
         if "network" in only:
+            histories(url, ids, False, work)
             network_run(url, ids, args.cache_bytes, work, args.rate, args.seconds)
         if "small" in only and args.small_cache_bytes:
+            histories(url, ids, False, work)
             network_run(url, ids, args.small_cache_bytes, work, args.rate, args.seconds)
         if "cold" in only:
+            histories(url, ids, False, work)
+            cold_and_hot(url, ids, args.cache_bytes, work)
+        if "made" in only:
+            histories(url, ids, True, work)
+            network_run(url, ids, args.cache_bytes, work, args.rate, args.seconds)
             cold_and_hot(url, ids, args.cache_bytes, work)
         if "warm" in only:
             warm_in_process(url, ids, work)

@@ -168,12 +168,14 @@ def test_optimal_damping_409_then_precompute_then_answer(api, dask_client):
     assert body["dae"] == pytest.approx(expected.dae_optimal, abs=1e-9)
     assert body["passive_damping_kns_m"] == 10.0 and body["profile_version"] == 1
     assert len(body["curve"]["dae"]) == len(body["curve"]["damping_kns_m"])
-    # the query read only its speed stencil's blocks (81.3 km/h lies between nodes: 4 of them,
-    # or all of a set with fewer), and the second request below reads none
-    store = api.app.state.caches.blocks
-    assert store.counts.db_blocks == len(stencil_nodes(rs, ASK_KMH)) == min(4, rs.grid.n_speeds)
+    # the worker made the stored profile's histories when the set finished: the query read its
+    # speed stencil's (81.3 km/h lies between nodes: 4 of them, or all of a set with fewer) and
+    # no block, and the second request below reads nothing
+    store, kept = api.app.state.caches.blocks, api.app.state.caches.histories
+    assert kept.counts.db_rows == len(stencil_nodes(rs, ASK_KMH)) == min(4, rs.grid.n_speeds)
+    assert store.counts.db_blocks == 0
     api.post(f"/v1/bridges/{bridge_id}/optimal-damping", headers=key, json=ask)
-    assert store.counts.db_blocks == min(4, rs.grid.n_speeds) and store.counts.headers == 1
+    assert kept.counts.db_rows == min(4, rs.grid.n_speeds) and store.counts.headers == 1
 
     # verify: full simulation beside the DAE, the optimum refined between the sweep's points; all
     # of it against the full simulations of an independent dense sweep

@@ -22,7 +22,7 @@ from app.physics.response_codec import ResponseFormatError, decode_block, decode
 from app.physics.responses import ResponseBlock, SplitBlock
 from app.precompute import load_response_set
 from app.settings import Settings
-from tests.support.seeding import live_grid, seed_small_set
+from tests.support.seeding import live_grid, seed_small_set, seeded_profile_body
 from tests.support.servers import LIVE_ADMIN
 
 H = {"X-API-Key": LIVE_ADMIN}
@@ -44,11 +44,16 @@ def _app(db_url: str, cache_dir: Path, **settings) -> TestClient:
     )
 
 
+# the profile seed_small_set stores, sent in the body: a sent profile's query reads blocks (a
+# stored profile's reads its histories, app.histories: tests/test_histories.py)
+SENT_BODY = seeded_profile_body()
+
+
 def _ask(api: TestClient, bridge_id: str, speed_kmh: float, **extra) -> dict:
     r = api.post(
         f"/v1/bridges/{bridge_id}/optimal-damping",
         headers=H,
-        json={"vehicle_id": TRUCK, "speed_kmh": speed_kmh, **extra},
+        json={"vehicle_id": TRUCK, "speed_kmh": speed_kmh, "profile": SENT_BODY, **extra},
     )
     assert r.status_code == 200, r.text
     return r.json()
@@ -148,7 +153,7 @@ def test_a_query_reads_its_stencil_only_and_the_answer_is_the_whole_sets(db_url,
     with session_for(api.app.state.settings) as session:
         rs = load_response_set(session=session, set_id=at_node["response_set_id"])
         caches = api.app.state.caches
-        profile, _ = road_profile(session, caches, bridge_id, TRUCK, None)
+        profile, _, _ = road_profile(session, caches, bridge_id, TRUCK, None)
     for speed, got in ((NODES[2], at_node), (81.3, between)):
         expected = dae_curve(rs, profile, speed)
         # the fine rows stay int16 with their scale in the query's vector: float32 rounding apart
@@ -287,7 +292,7 @@ def test_a_query_whose_blocks_exceed_the_cache_is_refused_before_any_read(db_url
         r = api.post(
             f"/v1/bridges/{bridge_id}/optimal-damping",
             headers=H,
-            json={"vehicle_id": TRUCK, "speed_kmh": 81.3},  # three blocks do not
+            json={"vehicle_id": TRUCK, "speed_kmh": 81.3, "profile": SENT_BODY},  # three blocks do not
         )
         assert r.status_code == 503 and "BFD_CACHE_BYTES" in r.json()["detail"], r.text
         assert api.app.state.caches.blocks.counts.db_blocks == 1
@@ -323,7 +328,7 @@ def test_a_query_reads_the_blocks_it_was_given_even_once_the_process_let_them_go
         store = caches.blocks
         with session_for(api.app.state.settings) as session:
             rs = response_set(session, caches, expected["response_set_id"], 81.3)
-            profile, _ = road_profile(session, caches, bridge_id, TRUCK, None)
+            profile, _, _ = road_profile(session, caches, bridge_id, TRUCK, None)
         store.forget()  # every mapping let go, as the process's bound would
         shutil.rmtree(tmp_path / "host")  # and no file to map again
         counts = (store.counts.db_blocks, store.counts.files_mapped)

@@ -458,3 +458,48 @@ def test_ramp_scale_factors_are_kept_per_profile_object_while_it_lives(small_set
     del twin, other, again
     gc.collect()
     assert len(scales) == n - 2  # gone with their profiles
+
+
+def test_the_row_bound_never_drops_a_row_that_holds_a_maximum(small_set):
+    """`_rows_that_count` against every row at 2001 dampings, on rough roads and potholes."""
+    from app.physics.dae import _rows_that_count
+
+    g = small_set.grid
+    c = np.linspace(g.damping_min_kns_m, g.damping_max_kns_m, 2001)
+    L = damping_weights(small_set, c)
+    window = small_set.layout.in_window
+    kept_share = []
+    for k in range(12):
+        p = _road(40 + k, "CD"[k % 2])
+        if k >= 8:
+            p = with_pothole(p, -2.0 + k * 0.7, 0.5, 0.04)
+        s = ramp_scale_factors(small_set, p)
+        Hn = node_histories(small_set, s, np.arange(g.n_speeds))
+        for v in (80.0, 81.3, 83.6):
+            idx, w = speed_weights(small_set, v)
+            Hv = np.tensordot(w, Hn[idx], axes=1)
+            inside, outside = _rows_that_count(small_set, Hv[None], window)
+            m = L @ Hv  # (c, rows): every row
+            np.testing.assert_array_equal(m[:, window].max(axis=1), m[:, inside].max(axis=1))
+            # a dropped row outside the window is below the window's DAE less the flag's margin
+            dropped = np.setdiff1d(np.flatnonzero(~window), outside)
+            if dropped.size:
+                assert (m[:, dropped].max(axis=1) < m[:, window].max(axis=1) - 0.05).all()
+            kept_share.append((len(inside) + len(outside)) / len(window))
+    assert max(kept_share) < 0.6  # and it does drop rows (else the bound would be useless)
+
+
+def test_dae_curve_from_histories_is_dae_curve_from_blocks(small_set):
+    g = small_set.grid
+    for k in range(6):
+        p = _road(70 + k, "ABCD"[k % 4])
+        Hn = node_histories(small_set, ramp_scale_factors(small_set, p), np.arange(g.n_speeds))
+        hist = {i: Hn[i] for i in range(g.n_speeds)}
+        for v, band in ((80.4, 0.0), (81.0, 0.0), (82.2, 0.6)):
+            a = dae_curve(small_set, p, v, speed_uncertainty_kmh=band)
+            b = dae_curve(small_set, p, v, speed_uncertainty_kmh=band, histories=hist)
+            np.testing.assert_allclose(b.dae, a.dae, rtol=1e-6)
+            assert abs(b.dae_optimal - a.dae_optimal) < 1e-6
+            assert (b.at_bound, b.peak_in_window) == (a.at_bound, a.peak_in_window)
+    with pytest.raises(ResponseError, match="speed node 3"):
+        dae_curve(small_set, p, 81.3, histories={0: Hn[0], 1: Hn[1], 2: Hn[2]})

@@ -32,7 +32,7 @@ from app.physics.synthesis import synthesize_profile
 from app.precompute import request_precompute
 from app.settings import Settings
 from tests.support.databases import drop_postgres_database, fresh_postgres_database, migrated
-from tests.support.seeding import live_grid, seed_small_set
+from tests.support.seeding import live_grid, seed_small_set, seeded_profile_body
 from tests.support.servers import LIVE_ADMIN, LiveServer, wait_until
 
 ADMIN = {"X-API-Key": LIVE_ADMIN}
@@ -385,8 +385,11 @@ def test_corrupted_set_is_refused_withdrawn_and_never_used(db_url, caplog, dask_
     bridge_id = seed_small_set(db_url)
     settings = Settings(database_url=db_url, admin_api_key=LIVE_ADMIN, worker_poll_s=0.05)
     opt = f"/v1/bridges/{bridge_id}/optimal-damping"
+    # the profile sent: the query reads the blocks (the stored profile's histories were made from
+    # the sound blocks when the set finished, and stay sound)
+    sent = {**ASK, "profile": seeded_profile_body()}
     with TestClient(create_app(settings)) as api:
-        good = api.post(opt, headers=ADMIN, json=ASK).json()
+        good = api.post(opt, headers=ADMIN, json=sent).json()
     with session_scope(db_url) as session:
         row = session.scalars(
             select(ResponseBlockRecord).where(
@@ -403,15 +406,16 @@ def test_corrupted_set_is_refused_withdrawn_and_never_used(db_url, caplog, dask_
     # a fresh process on another host: nothing cached, the block must come from the database
     elsewhere = settings.model_copy(update={"cache_dir": str(tmp_path / "other-host")})
     with TestClient(create_app(elsewhere)) as api:
-        refused = api.post(opt, headers=ADMIN, json=ASK)
+        refused = api.post(opt, headers=ADMIN, json=sent)
         assert refused.status_code == 503
         assert (
             good["response_set_id"] in refused.json()["detail"] and "speed node 1" in refused.json()["detail"]
         )
         assert any(good["response_set_id"] in r.getMessage() for r in caplog.records)  # reported
         # withdrawn: never used again, and the answer says what to do
-        again = api.post(opt, headers=ADMIN, json=ASK)
-        assert again.status_code == 409 and again.json()["precompute"]
+        for body in (sent, ASK):  # whatever the query reads
+            again = api.post(opt, headers=ADMIN, json=body)
+            assert again.status_code == 409 and again.json()["precompute"]
         with session_scope(db_url) as session:
             record = session.get(ResponseSetRecord, good["response_set_id"])
             assert record.complete is False
@@ -419,7 +423,7 @@ def test_corrupted_set_is_refused_withdrawn_and_never_used(db_url, caplog, dask_
         with session_scope(db_url) as session:
             request_precompute(session=session, bridge_id=bridge_id, vehicle_id=TRUCK, grid=live_grid())
         run(settings, client=dask_client, until_idle=True)
-        fixed = api.post(opt, headers=ADMIN, json=ASK).json()
+        fixed = api.post(opt, headers=ADMIN, json=sent).json()
         assert fixed["response_set_id"] != good["response_set_id"]
         assert fixed["damping_kns_m"] == pytest.approx(good["damping_kns_m"], abs=1e-9)
 

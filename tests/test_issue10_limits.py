@@ -408,7 +408,7 @@ def test_compose_keeps_the_key_and_the_database_from_the_dask_services():
 def test_a_stored_set_larger_than_the_cache_is_never_loaded(db_url, monkeypatch):
     """A set stored before the budget (or with a larger cache) is refused, not decoded."""
     import app.precompute as precompute
-    from tests.support.seeding import seed_small_set
+    from tests.support.seeding import seed_small_set, seeded_profile_body
 
     bridge_id = seed_small_set(db_url)
     decoded = []
@@ -417,7 +417,9 @@ def test_a_stored_set_larger_than_the_cache_is_never_loaded(db_url, monkeypatch)
         r = api.post(
             f"/v1/bridges/{bridge_id}/optimal-damping",
             headers=admin(),
-            json={"vehicle_id": TRUCK, "speed_kmh": 81.0},
+            # sent: the blocks are read (the stored profile's histories, made by the worker, would
+            # answer without them)
+            json={"vehicle_id": TRUCK, "speed_kmh": 81.0, "profile": seeded_profile_body()},
         )
     assert r.status_code == 503 and "BFD_CACHE_BYTES" in r.json()["detail"], r.text
     assert decoded == []  # refused from its header, before a block was read

@@ -35,13 +35,23 @@ SMALL = ResponseGrid(speed_min_kmh=80.0, speed_max_kmh=82.0, n_speeds=3, approac
 ASK = {"vehicle_id": VEHICLE, "speed_kmh": 81.0}
 
 
+def _stored_road() -> dict:
+    return synthesize_profile(80.0, roughness="C", seed=11, x0_m=-70.0)
+
+
+# the stored profile sent in the body: the query reads the set's blocks, not the stored
+# profile's histories (app.histories)
+_p = _stored_road()
+SENT_ASK = {**ASK, "profile": {"x0_m": _p.x0_m, "dx_m": _p.dx_m, "elevation_m": _p.elevation_m.tolist()}}
+
+
 def _seed(db_url, grid=SMALL) -> str:
     with session_scope(db_url) as session:
         bridge = create_bridge(session=session, data=BridgeIn(name="short", **SHORT))
         add_profile(
             session=session,
             bridge_id=bridge.id,
-            profile=synthesize_profile(80.0, roughness="C", seed=11, x0_m=-70.0),
+            profile=_stored_road(),
             source="json",
         )
         if grid is not None:
@@ -124,30 +134,30 @@ def test_a_corrupted_block_seen_by_a_second_host_with_the_block_cached(db_url, d
     ):
         clock = Clock()
         second.app.state.caches.lookups.clock = clock
-        before = second.post(path, headers=H, json=ASK).json()  # its block cached on host b
-        assert first.post(path, headers=H, json=ASK).json() == before
+        before = second.post(path, headers=H, json=SENT_ASK).json()  # its block cached on host b
+        assert first.post(path, headers=H, json=SENT_ASK).json() == before
         _corrupt_one_block(db_url)
         # host a loses its cache (a new machine, a cleared disk): it must read the block again
         first.app.state.caches.blocks.forget()
         shutil.rmtree(tmp_path / "a")
-        r = first.post(path, headers=H, json=ASK)
+        r = first.post(path, headers=H, json=SENT_ASK)
         assert r.status_code == 503 and "SHA-256" in r.json()["detail"] and "withdrawn" in r.json()["detail"]
         assert "speed node 1" in r.json()["detail"] and before["response_set_id"] in r.json()["detail"]
         # the second host still holds the good copy it checked: it may answer from it for
         # the lookup's lifetime, with the same numbers, and after it sends the client to precompute
-        assert second.post(path, headers=H, json=ASK).json() == before
+        assert second.post(path, headers=H, json=SENT_ASK).json() == before
         clock.now += 10.0
-        gone = second.post(path, headers=H, json=ASK)
+        gone = second.post(path, headers=H, json=SENT_ASK)
         assert gone.status_code == 409, gone.text
         todo = gone.json()["precompute"]
         assert second.post(todo["path"], headers=H, json=todo["body"]).status_code == 202
         _work(db_url, dask_client)
         clock.now += 10.0
-        fresh = first.post(path, headers=H, json=ASK).json()
+        fresh = first.post(path, headers=H, json=SENT_ASK).json()
         assert fresh["response_set_id"] not in (None, before["response_set_id"])
         # both processes now answer from the new set (its approach is the default 50 m, not the
         # old set's 10 m, so its numbers are its own), and alike
-        assert second.post(path, headers=H, json=ASK).json() == fresh
+        assert second.post(path, headers=H, json=SENT_ASK).json() == fresh
 
 
 def test_a_worker_resuming_a_job_computes_a_damaged_stored_block_again(db_url, dask_client):
@@ -206,7 +216,7 @@ def test_the_cache_holds_at_most_its_budget_and_evicts_the_least_recently_used(d
     # alone (81 km/h would read all three)
     low, middle, high = (float(v) for v in SMALL.speed_nodes_kmh())
     with _api(db_url, cache_dir=str(tmp_path / "probe")) as probe:
-        probe.post(path, headers=H, json={**ASK, "speed_kmh": low})
+        probe.post(path, headers=H, json={**SENT_ASK, "speed_kmh": low})
         one_block = probe.app.state.caches.blocks.directory_bytes()
         assert probe.app.state.caches.blocks.counts.db_blocks == 1
     assert one_block > 0
@@ -215,7 +225,7 @@ def test_the_cache_holds_at_most_its_budget_and_evicts_the_least_recently_used(d
         store = api.app.state.caches.blocks
         answers = {}
         for speed in (middle, low, high, middle, low, low):
-            r = api.post(path, headers=H, json={**ASK, "speed_kmh": speed})
+            r = api.post(path, headers=H, json={**SENT_ASK, "speed_kmh": speed})
             assert r.status_code == 200
             answers.setdefault(speed, r.json())
             assert r.json() == answers[speed]  # a block read again answers the same

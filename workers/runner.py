@@ -172,7 +172,26 @@ def run_job(
     with session_scope(url, timeout) as session:
         finish_job(session=session, job_id=job_id)
     log.info("job %s done", job_id)
+    _fill_histories(settings, job_id)
     return "done"
+
+
+def _fill_histories(settings: Settings, job_id: str) -> None:
+    """The finished set's histories for its bridge's stored profile (app.histories), so that the
+    first queries of that profile read no block.  Best effort: the job is done whatever happens
+    here, and the queries make what is missing."""
+    from app.models import ResponseSetRecord
+    from app.queries import Caches, fill_histories
+
+    try:
+        caches = Caches.for_settings(settings)
+        with session_for(settings) as session:
+            record = session.get(ResponseSetRecord, get_job(session=session, job_id=job_id).set_id)
+            if record is not None:
+                made = fill_histories(caches, session, record.bridge_id, [record.id])
+                log.info("job %s: histories of the stored profile made for %d speed nodes", job_id, made)
+    except Exception:
+        log.warning("job %s: histories of the stored profile not made", job_id, exc_info=True)
 
 
 def failure_reason(exc: Exception, attempts: int) -> str:

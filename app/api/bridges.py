@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
+import logging
 from typing import Annotated
 
 import anyio.to_thread
-from fastapi import APIRouter, Query, Request, Response
+from fastapi import APIRouter, BackgroundTasks, Query, Request, Response
 from pydantic import ValidationError
 from sqlalchemy.orm import Session
 from starlette.requests import ClientDisconnect
@@ -30,7 +31,10 @@ from app.mapping import bridge_public, job_public, profile_summary
 from app.physics.profile import MAX_PROFILE_OFFSET_M, ProfileError, RoadProfile, check_extent
 from app.precompute import DEFAULT_SPEED_RANGE_KMH, PrecomputeBudget, precompute_grid, request_precompute
 from app.profile_files import parse_csv_profile, parse_erd_profile
+from app.queries import Caches, fill_histories
+from app.settings import Settings
 
+log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/bridges", tags=["bridges"])
 CONTENT_TYPES = {
     "application/json": "a Profile object",
@@ -140,6 +144,7 @@ def _parse_profile(content_type: str, body: bytes, x0_m: float | None = None) ->
 async def put_profile(
     bridge_id: PathId,
     request: Request,
+    background: BackgroundTasks,
     settings: SettingsDep,
     _: AdminKey,
     x0_m: Annotated[
@@ -172,8 +177,19 @@ async def put_profile(
         return profile_summary(record)  # type: ignore[return-value]
 
     stored = await anyio.to_thread.run_sync(within_session, settings, store)
-    request.app.state.caches.forget_profile(bridge_id)
+    caches = request.app.state.caches
+    caches.forget_profile(bridge_id)
+    # the new version's histories, after the answer: its first queries then read no block
+    background.add_task(_fill_histories, settings, caches, bridge_id)
     return stored
+
+
+def _fill_histories(settings: Settings, caches: Caches, bridge_id: str) -> None:
+    try:
+        made = within_session(settings, lambda session: fill_histories(caches, session, bridge_id))
+        log.info("bridge %s: histories of its new profile made for %d speed nodes", bridge_id, made)
+    except Exception:  # derived data: the queries make what is missing
+        log.warning("bridge %s: histories of its new profile not made", bridge_id, exc_info=True)
 
 
 @router.post(

@@ -322,3 +322,12 @@ class BlockStoreOut(BaseModel):
         "files_replaced (damaged or foreign, made again), files_evicted, headers read, waits for a "
         "block another request was loading"
     )
+    history_bytes: int = Field(
+        0, description="the stored profiles' histories this process keeps now (BFD_HISTORY_BYTES bounds it)"
+    )
+    history_counts: dict[str, int] = Field(
+        default_factory=dict,
+        description="since this process started, speed nodes of stored profiles' histories: hits "
+        "(kept here), db_rows (read from the database), computed (made from their blocks and "
+        "stored), replaced (a stored row refused: damaged or made from another block)",
+    )

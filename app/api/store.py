@@ -1,5 +1,6 @@
-"""/v1/block-store: what the answering process's block store holds and has done (admin), for
-operators sizing BFD_CACHE_BYTES and for the network benchmark."""
+"""/v1/block-store: what the answering process's block and history stores hold and have done
+(admin), for operators sizing BFD_CACHE_BYTES and BFD_HISTORY_BYTES, and for the network
+benchmark."""
 
 from __future__ import annotations
 
@@ -30,4 +31,6 @@ def get_block_store(request: Request, _: AdminKey) -> BlockStoreOut:
         directory_bytes=store.directory_bytes(),
         mapped_bytes=store.mapped_bytes,
         counts=dataclasses.asdict(store.counts),
+        history_bytes=request.app.state.caches.histories.kept_bytes,
+        history_counts=dataclasses.asdict(request.app.state.caches.histories.counts),
     )

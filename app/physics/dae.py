@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import weakref
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal
 
@@ -260,10 +261,11 @@ def _rows_at(blocks: list[AnyBlock], weights: np.ndarray, z: list[np.ndarray], r
 
 
 def node_histories(rs: ResponseSet, s: np.ndarray, speed_indices: np.ndarray) -> np.ndarray:
-    """(len(speed_indices), P, rows): the moment / M0 of (18) at speed and damping nodes, all rows."""
+    """(len(speed_indices), P, rows) float32: the moment / M0 of (18) at speed and damping nodes,
+    all rows.  For one profile these are all a query needs (`dae_curve`'s ``histories``)."""
     blocks = _blocks(rs, speed_indices)
     z = _node_vectors(rs, s, blocks)
-    return np.stack([_rows_at([b], np.ones(1), [zi], slice(None)) for b, zi in zip(blocks, z, strict=True)])
+    return np.stack([b.rows_dot(slice(None), zi) for b, zi in zip(blocks, z, strict=True)])
 
 
 def histories_at_speed(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> np.ndarray:
@@ -325,6 +327,43 @@ def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndar
     return np.concatenate(parts, axis=1), np.concatenate(rows)
 
 
+def _negative_weight(rs: ResponseSet) -> float:
+    """``N = sup over the damping range of the sum of the negative damping weights`` (0.54 for the
+    default grid's 7 nodes), from 4001 dampings and a margin for the rest."""
+    if "negative_weight" not in rs._cache:
+        g = rs.grid
+        theta = np.linspace(g.theta(g.damping_min_kns_m), g.theta(g.damping_max_kns_m), 4001)
+        L = damping_weights(rs, g.damping_scale_kns_m * theta / (1.0 - theta))
+        rs._cache["negative_weight"] = float(np.clip(-L, 0.0, None).sum(axis=1).max()) * 1.01 + 1e-3
+    return float(rs._cache["negative_weight"])
+
+
+def _rows_that_count(rs: ResponseSet, H: np.ndarray, window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The window rows and the rows outside it that can change the DAE or the window flag at some
+    damping of the range; H (speeds, P, rows) at the damping nodes.
+
+    A bound, not a heuristic: the damping weights sum to 1, so with ``hi``, ``lo`` the largest and
+    smallest node value of a row and ``N`` from `_negative_weight`, the row's moment at any damping
+    lies in ``[lo - N (hi - lo), hi + N (hi - lo)]``.  The window's DAE is at least the largest
+    lower end over its rows; a window row whose upper end is below that never holds it, and a row
+    outside never matters when its upper end is below that less `WINDOW_MARGIN`.  (On the rough
+    roads of benchmarks/dae_rows.py this leaves about a fifth of the rows.)"""
+    n = _negative_weight(rs)
+    hi, lo = H.max(axis=1), H.min(axis=1)  # (speeds, rows)
+    upper = (hi + n * (hi - lo)).max(axis=0)
+    floor = float((lo - n * (hi - lo))[:, window].max()) - 1e-9 if window.any() else -np.inf
+    inside = np.flatnonzero(window & (upper >= floor))
+    outside = np.flatnonzero(~window & (upper >= floor - WINDOW_MARGIN))
+    return inside, outside
+
+
+def _history(histories: Mapping[int, np.ndarray], speed_index: int) -> np.ndarray:
+    found = histories.get(speed_index)
+    if found is None:
+        raise ResponseError(f"no histories were given for speed node {speed_index}")
+    return found
+
+
 def _refine(
     f, c_grid: np.ndarray, curve: np.ndarray, extra_c: float, rounds: int = 2, points: int = 21
 ) -> tuple[float, float, float]:
@@ -355,6 +394,7 @@ def dae_curve(
     *,
     passive_damping_kns_m: float = 10.0,
     speed_uncertainty_kmh: float = 0.0,
+    histories: Mapping[int, np.ndarray] | None = None,
 ) -> DaeResult:
     """DAE against damping, its minimiser ``c_hat`` and the passive DAE (notes §4).
 
@@ -365,6 +405,11 @@ def dae_curve(
     speed_kmh : the truck's speed, within the set's range.
     passive_damping_kns_m : the damping to compare with (the paper's 10 kNs/m).
     speed_uncertainty_kmh : half-width of a speed band; > 0 minimises the worst DAE over the band.
+    histories : `node_histories` of this profile by speed node, at least at the query's stencil
+        (`stencil_nodes`).  Given, the query reads no block: every row of (18) is already summed
+        over the columns, so the DAE is the max over all rows (no `peak_rows` selection), and a
+        query costs the interpolation alone.  A stored profile's histories are kept for this
+        (app.histories): they do not depend on the speed or damping asked.
     """
     g = rs.grid
     if not (
@@ -384,23 +429,30 @@ def dae_curve(
         raise ResponseError(
             f"the response set is incomplete: speed nodes {rs.missing_speed_indices()} are missing"
         )
-    s = ramp_scale_factors(rs, profile)
     band: tuple[float, float] | None = None
     if speed_uncertainty_kmh > 0:
         band = (speed_kmh - speed_uncertainty_kmh, speed_kmh + speed_uncertainty_kmh)
         stencils = _band_stencils(rs, speed_kmh, speed_uncertainty_kmh)
         used = np.unique(np.concatenate([i for i, _ in stencils]))
-        at_nodes = node_histories(rs, s, used)
+        if histories is None:
+            at_nodes = node_histories(rs, ramp_scale_factors(rs, profile), used)
+        else:
+            at_nodes = np.stack([_history(histories, int(i)) for i in used])
         where = {int(i): k for k, i in enumerate(used)}
         H = np.stack([np.tensordot(w, at_nodes[[where[int(j)] for j in i]], axes=1) for i, w in stencils])
         window = rs.layout.in_window
-    else:
-        rows_h, rows = peak_rows(rs, s, speed_kmh)
+    elif histories is None:
+        rows_h, rows = peak_rows(rs, ramp_scale_factors(rs, profile), speed_kmh)
         H = rows_h[None]  # (1, P, rows)
         window = rs.layout.in_window[rows]
+    else:
+        idx, w = speed_weights(rs, speed_kmh)
+        H = np.tensordot(w, np.stack([_history(histories, int(i)) for i in idx]), axes=1)[None]
+        window = rs.layout.in_window
 
-    n_in = int(window.sum())
-    H = np.concatenate([H[:, :, window], H[:, :, ~window]], axis=2)  # window rows first
+    inside_rows, outside_rows = _rows_that_count(rs, H, window)
+    n_in = len(inside_rows)
+    H = H[:, :, np.concatenate([inside_rows, outside_rows])]  # window rows first
 
     def worst(L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # (c, P) weights -> DAE over the window and over the coarse rows outside, worst over speeds

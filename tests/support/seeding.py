@@ -36,6 +36,15 @@ def run_jobs(db_url: str, threads: int = 2) -> None:
         run(Settings(database_url=db_url, worker_poll_s=0.05), client=client, until_idle=True)
 
 
+def seeded_profile_body() -> dict[str, Any]:
+    """The profile `seed_small_set` stores, as a request body's ``profile``: a query that sends it
+    reads the set's blocks (one that sends none reads the stored profile's histories)."""
+    from app.physics.synthesis import synthesize_profile
+
+    p = synthesize_profile(22.0, roughness="B", seed=5, x0_m=-11.0)
+    return {"x0_m": p.x0_m, "dx_m": p.dx_m, "elevation_m": p.elevation_m.tolist()}
+
+
 def seed_small_set(db_url: str, grid: Any = None) -> str:
     """The paper bridge with a class-B profile and a finished small response set; its id."""
     from app.catalog import add_profile, create_bridge
