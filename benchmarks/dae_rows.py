@@ -7,6 +7,8 @@
 2. With the response set (SET, default benchmarks/.cache/default-set.bfdrs): the two-stage row
    evaluation against all rows on 60 very rough cases, for the default margin and for none, with
    the query time of each.
+3. The stored-profile query (the profile's histories, every row) against the full evaluation, on
+   those 60 cases and the 54 of benchmarks/dae_accuracy.py.
 """
 
 # first: one BLAS thread, for this process and those it starts, before numpy loads
@@ -94,6 +96,53 @@ def two_stage(path: Path) -> None:
     dae.COARSE_MARGIN = default
 
 
+def histories_against_full(path: Path) -> None:
+    """The stored-profile query (`dae_curve` with the profile's histories, every row, the rows
+    bound by `_rows_that_count`) against the full evaluation (every row at 81 dampings, then the
+    blocks' query's own optimum), on the 60 very rough cases above and the 54 of
+    benchmarks/dae_accuracy.py at random speeds between nodes."""
+    from dae_accuracy import profiles
+
+    rs = decode_set(path.read_bytes())
+    _, L = dae._curve_dampings(rs)
+    rng = np.random.default_rng(11)
+    cases = [
+        (synthesize_profile(60.0, roughness="D", seed=100 + k, x0_m=-50.0), 60.0 + 0.37 * k)
+        for k in range(40)
+    ]
+    cases += [
+        (
+            with_pothole(
+                synthesize_profile(60.0, roughness="B", seed=300 + k, x0_m=-50.0), 3.0 + 0.1 * k, 0.5, 0.05
+            ),
+            60.0 + k,
+        )
+        for k in range(20)
+    ]
+    cases += [(p, float(rng.uniform(60.5, 119.5))) for _, p in profiles(54)]
+    worst_curve, worst_dae, worst_c, kept, times = 0.0, 0.0, 0.0, [], []
+    for profile, v in cases:
+        s = dae.ramp_scale_factors(rs, profile)
+        every = dae.histories_at_speed(rs, s, v)
+        hist = dict(enumerate(dae.node_histories(rs, s, np.arange(rs.grid.n_speeds))))
+        t = time.perf_counter()
+        got = dae.dae_curve(rs, profile, v, histories=hist)
+        times.append(time.perf_counter() - t)
+        blocks = dae.dae_curve(rs, profile, v)
+        worst_curve = max(worst_curve, float(np.abs(got.dae - (L @ every).max(axis=1)).max()))
+        worst_dae = max(worst_dae, abs(got.dae_optimal - blocks.dae_optimal))
+        worst_c = max(worst_c, abs(got.optimal_damping_kns_m - blocks.optimal_damping_kns_m))
+        inside, outside = dae._rows_that_count(rs, every[None], rs.layout.in_window)
+        kept.append(len(inside) + len(outside))
+    print(
+        f"stored-profile query (histories) on {len(cases)} cases: largest difference from the full "
+        f"evaluation's curve {worst_curve:.1e}; from the blocks' query: DAE {worst_dae:.1e}, c_hat "
+        f"{worst_c:.1e} kNs/m; rows kept by the bound median {statistics.median(kept):.0f}, max {max(kept)} "
+        f"(of {rs.layout.n_rows}); query median {statistics.median(times) * 1e3:.2f} ms"
+    )
+
+
 if __name__ == "__main__":
     sampling()
     two_stage(Path(sys.argv[1]) if len(sys.argv) > 1 else CACHE)
+    histories_against_full(Path(sys.argv[1]) if len(sys.argv) > 1 else CACHE)

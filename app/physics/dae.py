@@ -164,12 +164,11 @@ def speed_weights(rs: ResponseSet, speed_kmh: float) -> tuple[np.ndarray, np.nda
         return np.array([nearest]), np.ones(1)
     order = min(4, n)
     first = min(max(math.floor(t) - (order // 2 - 1), 0), n - order)
-    idx = np.arange(first, first + order)
-    # nodes uniform in log(speed): the Lagrange weights in node-index units of log(speed)
-    d = t - idx
-    others = ~np.eye(order, dtype=bool)
-    w = np.prod(np.where(others, d[None, :] / (idx[:, None] - idx[None, :] + ~others), 1.0), axis=1)
-    return idx, w
+    nodes = range(first, first + order)
+    # nodes uniform in log(speed): the Lagrange weights in node-index units of log(speed) (in
+    # Python: for 4 nodes numpy's calls cost 4x the arithmetic)
+    w = [math.prod((t - j) / (i - j) for j in nodes if j != i) for i in nodes]
+    return np.arange(first, first + order), np.array(w)
 
 
 def damping_weights(rs: ResponseSet, damping_kns_m: np.ndarray | list[float]) -> np.ndarray:
@@ -447,7 +446,8 @@ def dae_curve(
         window = rs.layout.in_window[rows]
     else:
         idx, w = speed_weights(rs, speed_kmh)
-        H = np.tensordot(w, np.stack([_history(histories, int(i)) for i in idx]), axes=1)[None]
+        at_nodes = np.stack([_history(histories, int(i)) for i in idx])
+        H = (w @ at_nodes.reshape(len(idx), -1)).reshape(1, *at_nodes.shape[1:])
         window = rs.layout.in_window
 
     inside_rows, outside_rows = _rows_that_count(rs, H, window)
