@@ -316,6 +316,10 @@ class BlockStore:
                     i for i in missing if not self._hit(set_id, i) and not self._from_file(header, set_id, i)
                 ]
                 if still:
+                    # the caller's connection goes back to the pool first: requests waiting here
+                    # for loads that each open their own must not hold every connection (seen: 16
+                    # cold requests held the pool's 15 and waited 30 s for one)
+                    session.commit()
                     self._from_database(session, header, set_id, still)
         with self._lock:
             found = {i: m.block for i in wanted if (m := self._maps.get((set_id, i))) is not None}

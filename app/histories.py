@@ -100,6 +100,7 @@ class HistoryStore:
             found.update(stored)
             still = [i for i in missing if i not in stored]
             if still:
+                session.commit()  # no connection held while the blocks load (`BlockStore.ensure`)
                 found.update(self._compute(session, blocks, rs, set_id, profile_id, profile, still, digests))
         return found
 

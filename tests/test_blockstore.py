@@ -337,6 +337,34 @@ def test_a_query_reads_the_blocks_it_was_given_even_once_the_process_let_them_go
         assert got.dae.tolist() == expected["curve"]["dae"]
 
 
+def test_a_request_waiting_for_its_loads_holds_no_connection_they_need(db_url, tmp_path):
+    """A pool of one connection, held by the request's session (it has read something): the loads
+    of its blocks, each on its own session, need that connection.  Without giving it back first
+    this waited out the pool's timeout (and, under load, every request held one)."""
+    from contextlib import contextmanager
+
+    from sqlalchemy import create_engine, select
+    from sqlalchemy.orm import sessionmaker
+
+    from app.models import ResponseSetRecord
+
+    seed_small_set(db_url)
+    engine = create_engine(db_url, pool_size=1, max_overflow=0, pool_timeout=3)
+    factory = sessionmaker(engine)
+
+    @contextmanager
+    def opener():
+        with factory() as session, session.begin():
+            yield session
+
+    store = blockstore.BlockStore(tmp_path / "host", 2**30, opener)
+    with factory() as session:
+        set_id = session.scalars(select(ResponseSetRecord.id)).one()  # the connection is now held
+        blocks = store.ensure(session, set_id, [0, 1, 2])
+    assert sorted(blocks) == [0, 1, 2] and store.counts.db_blocks == 3
+    engine.dispose()
+
+
 def test_two_processes_of_a_host_read_a_missing_block_once(db_url, tmp_path, monkeypatch):
     """Two stores over one directory open their own lock files, as two processes would."""
     bridge_id = seed_small_set(db_url)
