@@ -63,6 +63,23 @@ def session_scope(url: str, timeout_s: float = 5.0) -> Iterator[Session]:
         session.close()
 
 
+class NeedsDatabase(Exception):
+    """What `MEMORY_ONLY` raises when the work it stands in for would read the database."""
+
+
+class _MemoryOnly:
+    """A stand-in for a session, for work that should run only if everything it reads is in
+    memory (an API process's caches): its first use of the session raises `NeedsDatabase`, before
+    any I/O, and the caller runs the work again with a real session in a thread.  The same code
+    runs both ways, so no second copy of the lookups can drift from the first."""
+
+    def __getattr__(self, name: str) -> Any:
+        raise NeedsDatabase(name)
+
+
+MEMORY_ONLY: Session = _MemoryOnly()  # type: ignore[assignment]
+
+
 def session_for(settings: Settings) -> AbstractContextManager[Session]:
     """`session_scope` on the settings' database."""
     return session_scope(settings.database_url, settings.database_timeout_s)

@@ -93,7 +93,7 @@ class HistoryStore:
                 if kept is not None and kept[0] == digests.get(i):
                     self._kept.move_to_end((set_id, profile_id, i))
                     found[i] = kept[1]
-            self.counts.hits += len(found)
+        hits = len(found)
         missing = [i for i in wanted if i not in found]
         if missing:
             stored = self._from_database(session, rs, set_id, profile_id, missing, digests)
@@ -102,6 +102,8 @@ class HistoryStore:
             if still:
                 session.commit()  # no connection held while the blocks load (`BlockStore.ensure`)
                 found.update(self._compute(session, blocks, rs, set_id, profile_id, profile, still, digests))
+        with self._lock:  # counted once the lookup has succeeded: an attempt from memory alone may not
+            self.counts.hits += hits
         return found
 
     def fill(

@@ -92,7 +92,16 @@ def build_database(url: str) -> str:
 
 
 def wrk(base: str, script: Path, connections: int, seconds: int) -> str:
-    command = ["wrk", f"-t{min(2, connections)}", f"-c{connections}", f"-d{seconds}s", "--latency", "-s", str(script), base]
+    command = [
+        "wrk",
+        f"-t{min(2, connections)}",
+        f"-c{connections}",
+        f"-d{seconds}s",
+        "--latency",
+        "-s",
+        str(script),
+        base,
+    ]
     return subprocess.run(command, capture_output=True, text=True).stdout
 
 

@@ -198,3 +198,72 @@ def test_fill_makes_every_node_and_a_store_keeps_at_most_its_bound(db_url, tmp_p
     assert [r.speed_index for r in _rows(db_url)] == [0, 1, 2]
     idx, w = speed_weights(rs, SPEED)
     assert sorted(kept) == sorted(idx.tolist())
+
+
+def test_a_warm_stored_profile_query_runs_without_a_thread_hop_and_answers_the_same(
+    db_url, tmp_path, monkeypatch
+):
+    """The thin path (app.api.compute): with its lookups and histories in memory a stored
+    profile's query is prepared and answered on the event loop; anything missing sends it to a
+    thread with a real session, the same code, the same answer."""
+    import anyio.to_thread
+
+    import app.api.compute as compute
+
+    bridge_id = seed_small_set(db_url)
+    hops: list[str] = []
+    run_sync = anyio.to_thread.run_sync
+
+    async def counted(fn, *args, **kwargs):
+        hops.append(getattr(fn, "__name__", type(fn).__name__))
+        return await run_sync(fn, *args, **kwargs)
+
+    monkeypatch.setattr(compute.anyio.to_thread, "run_sync", counted)
+    with _app(db_url, tmp_path / "host") as api:
+        caches = api.app.state.caches
+        cold = _stored(api, bridge_id)
+        assert hops, "a cold query reads the database in a thread"
+        hops.clear()
+        warm = _stored(api, bridge_id)
+        assert hops == []
+        assert warm == cold
+        assert caches.histories.counts.hits == 3
+        caches.lookups.clear()  # as after LOOKUP_TTL_S: the lookups are read again, in a thread
+        again = _stored(api, bridge_id)
+        assert len(hops) == 1 and again == cold
+        assert caches.histories.counts.hits == 6
+        hops.clear()
+        # a robust query's arithmetic (~10x a plain one) stays off the event loop
+        _stored(api, bridge_id, 81.0, speed_uncertainty_kmh=0.5)
+        assert hops == ["answer"]
+        hops.clear()
+        sent = _ask(api, bridge_id, SPEED)  # a sent profile reads blocks: always in threads
+        assert len(hops) == 2
+    np.testing.assert_allclose(warm["curve"]["dae"], sent["curve"]["dae"], rtol=1e-6)
+
+
+def test_memory_only_work_stops_before_the_database_and_leaves_no_trace(db_url, tmp_path):
+    from app.db import MEMORY_ONLY, NeedsDatabase
+    from app.queries import prepare_optimal_damping
+
+    bridge_id = seed_small_set(db_url)
+    with pytest.raises(NeedsDatabase):
+        MEMORY_ONLY.execute(select(ResponseSetRecord))
+    with _app(db_url, tmp_path / "host") as api:
+        caches = api.app.state.caches
+        ask = dict(
+            caches=caches,
+            bridge_id=bridge_id,
+            vehicle_id=TRUCK,
+            profile=None,
+            speed_kmh=SPEED,
+            passive_damping_kns_m=15.0,
+        )
+        with pytest.raises(NeedsDatabase):
+            prepare_optimal_damping(MEMORY_ONLY, **ask)
+        # nothing half-loaded was remembered: the real query reads what a first query reads
+        assert caches.histories.counts.hits == 0 and caches.blocks.counts.headers == 0
+        expected = _stored(api, bridge_id)
+        prepared = prepare_optimal_damping(MEMORY_ONLY, **ask)
+        assert prepared.histories is not None and sorted(prepared.histories) == [0, 1, 2]
+        assert prepared.response_set_id == expected["response_set_id"]

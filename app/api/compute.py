@@ -24,7 +24,7 @@ from app.api.schemas import (
     VerifyOut,
     VerifyResult,
 )
-from app.db import within_session
+from app.db import MEMORY_ONLY, NeedsDatabase, within_session
 from app.keys import Principal
 from app.physics.verify import sweep_daf
 from app.queries import answer as answer_query
@@ -110,25 +110,38 @@ async def optimal_damping(
 ) -> OptimalDampingOut:
     if body.speed_uncertainty_kmh > 0:
         _charge(request, ROBUST_QUERY_TOKENS - 1, "a robust query")
-    # the lookups and any cold block read run before the lane: a query waits in it only for
-    # arithmetic on mapped blocks, never behind another bridge's database read
-    prepared = await anyio.to_thread.run_sync(
-        partial(
-            within_session,
-            settings,
-            prepare_optimal_damping,
-            request.app.state.caches,
-            bridge_id,
-            body.vehicle_id,
-            body.profile.raw() if body.profile is not None else None,
-            body.speed_kmh,
-            passive_damping_kns_m=body.passive_damping_kns_m,
-            speed_uncertainty_kmh=body.speed_uncertainty_kmh,
-        )
+    caches = request.app.state.caches
+    sent = body.profile.raw() if body.profile is not None else None
+    query = partial(
+        prepare_optimal_damping,
+        caches=caches,
+        bridge_id=bridge_id,
+        vehicle_id=body.vehicle_id,
+        profile=sent,
+        speed_kmh=body.speed_kmh,
+        passive_damping_kns_m=body.passive_damping_kns_m,
+        speed_uncertainty_kmh=body.speed_uncertainty_kmh,
     )
+    prepared = None
+    if sent is None:
+        # a stored profile's query usually finds its lookups and histories in this process's
+        # memory: then it is prepared here, in microseconds, without a thread hop (each costs a
+        # GIL hand-off; they were most of a request's CPU outside the query, benchmarks/README.md)
+        try:
+            prepared = query(session=MEMORY_ONLY)
+        except NeedsDatabase:
+            pass
+    if prepared is None:
+        # the lookups and any cold block read run before the lane: a query waits in it only for
+        # arithmetic on mapped blocks, never behind another bridge's database read
+        prepared = await anyio.to_thread.run_sync(partial(within_session, settings, query))
     lane: Lane = request.app.state.lanes["query"]
     async with lane.turn(_fair_key(principal), _gone(request)):
-        answer = await anyio.to_thread.run_sync(answer_query, prepared)
+        if prepared.histories is not None and not prepared.speed_uncertainty_kmh:
+            # a stored profile at one speed: ~0.3 ms of arithmetic on a few rows, less than a hand-off
+            answer = answer_query(prepared)
+        else:
+            answer = await anyio.to_thread.run_sync(answer_query, prepared)
     result = answer.result
     return OptimalDampingOut(
         damping_kns_m=result.optimal_damping_kns_m,
