@@ -13,9 +13,10 @@ the histories of a node are made once, from its block read through the block sto
   deleted and made again, never served;
 * kept in each process, least recently used first out, up to ``max_bytes`` (BFD_HISTORY_BYTES).
 
-So a cold query of a stored profile reads 4 x 26 KB from the database, or nothing, and no block;
-only the first query of a (set, profile, node) on any host reads its block.  `fill` makes every
-node's histories ahead (after a precompute, after an upload), so that none has to wait for that.
+So a cold query of a stored profile reads 4 x 26 KB from the database, or nothing, and no block.
+`fill` makes every node's histories ahead (after a precompute, after an upload); a query that
+finds a node's missing all the same (a fill not finished, or failed) answers from the blocks as a
+sent profile's does, and the process makes them in the background (`make_later`).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import logging
 import threading
 from collections import OrderedDict
 from collections.abc import Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,7 +40,7 @@ from app.blockstore import BlockStore
 from app.models import ProfileHistoryRecord
 from app.physics.dae import node_histories, ramp_scale_factors
 from app.physics.profile import RoadProfile
-from app.physics.responses import ResponseSet
+from app.physics.responses import QueryError, ResponseSet
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +51,7 @@ class HistoryCounts:
 
     hits: int = 0  # nodes found in this process
     db_rows: int = 0  # nodes read from the database
-    computed: int = 0  # nodes made from their blocks (and stored)
+    computed: int = 0  # nodes made from their blocks (and stored), after a query or by `fill`
     replaced: int = 0  # stored rows refused (checksum, size, or another block) and made again
 
 
@@ -65,6 +67,12 @@ class HistoryStore:
         # (set, profile, node) -> (the block's SHA-256 they came from, histories)
         self._kept: OrderedDict[tuple[str, str, int], tuple[str, np.ndarray]] = OrderedDict()
         self._bytes = 0
+        # background making (`make_later`): nodes on their way, tasks not finished
+        self._pending: set[tuple[str, str, int]] = set()
+        self._queued = 0
+        self._idle = threading.Event()
+        self._idle.set()
+        self._maker = ThreadPoolExecutor(1, thread_name_prefix="bfd-histories")
 
     @property
     def kept_bytes(self) -> int:
@@ -77,13 +85,11 @@ class HistoryStore:
         rs: ResponseSet,
         set_id: str,
         profile_id: str,
-        profile: RoadProfile,
         speed_indices: Iterable[int],
-    ) -> dict[int, np.ndarray]:
-        """The histories of these nodes for the profile: kept, stored, or made from the blocks
-        (which `blocks` reads, raising its `CorruptedSet` for a bad one).  ``rs`` is the set as
-        `BlockStore.response_set` gives it; a profile that does not cover it raises the query's
-        `QueryError` (naming ``profile``)."""
+    ) -> dict[int, np.ndarray] | None:
+        """The histories of these nodes for the profile, kept or stored; None if any node's are
+        neither (the query then reads blocks, and `make_later` makes them).  ``rs`` is the set as
+        `BlockStore.response_set` gives it."""
         digests = blocks.block_digests(session, set_id)
         wanted = sorted({int(i) for i in speed_indices})
         found: dict[int, np.ndarray] = {}
@@ -98,13 +104,78 @@ class HistoryStore:
         if missing:
             stored = self._from_database(session, rs, set_id, profile_id, missing, digests)
             found.update(stored)
-            still = [i for i in missing if i not in stored]
-            if still:
-                session.commit()  # no connection held while the blocks load (`BlockStore.ensure`)
-                found.update(self._compute(session, blocks, rs, set_id, profile_id, profile, still, digests))
+            if len(found) < len(wanted):
+                return None
         with self._lock:  # counted once the lookup has succeeded: an attempt from memory alone may not
             self.counts.hits += hits
         return found
+
+    def make_later(
+        self,
+        blocks: BlockStore,
+        rs: ResponseSet,
+        set_id: str,
+        profile_id: str,
+        profile: RoadProfile,
+        speed_indices: Iterable[int],
+    ) -> None:
+        """Make and store these nodes' histories in this process's background thread, after the
+        query that found them missing has answered from its blocks: making them costs a query
+        ~5x its blocks' arithmetic and a write (measured: a cold query's p99 203 ms against 76 ms
+        when the request made them), and is done once for every host.  A node already on its way
+        is not asked twice; past `MAX_PENDING` nodes the rest are left to later queries."""
+        with self._lock:
+            todo = [
+                i
+                for i in sorted({int(i) for i in speed_indices})
+                if (set_id, profile_id, i) not in self._pending and (set_id, profile_id, i) not in self._kept
+            ]
+            if not todo or len(self._pending) + len(todo) > MAX_PENDING:
+                return
+            self._pending.update((set_id, profile_id, i) for i in todo)
+            self._idle.clear()
+            self._queued += 1
+        self._maker.submit(self._make, blocks, rs, set_id, profile_id, profile, todo)
+
+    def settle(self, timeout_s: float = 60.0) -> bool:
+        """Wait until the background thread has made what it was given (tests, benchmarks)."""
+        return self._idle.wait(timeout_s)
+
+    def _make(
+        self,
+        blocks: BlockStore,
+        rs: ResponseSet,
+        set_id: str,
+        profile_id: str,
+        profile: RoadProfile,
+        speed_indices: list[int],
+    ) -> None:
+        try:
+            with blocks.open_session() as session:
+                digests = blocks.block_digests(session, set_id)
+                have = set(
+                    session.scalars(
+                        select(ProfileHistoryRecord.speed_index).where(
+                            ProfileHistoryRecord.set_id == set_id,
+                            ProfileHistoryRecord.profile_id == profile_id,
+                            ProfileHistoryRecord.speed_index.in_(speed_indices),
+                        )
+                    )
+                )
+                todo = [i for i in speed_indices if i not in have]  # another process may have
+                if todo:
+                    session.commit()  # no connection held while the blocks load
+                    self._compute(session, blocks, rs, set_id, profile_id, profile, todo, digests)
+        except QueryError as exc:  # the profile does not cover the set: the query said so (422)
+            log.info("histories of set %s, profile %s not made: %s", set_id, profile_id, exc)
+        except Exception:  # derived data, made again by a later query; a bad block is the queries' to report
+            log.exception("histories of set %s, profile %s not made", set_id, profile_id)
+        finally:
+            with self._lock:
+                self._pending.difference_update((set_id, profile_id, i) for i in speed_indices)
+                self._queued -= 1
+                if self._queued == 0:
+                    self._idle.set()
 
     def fill(
         self,
@@ -235,6 +306,8 @@ class HistoryStore:
 
 # nodes whose blocks `HistoryStore.fill` maps at once
 FILL_BLOCKS_AT_ONCE = 4
+# nodes a process makes in the background at most waiting at once (`HistoryStore.make_later`)
+MAX_PENDING = 256
 
 
 def _digest(data: bytes) -> str:

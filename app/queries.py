@@ -212,13 +212,13 @@ def prepare_optimal_damping(
     block (read from the database) never holds up the queries whose blocks are mapped."""
     road, version, profile_id = road_profile(session, caches, bridge_id, vehicle_id, profile)
     set_id = covering_set(session, caches, bridge_id, vehicle_id, speed_kmh, speed_uncertainty_kmh)
-    histories = None
-    if profile_id is None:
-        rs = response_set(session, caches, set_id, speed_kmh, speed_uncertainty_kmh)
+    found = None
+    if profile_id is not None:
+        found = stored_histories(session, caches, set_id, profile_id, road, speed_kmh, speed_uncertainty_kmh)
+    if found is not None:
+        rs, histories = found
     else:
-        rs, histories = stored_histories(
-            session, caches, set_id, profile_id, road, speed_kmh, speed_uncertainty_kmh
-        )
+        rs, histories = response_set(session, caches, set_id, speed_kmh, speed_uncertainty_kmh), None
     return PreparedQuery(
         caches, rs, road, speed_kmh, passive_damping_kns_m, speed_uncertainty_kmh, set_id, version, histories
     )
@@ -232,18 +232,19 @@ def stored_histories(
     profile: RoadProfile,
     speed_kmh: float,
     speed_uncertainty_kmh: float = 0.0,
-) -> tuple[ResponseSet, dict[int, np.ndarray]]:
-    """The set (no block mapped) and the stored profile's histories at the query's speed nodes;
-    a block read for them that fails its checksum withdraws the set, as in `response_set`."""
-    with _withdrawing(caches):
-        rs = caches.blocks.response_set(session, set_id)
-        try:
-            nodes = stencil_nodes(rs, speed_kmh, speed_uncertainty_kmh)
-            histories = caches.histories.ensure(
-                session, caches.blocks, rs, set_id, profile_id, profile, nodes.tolist()
-            )
-        except QueryError as exc:
-            raise Invalid(exc.argument, str(exc)) from None
+) -> tuple[ResponseSet, dict[int, np.ndarray]] | None:
+    """The set (no block mapped) and the stored profile's histories at the query's speed nodes,
+    or None when some are not made yet: they are then made in the background, and the query reads
+    the blocks (`response_set`)."""
+    rs = caches.blocks.response_set(session, set_id)
+    try:
+        nodes = stencil_nodes(rs, speed_kmh, speed_uncertainty_kmh).tolist()
+    except QueryError as exc:
+        raise Invalid(exc.argument, str(exc)) from None
+    histories = caches.histories.ensure(session, caches.blocks, rs, set_id, profile_id, nodes)
+    if histories is None:
+        caches.histories.make_later(caches.blocks, rs, set_id, profile_id, profile, nodes)
+        return None
     return rs, histories
 
 

@@ -63,17 +63,23 @@ def test_a_stored_profiles_answer_is_the_blocks_and_its_histories_are_made_once(
     bridge_id = _seed_without_histories(db_url)
     with _app(db_url, tmp_path / "host") as api:
         caches = api.app.state.caches
-        got = _stored(api, bridge_id)
-        assert got["profile_version"] == 1
+        # none made yet: the answer comes from the blocks, the histories are made after it
+        first = _stored(api, bridge_id)
+        assert caches.histories.settle()
         assert caches.histories.counts.computed == 3 and caches.blocks.counts.db_blocks == 3
+        got = _stored(api, bridge_id)
+        assert caches.histories.counts.hits == 3
+        assert got["profile_version"] == first["profile_version"] == 1
         # the same profile sent: the blocks' two-stage query
         sent = _ask(api, bridge_id, SPEED)
+        assert first == {**sent, "profile_version": 1}  # the same arithmetic on the same blocks
         np.testing.assert_allclose(got["curve"]["dae"], sent["curve"]["dae"], rtol=1e-6)
         assert got["dae"] == pytest.approx(sent["dae"], rel=1e-6)
         assert got["damping_kns_m"] == pytest.approx(sent["damping_kns_m"], abs=0.01)
         again = _stored(api, bridge_id, NODES[1])  # a node already made
-        assert caches.histories.counts.computed == 3 and caches.histories.counts.hits == 1
+        assert caches.histories.counts.computed == 3 and caches.histories.counts.hits == 4
         assert again["speed_kmh"] == NODES[1]
+        assert caches.blocks.counts.db_blocks == 3
     rows = _rows(db_url)
     assert [r.speed_index for r in rows] == [0, 1, 2]
     # what is stored is (18) summed over the columns, computed here from the set decoded whole
@@ -91,6 +97,8 @@ def test_a_stored_profiles_answer_is_the_blocks_and_its_histories_are_made_once(
 def test_another_process_answers_from_the_stored_rows_and_reads_no_block(db_url, tmp_path):
     bridge_id = _seed_without_histories(db_url)
     with _app(db_url, tmp_path / "one") as first:
+        _stored(first, bridge_id)
+        assert first.app.state.caches.histories.settle()
         a = _stored(first, bridge_id)
     with _app(db_url, tmp_path / "other host") as second:
         b = _stored(second, bridge_id)
@@ -125,9 +133,13 @@ def test_a_damaged_or_stale_row_is_made_again_never_served(db_url, tmp_path, dam
             update(ProfileHistoryRecord).where(ProfileHistoryRecord.speed_index == 1).values(**change)
         )
     with _app(db_url, tmp_path / "two") as second:
-        got = _stored(second, bridge_id)
+        served = _stored(second, bridge_id)  # from the blocks: a refused row is never served
+        assert second.app.state.caches.histories.settle()
         counts = second.app.state.caches.histories.counts
         assert (counts.replaced, counts.db_rows, counts.computed) == (1, 2, 1)
+        assert second.app.state.caches.blocks.counts.db_blocks == 3
+        got = _stored(second, bridge_id)
+    assert served["dae"] == pytest.approx(expected["dae"], rel=1e-6)
     assert got == expected
     assert {r.speed_index: (r.data, r.sha256) for r in _rows(db_url)} == good  # stored again
 
@@ -169,9 +181,12 @@ def test_a_new_profile_version_gets_its_own_histories(db_url, tmp_path):
 def test_a_robust_query_of_a_stored_profile_reads_the_bands_histories(db_url, tmp_path):
     bridge_id = _seed_without_histories(db_url)
     with _app(db_url, tmp_path / "host") as api:
-        got = _stored(api, bridge_id, 81.0, speed_uncertainty_kmh=0.5)
-        sent = _ask(api, bridge_id, 81.0, speed_uncertainty_kmh=0.5)
+        _stored(api, bridge_id, 81.0, speed_uncertainty_kmh=0.5)
+        assert api.app.state.caches.histories.settle()
         assert api.app.state.caches.histories.counts.computed == 3
+        got = _stored(api, bridge_id, 81.0, speed_uncertainty_kmh=0.5)
+        assert api.app.state.caches.histories.counts.hits == 3
+        sent = _ask(api, bridge_id, 81.0, speed_uncertainty_kmh=0.5)
     assert got["speed_band_kmh"] == [80.5, 81.5]
     np.testing.assert_allclose(got["curve"]["dae"], sent["curve"]["dae"], rtol=1e-6)
 
@@ -193,11 +208,11 @@ def test_fill_makes_every_node_and_a_store_keeps_at_most_its_bound(db_url, tmp_p
             assert small.fill(session, caches.blocks, rs, set_id, row.id, profile) == 3
             assert small.kept_bytes == one  # the bound holds one node's
             assert small.fill(session, caches.blocks, rs, set_id, row.id, profile) == 0  # all stored
-            kept = small.ensure(session, caches.blocks, rs, set_id, row.id, profile, [0, 1, 2])
+            kept = small.ensure(session, caches.blocks, rs, set_id, row.id, [0, 1, 2])
             assert small.counts.db_rows == 2 and small.kept_bytes <= 1.5 * one
     assert [r.speed_index for r in _rows(db_url)] == [0, 1, 2]
     idx, w = speed_weights(rs, SPEED)
-    assert sorted(kept) == sorted(idx.tolist())
+    assert kept is not None and sorted(kept) == sorted(idx.tolist())
 
 
 def test_a_warm_stored_profile_query_runs_without_a_thread_hop_and_answers_the_same(
