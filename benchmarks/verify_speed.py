@@ -9,7 +9,7 @@ random order: without a guess (the bounded search between the sweep's neighbours
 before) and with the DAE's minimiser as the guess (what it does now).  Prints per case the two
 optima and times, then the medians, their ratio, how often the bracket held, and the largest
 differences of the optima (in damping and in DAF: the full simulation is the judge of both), and
-what one simulation costs for 1, 3, 9 and 12 dampings.
+what one simulation costs for 1, 3, 9 and 12 dampings in each form of the deck step.
 """
 
 # first: one BLAS thread, for this process and those it starts, before numpy loads
@@ -24,6 +24,7 @@ import time
 import numpy as np
 from dae_accuracy import profiles
 
+from app.physics import crossing as crossing_module
 from app.physics.beam import Bridge
 from app.physics.crossing import simulate_crossing
 from app.physics.dae import dae_curve, simulation_inputs
@@ -73,22 +74,30 @@ def main() -> None:
             f"{times['DAE bracket'][-1]:.2f} | {b.refined_by} |",
             flush=True,
         )
-    # what one simulation costs against its number of dampings (the last case's crossing)
-    cost = {}
-    for n in (1, 3, 9, 12):
-        cs = np.linspace(5e3, 45e3, n)
-        runs = []
-        for _ in range(3):
-            t = time.perf_counter()
-            simulate_crossing(truck, bridge, crossing, road, cs, detail=False)
-            runs.append(time.perf_counter() - t)
-        cost[n] = min(runs)
-    per_damping = (cost[12] - cost[1]) / 11
-    print(
-        "\none simulation (best of 3): "
-        + ", ".join(f"{n} dampings {1e3 * c:.0f} ms" for n, c in cost.items())
-        + f"; {1e3 * per_damping:.0f} ms per damping beyond the first"
-    )
+    # what one simulation costs against its number of dampings (the last case's crossing), in both
+    # forms of the deck step (app.physics.crossing.run_deck): the maps (before 5b4a7e1 the only
+    # one) and the direct step a verify's one column now takes; interleaved, median of 5
+    cost: dict[tuple[str, int], list[float]] = {}
+    worst = 0.0
+    for _ in range(5):
+        for n in (1, 3, 9, 12):
+            cs = np.linspace(5e3, 45e3, n)
+            daf = {}
+            for form, columns in (("maps", 0), ("direct", crossing_module.DIRECT_MAX_COLUMNS)):
+                saved, crossing_module.DIRECT_MAX_COLUMNS = crossing_module.DIRECT_MAX_COLUMNS, columns
+                try:
+                    t = time.perf_counter()
+                    daf[form] = simulate_crossing(truck, bridge, crossing, road, cs, detail=False).daf
+                    cost.setdefault((form, n), []).append(time.perf_counter() - t)
+                finally:
+                    crossing_module.DIRECT_MAX_COLUMNS = saved
+            worst = max(worst, float(np.max(np.abs(daf["direct"] - daf["maps"]))))
+    for form in ("maps", "direct"):
+        print(
+            f"\none simulation, {form} form (median of 5): "
+            + ", ".join(f"{n} dampings {1e3 * percentile(cost[(form, n)], 50):.0f} ms" for n in (1, 3, 9, 12))
+        )
+    print(f"the two forms' DAFs differ by at most {worst:.1e}")
     old, new = (percentile(times[k], 50) for k in ("bounded search", "DAE bracket"))
     print(
         f"\nverify's simulation, {args.cases} cases: median {old:.3f} s (bounded search) against {new:.3f} s "

@@ -325,6 +325,40 @@ def test_batched_dampings_and_roads_equal_separate_runs(truck, paper_bridge):
             )
 
 
+@pytest.mark.parametrize("vehicle", ["harris2007-5axle", "sprung-mass"])
+def test_the_direct_step_is_the_map_step(paper_bridge, vehicle):
+    """run_deck's two forms of one step (the map formed and applied, or the step applied to the
+    state: arithmetic in another order) give the same histories, with contact dampers too (the
+    sprung mass's tyre damper is its controlled damping), for several dampings and columns."""
+    from app.physics import crossing as cr
+
+    veh = build_vehicle(vehicle)
+    roads = np.stack([rough_profile(s).elevation_m[:, 0] for s in (3, 4, 5)], axis=1)
+    road = ProfileRoad.from_arrays(-20.0, 0.1, roads)
+    crossing = Crossing(75.0, start_x_m=-20.0)
+    dampings = np.array([3e3, 12e3, 40e3])
+    grid = cr.time_grid(veh, paper_bridge, crossing)
+    system = cr.CoupledSystem(veh, paper_bridge, crossing.speed_m_s, dampings)
+    base = cr.base_transition(system, grid.dt_s)
+    out = {}
+    for form in ("maps", "direct"):
+        n_t = grid.n_steps + 1
+        sink = {
+            "moment": np.zeros((n_t, 3, 3)),
+            "deflection": np.zeros((n_t, 3, 3)),
+            "force": np.empty((n_t, 3, veh.n_contacts, 3)),
+            "ride": np.empty((n_t, 3, 3)),
+        }
+        state = cr.run_approach(system, grid, road, base, sink)
+        cr.run_deck(system, grid, road, base, state, sink, form=form)
+        out[form] = sink
+    for key in ("moment", "deflection", "force", "ride"):
+        scale = np.max(np.abs(out["maps"][key]))
+        np.testing.assert_allclose(out["direct"][key], out["maps"][key], rtol=0, atol=1e-11 * scale)
+    # a verify (one column) takes the direct form, a response set's many columns the maps
+    assert 1 <= cr.DIRECT_MAX_COLUMNS < 200
+
+
 # --- superposition: the DAE's foundation -----------------------------------------------------
 
 

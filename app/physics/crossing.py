@@ -32,7 +32,8 @@ matrix, see ``base_transition``).  From then on the system is time-varying and i
 exponential time differencing around the uncoupled system, implicit in the contact coupling,
 written as a one-step linear map of ``(z, z')`` so that the inner loop is one batched matrix
 product per time step, for all damping values and all road columns at once (see
-``deck_transition``).
+``deck_transition``); for a few columns (a verify's one) the same step is applied to the state
+without forming the map (``run_deck``'s direct form: ~1/6 of the arithmetic).
 
 Moment.  The midspan moment uses the mode-acceleration form (10)-(12'):
 ``M(L/2) = sum_i F_i G(L/2, x_i) - sum_j mu (L/(j pi))^2 (q_j'' + 2 zeta omega_j q_j') sin(j pi/2)``;
@@ -57,6 +58,10 @@ from app.physics.vehicle import VehicleModel
 DEFAULT_DT_MAX_S = 1e-3
 # Upper bound on the bytes of one chunk of state history; the loop's cost does not depend on it.
 CHUNK_BYTES = 16 * 2**20
+# up to this many road columns `run_deck` applies each step to the state instead of forming its
+# map (measured, 7 dampings: direct 152 / 217 / 340 ms against maps 291 / 315 / 379 ms for 1 / 16
+# / 48 columns; benchmarks/verify_speed.py prints both forms' cost for a verify)
+DIRECT_MAX_COLUMNS = 32
 
 
 class CrossingError(ValueError):
@@ -276,6 +281,25 @@ def base_transition(system: CoupledSystem, dt_s: float) -> tuple[np.ndarray, np.
     return E[:, : 2 * n, : 2 * n], E[:, : 2 * n, 2 * n : 3 * n], E[:, : 2 * n, 3 * n :]
 
 
+def deck_coupling(
+    system: CoupledSystem,
+    base: tuple[np.ndarray, np.ndarray, np.ndarray],
+    contact_x_m: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The contact coupling of the steps ``k -> k+1`` over the instants 0..c of ``contact_x_m``
+    (c+1, nc): ``J = M^-1 [K - K0, C - C0]`` (c+1, D, n, 2n) and ``Gb Y`` (c, D, 2n, n) with
+    ``Y = (I + J_{k+1} Gb)^-1``, so that ``(I + Gb J_{k+1})^-1 u = u - Gb Y J_{k+1} u`` (Woodbury: an
+    n x n inverse instead of 2n x 2n; see `deck_transition`); and the per-instant road-force map B
+    (c+1, n, nc) and static-load vector b (c+1, n) of ``CoupledSystem.matrices``."""
+    n = system.n
+    Gb = base[2]
+    minv = np.linalg.inv(system.mass())
+    dK, dC, B, b = system.matrices(contact_x_m)
+    J = minv @ np.concatenate([dK, dC], axis=-1)  # (c+1, D, n, 2n)
+    GbY = Gb @ np.linalg.inv(np.eye(n) + J[1:] @ Gb)  # (c, D, 2n, n)
+    return J, GbY, B, b
+
+
 def deck_transition(
     system: CoupledSystem,
     base: tuple[np.ndarray, np.ndarray, np.ndarray],
@@ -300,16 +324,13 @@ def deck_transition(
     n = system.n
     Ad, Ga, Gb = base
     minv = np.linalg.inv(system.mass())
-    dK, dC, B, b = system.matrices(contact_x_m)
-    J = minv @ np.concatenate([dK, dC], axis=-1)  # (c+1, D, n, 2n)
+    J, GbY, B, b = deck_coupling(system, base, contact_x_m)
     Gab = Ga - Gb
-    # (I + Gb J)^-1 X = X - Gb (I + J Gb)^-1 J X (Woodbury): an n x n inverse instead of 2n x 2n
     Jn = J[1:]
-    Y = np.linalg.inv(np.eye(n) + Jn @ Gb)  # (c, D, n, n)
     X_T = Ad - Gab @ J[:-1]
     X_f = np.concatenate([Gab @ minv, Gb @ minv, Ga @ minv], axis=-1)  # (D, 2n, 3n)
-    T = X_T - Gb @ (Y @ (Jn @ X_T))
-    maps = X_f - Gb @ (Y @ (Jn @ X_f))
+    T = X_T - GbY @ (Jn @ X_T)
+    maps = X_f - GbY @ (Jn @ X_f)
     E, F, H = maps[..., :n], maps[..., n : 2 * n], maps[..., 2 * n :]
     return T, E, F, H, B, b
 
@@ -452,9 +473,14 @@ def run_deck(
     sink: dict[str, np.ndarray],
     *,
     moment_form: str = "mode-acceleration",
+    form: Literal["auto", "maps", "direct"] = "auto",
 ) -> None:
     """Integrate the coupled system from ``grid.n_entry`` to the end (``deck_transition``), from the
-    vehicle state (D, 2nv, R) with the beam at rest.  Writes the histories at steps n_entry+1..n_steps
+    vehicle state (D, 2nv, R) with the beam at rest.  Two forms of the same step: for many road
+    columns (a response set's) the one-step maps are formed once per step and applied to every
+    column (``"maps"``); for a few (a verify's one) the step is applied to the state directly,
+    which needs ~1/6 of the arithmetic per step and damping (``"direct"``); ``"auto"`` picks by
+    `DIRECT_MAX_COLUMNS`.  Writes the histories at steps n_entry+1..n_steps
     into the arrays of ``sink`` (time axis first): ``moment`` and ``deflection`` (N+1, D, R), and when
     present ``force`` (N+1, D, nc, R) and ``ride`` (N+1, D, R).
     """
@@ -466,21 +492,37 @@ def run_deck(
     state[:, :nv] = vehicle_state[:, :nv]
     state[:, n : n + nv] = vehicle_state[:, nv:]
     chunk = _chunk_steps(n_d, 2 * n, n_cols)
+    direct = form == "direct" or (form == "auto" and n_cols <= DIRECT_MAX_COLUMNS)
+    Ad, Ga, Gb = base
+    Gab = Ga - Gb
+    minv = np.linalg.inv(system.mass())
     for start in range(grid.n_entry, grid.n_steps, chunk):
         steps = np.arange(start, min(start + chunk, grid.n_steps) + 1)
         x = grid.front_x_m[steps][:, None] - veh.contact_offset_m  # (c+1, nc)
-        T, E, F, H, B, b = deck_transition(system, base, x)
         r, slope = road.at(x)
-        f = ((B * kc) @ r)[:, None] + b[:, None, :, None] * road.static_weight
-        W = E @ f[:-1] + F @ f[1:]
-        if cc.any():  # contact dampers see dr/dt, constant over each step
-            B_mid_cc = 0.5 * (B[:-1] + B[1:])[:, None] * cc[None, :, None, :]  # (c, D, n, nc)
-            W += H @ (B_mid_cc @ _road_rate(r, grid.dt_s)[:, None])
         hist = np.empty((len(steps), n_d, 2 * n, n_cols))
         hist[0] = state
-        for k in range(len(steps) - 1):
-            np.matmul(T[k], hist[k], out=hist[k + 1])
-            hist[k + 1] += W[k]
+        if direct:
+            J, GbY, B, b = deck_coupling(system, base, x)
+            # what the forcing adds to the right-hand side of each step (`deck_transition`)
+            f = ((B * kc) @ r)[:, None] + b[:, None, :, None] * road.static_weight  # (c+1, 1, n, R)
+            P = (Gab @ minv) @ f[:-1] + (Gb @ minv) @ f[1:]
+            if cc.any():
+                B_mid_cc = 0.5 * (B[:-1] + B[1:])[:, None] * cc[None, :, None, :]
+                P += (Ga @ minv) @ (B_mid_cc @ _road_rate(r, grid.dt_s)[:, None])
+            for k in range(len(steps) - 1):
+                u = Ad @ hist[k] - Gab @ (J[k] @ hist[k]) + P[k]
+                np.subtract(u, GbY[k] @ (J[k + 1] @ u), out=hist[k + 1])
+        else:
+            T, E, F, H, B, b = deck_transition(system, base, x)
+            f = ((B * kc) @ r)[:, None] + b[:, None, :, None] * road.static_weight
+            W = E @ f[:-1] + F @ f[1:]
+            if cc.any():  # contact dampers see dr/dt, constant over each step
+                B_mid_cc = 0.5 * (B[:-1] + B[1:])[:, None] * cc[None, :, None, :]  # (c, D, n, nc)
+                W += H @ (B_mid_cc @ _road_rate(r, grid.dt_s)[:, None])
+            for k in range(len(steps) - 1):
+                np.matmul(T[k], hist[k], out=hist[k + 1])
+                hist[k + 1] += W[k]
         state = hist[-1]
         _deck_outputs(system, steps[1:], x[1:], r[1:], slope[1:], hist[1:], road, moment_form, sink)
 
