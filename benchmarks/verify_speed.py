@@ -75,7 +75,7 @@ def main() -> None:
             flush=True,
         )
     # what one simulation costs against its number of dampings (the last case's crossing), in both
-    # forms of the deck step (app.physics.crossing.run_deck): the maps (before 5b4a7e1 the only
+    # forms of the deck step (app.physics.crossing.run_deck): the maps (before 46696d2 the only
     # one) and the direct step a verify's one column now takes; interleaved, median of 5
     cost: dict[tuple[str, int], list[float]] = {}
     worst = 0.0
