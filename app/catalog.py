@@ -6,10 +6,11 @@ from __future__ import annotations
 from typing import Any
 
 from sqlalchemy import func, select, update
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, defer
 
-from app.errors import Invalid, NotFound
-from app.inputs import BridgeIn
+from app.errors import Conflict, Invalid, NotFound
+from app.inputs import BridgeIn, BridgeLocation
 from app.mapping import profile_samples
 from app.models import BridgeRow, ProfileRow, VehicleRow
 from app.physics.beam import BridgeError
@@ -23,15 +24,44 @@ def create_bridge(*, session: Session, data: BridgeIn) -> BridgeRow:
         data.to_physics()
     except BridgeError as exc:
         raise Invalid("body", str(exc)) from None
+    if data.location is not None and (problem := data.location.span_problem(data.span_m)) is not None:
+        raise Invalid("body.location", problem)
+    if data.external_id is not None:
+        _external_id_free(session, data.external_id)
     band = data.speed_band_kmh
     bridge = BridgeRow(
-        **data.model_dump(exclude={"speed_band_kmh"}),
+        **data.model_dump(exclude={"speed_band_kmh", "location"}),
+        **location_columns(data.location),
         speed_min_kmh=band.min if band else None,
         speed_max_kmh=band.max if band else None,
     )
     session.add(bridge)
-    session.flush()
+    try:
+        session.flush()
+    except IntegrityError:  # a concurrent twin's insert won: the unique index decides (the
+        # caller's unit of work rolls back)
+        if data.external_id is None:
+            raise
+        raise _taken(data.external_id, None) from None
     return bridge
+
+
+def location_columns(location: BridgeLocation | None) -> dict[str, Any]:
+    names = ("start_lat", "start_lon", "end_lat", "end_lon", "road")
+    if location is None:
+        return dict.fromkeys(names)
+    return {n: getattr(location, n) for n in names}
+
+
+def _external_id_free(session: Session, external_id: str) -> None:
+    holder = session.scalar(select(BridgeRow.id).where(BridgeRow.external_id == external_id))
+    if holder is not None:
+        raise _taken(external_id, holder)
+
+
+def _taken(external_id: str, holder: str | None) -> Conflict:
+    who = f"bridge {holder}" if holder else "another bridge"
+    return Conflict(f"body.external_id: {external_id!r} is already {who}'s; external ids are unique")
 
 
 def get_bridge(*, session: Session, bridge_id: str) -> BridgeRow:

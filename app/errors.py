@@ -49,6 +49,10 @@ class UnsupportedMedia(ServiceError):
     pass
 
 
+class Conflict(ServiceError):
+    """The request would duplicate what must be unique (a bridge's external_id)."""
+
+
 class NotPrecomputed(ServiceError):
     """No finished precompute covers the request; ``detail['precompute']`` says what to request."""
 

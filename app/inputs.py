@@ -9,6 +9,7 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from app.geo import distance_m
 from app.physics.beam import Bridge
 from app.physics.presets import PRESETS, build_vehicle
 from app.physics.profile import (
@@ -51,12 +52,66 @@ class SpeedRange(Range):
     max: Speed
 
 
+# an owner's inventory number: printable, no space at either end
+ExternalId = Annotated[
+    str,
+    Field(min_length=1, max_length=100, pattern=r"^[^\x00-\x20\x7f](?:[^\x00-\x1f\x7f]*[^\x00-\x20\x7f])?$"),
+]
+Latitude = Annotated[float, Field(ge=-90, le=90, allow_inf_nan=False)]
+Longitude = Annotated[float, Field(ge=-180, le=180, allow_inf_nan=False)]
+
+
+class BridgeLocation(BaseModel):
+    """Where the deck is: WGS84 degrees of its two ends, start first (the direction of travel a
+    response set assumes), and the road it carries."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        strict=True,
+        json_schema_extra={
+            "examples": [
+                {
+                    "start_lat": 52.5126,
+                    "start_lon": 6.0943,
+                    "end_lat": 52.5127,
+                    "end_lon": 6.0944,
+                    "road": "A28",
+                }
+            ]
+        },
+    )
+
+    start_lat: Latitude
+    start_lon: Longitude
+    end_lat: Latitude
+    end_lon: Longitude
+    road: Name | None = None
+
+    def span_problem(self, span_m: float) -> str | None:
+        """Why the ends are not a plausible ``span_m`` apart (within 10 m or half the span, as
+        surveyed ends and GPS allow), or None."""
+        d = float(distance_m(self.start_lat, self.start_lon, self.end_lat, self.end_lon))
+        slack = max(10.0, 0.5 * span_m)
+        lo, hi = max(1.0, span_m - slack), span_m + slack
+        if lo <= d <= hi:
+            return None
+        return (
+            f"the deck's ends are {d:.1f} m apart, not a plausible {span_m:g} m span (between "
+            f"{lo:.0f} and {hi:.0f} m); check the coordinates' order (latitude, longitude) and sign"
+        )
+
+
 class BridgeIn(BaseModel):
-    """A simply supported beam bridge (physics notes §2)."""
+    """A simply supported beam bridge (physics notes §2), with an owner's inventory number and its
+    place if known."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
 
     name: Name = "bridge"
+    external_id: ExternalId | None = Field(
+        None, description="the owner's inventory number, unique in this deployment", examples=["NL-28-0142"]
+    )
+    location: BridgeLocation | None = None
     # bounds wide enough for any road bridge, narrow enough that the modes stay computable
     span_m: float = Field(ge=1, le=200, allow_inf_nan=False, examples=[10.0])
     first_frequency_hz: float | None = Field(None, ge=0.1, le=1000, allow_inf_nan=False, examples=[10.0])

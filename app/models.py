@@ -61,12 +61,34 @@ class BridgeRow(Base):
     speed_min_kmh: Mapped[float | None] = mapped_column(Float, nullable=True)
     speed_max_kmh: Mapped[float | None] = mapped_column(Float, nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    # the owner's inventory number (unique where given) and the deck's ends, WGS84 degrees (all
+    # four or none): `bridges ahead` finds decks by an index on the start
+    external_id: Mapped[str | None] = mapped_column(String(100), nullable=True, unique=True)
+    start_lat: Mapped[float | None] = mapped_column(Float, nullable=True)
+    start_lon: Mapped[float | None] = mapped_column(Float, nullable=True)
+    end_lat: Mapped[float | None] = mapped_column(Float, nullable=True)
+    end_lon: Mapped[float | None] = mapped_column(Float, nullable=True)
+    road: Mapped[str | None] = mapped_column(String(200), nullable=True)
+
+    __table_args__ = (Index("ix_bridges_start", "start_lat", "start_lon"),)
 
     @property
     def speed_band_kmh(self) -> dict[str, float] | None:
         if self.speed_min_kmh is None or self.speed_max_kmh is None:
             return None
         return {"min": self.speed_min_kmh, "max": self.speed_max_kmh}
+
+    @property
+    def location(self) -> dict[str, object] | None:
+        if self.start_lat is None:
+            return None
+        return {
+            "start_lat": self.start_lat,
+            "start_lon": self.start_lon,
+            "end_lat": self.end_lat,
+            "end_lon": self.end_lon,
+            "road": self.road,
+        }
 
 
 class ProfileRow(Base):

@@ -15,7 +15,18 @@ from starlette.requests import ClientDisconnect
 from app.api.admission import ClientGone
 from app.api.deps import AdminKey, ClientKey, LargeBody, SessionDep, SettingsDep
 from app.api.pool import OffloadPool
-from app.api.schemas import BridgeCreate, BridgePublic, JobPublic, Page, PathId, PrecomputeIn, ProfileSummary
+from app.api.schemas import (
+    BridgeAhead,
+    BridgeCreate,
+    BridgePublic,
+    BridgesAhead,
+    ErrorOut,
+    JobPublic,
+    Page,
+    PathId,
+    PrecomputeIn,
+    ProfileSummary,
+)
 from app.catalog import (
     add_profile,
     create_bridge,
@@ -26,9 +37,10 @@ from app.catalog import (
 )
 from app.db import within_session
 from app.errors import Invalid, UnsupportedMedia
-from app.inputs import BridgeIn, ProfileIn, error_field
+from app.inputs import BridgeIn, BridgeLocation, ProfileIn, error_field
 from app.mapping import bridge_public, job_public, profile_summary
 from app.physics.profile import MAX_PROFILE_OFFSET_M, ProfileError, RoadProfile, check_extent
+from app.places import MAX_AHEAD_M, bridges_ahead, set_location
 from app.precompute import DEFAULT_SPEED_RANGE_KMH, PrecomputeBudget, precompute_grid, request_precompute
 from app.profile_files import parse_csv_profile, parse_erd_profile
 from app.queries import Caches, fill_histories
@@ -43,7 +55,13 @@ CONTENT_TYPES = {
 }
 
 
-@router.post("", status_code=201, response_model=BridgePublic, summary="Add a bridge (and its first profile)")
+@router.post(
+    "",
+    status_code=201,
+    response_model=BridgePublic,
+    summary="Add a bridge (and its first profile)",
+    responses={409: {"model": ErrorOut, "description": "another bridge has this external_id"}},
+)
 def post_bridge(body: BridgeCreate, session: SessionDep, _: AdminKey) -> BridgePublic:
     bridge = create_bridge(session=session, data=BridgeIn(**body.model_dump(exclude={"profile"})))
     profile = None
@@ -67,6 +85,54 @@ def get_bridges(
         limit=limit,
         offset=offset,
     )
+
+
+@router.get(
+    "/ahead",
+    response_model=BridgesAhead,
+    summary="The bridges ahead of a truck",
+    description="Bridges whose deck has a part within 30 m of the straight line from the truck's "
+    "position along its heading, up to `distance_m` (at most 10 km), nearest first; `distance_m` "
+    "of each is to the deck's nearer end. Only bridges with a location are found.",
+)
+def get_ahead(
+    session: SessionDep,
+    _: ClientKey,
+    lat: Annotated[
+        float, Query(ge=-90, le=90, allow_inf_nan=False, description="WGS84 degrees", examples=[52.5])
+    ],
+    lon: Annotated[
+        float, Query(ge=-180, le=180, allow_inf_nan=False, description="WGS84 degrees", examples=[6.09])
+    ],
+    heading_deg: Annotated[
+        float, Query(ge=0, lt=360, allow_inf_nan=False, description="clockwise from north", examples=[0.0])
+    ],
+    distance_m: Annotated[
+        float, Query(gt=0, le=MAX_AHEAD_M, allow_inf_nan=False, examples=[2000.0])
+    ] = 2000.0,
+) -> BridgesAhead:
+    found = bridges_ahead(session=session, lat=lat, lon=lon, heading_deg=heading_deg, distance_m=distance_m)
+    profiles = current_profiles(session=session, bridge_ids=[a.bridge.id for a in found])
+    return BridgesAhead(
+        items=[
+            BridgeAhead(
+                bridge=bridge_public(a.bridge, profiles.get(a.bridge.id)),
+                distance_m=round(a.distance_m, 1),
+                along_deck=a.along_deck,
+            )
+            for a in found
+        ]
+    )
+
+
+@router.put(
+    "/{bridge_id}/location",
+    response_model=BridgePublic,
+    summary="Set or replace where the bridge is",
+)
+def put_location(bridge_id: PathId, body: BridgeLocation, session: SessionDep, _: AdminKey) -> BridgePublic:
+    bridge = set_location(session=session, bridge_id=bridge_id, location=body)
+    return bridge_public(bridge, current_profile(session=session, bridge_id=bridge_id))
 
 
 @router.get("/{bridge_id}", response_model=BridgePublic, summary="One bridge")

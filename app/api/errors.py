@@ -17,7 +17,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from app.api.admission import Busy, ClientGone, TooManyWaiting
 from app.api.pool import OffloadFailed
 from app.api.schemas import ErrorOut
-from app.errors import Forbidden, Invalid, NotFound, NotPrecomputed, ServiceError, UnsupportedMedia
+from app.errors import Conflict, Forbidden, Invalid, NotFound, NotPrecomputed, ServiceError, UnsupportedMedia
 from app.physics.response_codec import ResponseFormatError
 from app.precompute import SetTooLarge
 
@@ -26,6 +26,7 @@ STATUS: dict[type[Exception], int] = {
     Forbidden: 403,
     NotFound: 404,
     NotPrecomputed: 409,
+    Conflict: 409,
     UnsupportedMedia: 415,
     Invalid: 422,
     TooManyWaiting: 429,

@@ -10,7 +10,17 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 from fastapi import Path
 from pydantic import AliasChoices, BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
-from app.inputs import ID_PATTERN, BridgeIn, Identifier, Name, ProfileIn, Range, Speed, SpeedRange
+from app.inputs import (
+    ID_PATTERN,
+    BridgeIn,
+    BridgeLocation,
+    Identifier,
+    Name,
+    ProfileIn,
+    Range,
+    Speed,
+    SpeedRange,
+)
 
 T = TypeVar("T")
 PathId = Annotated[str, Path(pattern=ID_PATTERN, description="an id as the API returned it")]
@@ -52,6 +62,14 @@ class BridgeCreate(BridgeIn):
                     "mass_per_length_kg_m": 17125.0,
                     "damping_ratio": 0.015,
                     "n_modes": 6,
+                    "external_id": "NL-28-0142",
+                    "location": {
+                        "start_lat": 52.51260,
+                        "start_lon": 6.09430,
+                        "end_lat": 52.51269,
+                        "end_lon": 6.09430,
+                        "road": "A28",
+                    },
                 }
             ]
         },
@@ -83,6 +101,21 @@ class BridgePublic(BaseModel):
     )
     created_at: Timestamp
     profile: ProfileSummary | None = Field(None, description="the newest stored profile version, if any")
+    external_id: str | None = Field(None, description="the owner's inventory number")
+    location: BridgeLocation | None = Field(None, description="the deck's ends (WGS84) and its road")
+
+
+class BridgeAhead(BaseModel):
+    bridge: BridgePublic
+    distance_m: float = Field(description="from the truck to the deck's nearer end (great circle)")
+    along_deck: bool = Field(
+        description="the heading runs from the deck's start to its end (the direction of travel "
+        "its response sets assume), within 90 degrees"
+    )
+
+
+class BridgesAhead(BaseModel):
+    items: list[BridgeAhead] = Field(description="nearest first")
 
 
 class VehicleCreate(BaseModel):

@@ -1,0 +1,174 @@
+"""The fleet and network API's timings (issue 15): `.venv/bin/python benchmarks/fleet.py`.
+
+Bridges ahead on 10,000 bridges, on SQLite and on PostgreSQL (BFD_TEST_POSTGRES_URL's server, a
+fresh database dropped afterwards): 200 straight roads across the Netherlands' box (50.8-53.5 N,
+3.4-7.2 E), 50 bridges on each 1 km apart, spans 8-30 m, their decks along the road; a truck on a
+random road at a random point, heading along it, asks for the bridges within 10 km (about 10 on
+its road, and the crossings of other roads).  Prints per database the median and p99 of
+`app.places.bridges_ahead` (the lookup: the index's bounding box, then the corridor in numpy) and
+of GET /v1/bridges/ahead in process (FastAPI's TestClient: routing, the key, serialisation), and
+the same lookup with the index on the deck's start dropped; and how the database plans the box.
+"""
+
+# first: one BLAS thread, for this process and those it starts, before numpy loads
+from _common import percentile
+
+# isort: split
+
+import argparse
+import random
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from fastapi.testclient import TestClient
+from sqlalchemy import insert, text
+
+from app.api.main import create_app
+from app.db import get_engine, session_scope
+from app.geo import destination
+from app.migrate import upgrade
+from app.models import BridgeRow, new_id, utcnow
+from app.places import bridges_ahead
+from app.settings import Settings
+from tests.support.databases import drop_postgres_database, fresh_postgres_database
+
+ADMIN = "benchmark-admin-key-0123456789"
+BOX = (50.8, 53.5, 3.4, 7.2)
+
+
+def roads(rng: random.Random, n_roads: int, per_road: int) -> list[tuple[tuple[float, float], float]]:
+    """(start, heading) of each road; its bridges are every 1 km from the start."""
+    out = []
+    for _ in range(n_roads):
+        start = (rng.uniform(BOX[0] + 0.2, BOX[1] - 0.2), rng.uniform(BOX[2] + 0.3, BOX[3] - 0.3))
+        out.append((start, rng.uniform(0.0, 360.0)))
+    return out
+
+
+def fill(
+    url: str, layout: list[tuple[tuple[float, float], float]], per_road: int, rng: random.Random
+) -> float:
+    rows = []
+    for r, (start, heading) in enumerate(layout):
+        for k in range(per_road):
+            span = rng.uniform(8.0, 30.0)
+            a = destination(*start, heading, 1000.0 * k)
+            b = destination(*a, heading, span)
+            rows.append(
+                {
+                    "id": new_id("br"),
+                    "name": f"road {r} bridge {k}",
+                    "external_id": f"R{r:03d}-{k:02d}",
+                    "span_m": span,
+                    "first_frequency_hz": 95.4 / span**0.933 if span > 10 else 10.0,
+                    "mass_per_length_kg_m": 17125.0,
+                    "damping_ratio": 0.015,
+                    "n_modes": 6,
+                    "start_lat": a[0],
+                    "start_lon": a[1],
+                    "end_lat": b[0],
+                    "end_lon": b[1],
+                    "road": f"road {r}",
+                    "created_at": utcnow(),
+                }
+            )
+    t = time.perf_counter()
+    with session_scope(url) as session:
+        session.execute(insert(BridgeRow), rows)
+    return time.perf_counter() - t
+
+
+def trucks(layout, per_road: int, n: int, rng: random.Random) -> list[tuple[float, float, float]]:
+    out = []
+    for _ in range(n):
+        start, heading = rng.choice(layout)
+        lat, lon = destination(*start, heading, rng.uniform(0.0, 1000.0 * (per_road - 10)))
+        out.append((lat, lon, heading))
+    return out
+
+
+def time_lookups(url: str, asks, distance_m: float) -> tuple[list[float], list[int]]:
+    times, found = [], []
+    with session_scope(url) as session:
+        for lat, lon, heading in asks:
+            t = time.perf_counter()
+            items = bridges_ahead(
+                session=session, lat=lat, lon=lon, heading_deg=heading, distance_m=distance_m
+            )
+            times.append(time.perf_counter() - t)
+            found.append(len(items))
+    return times, found
+
+
+def time_http(url: str, asks, distance_m: float) -> list[float]:
+    times = []
+    settings = Settings(database_url=url, admin_api_key=ADMIN, rate_limit_per_s=0)
+    with TestClient(create_app(settings)) as api:
+        for lat, lon, heading in asks:
+            t = time.perf_counter()
+            r = api.get(
+                "/v1/bridges/ahead",
+                headers={"X-API-Key": ADMIN},
+                params={"lat": lat, "lon": lon, "heading_deg": heading, "distance_m": distance_m},
+            )
+            times.append(time.perf_counter() - t)
+            assert r.status_code == 200, r.text
+    return times
+
+
+def plan(url: str) -> str:
+    box = "start_lat BETWEEN 52 AND 52.1 AND start_lon BETWEEN 5 AND 5.2"
+    with get_engine(url).connect() as c:
+        if url.startswith("sqlite"):
+            rows = c.execute(text(f"EXPLAIN QUERY PLAN SELECT * FROM bridges WHERE {box}")).all()
+            return "; ".join(str(r[-1]) for r in rows)
+        rows = c.execute(text(f"EXPLAIN SELECT * FROM bridges WHERE {box}")).all()
+        return "; ".join(r[0].strip() for r in rows[:2])
+
+
+def line(label: str, times: list[float]) -> str:
+    ms = [1e3 * t for t in times]
+    return f"{label}: median {statistics.median(ms):.2f} ms, p99 {percentile(ms, 99):.2f} ms"
+
+
+def run(url: str, label: str, args) -> None:
+    rng = random.Random(args.seed)
+    upgrade(url)
+    layout = roads(rng, args.roads, args.per_road)
+    filled = fill(url, layout, args.per_road, rng)
+    asks = trucks(layout, args.per_road, args.queries, rng)
+    n = args.roads * args.per_road
+    print(f"\n{label}: {n} bridges inserted in {filled:.1f} s; plan of the box: {plan(url)}")
+    time_lookups(url, asks[:20], args.distance_m)  # warm the connection and the statements
+    times, found = time_lookups(url, asks, args.distance_m)
+    print(f"  {line('bridges_ahead', times)}; found median {statistics.median(found):.0f}, max {max(found)}")
+    print(f"  {line('GET /v1/bridges/ahead (in process)', time_http(url, asks, args.distance_m))}")
+    with get_engine(url).begin() as c:
+        c.execute(text("DROP INDEX ix_bridges_start"))
+    times, again = time_lookups(url, asks, args.distance_m)
+    assert again == found
+    print(f"  {line('bridges_ahead without the index', times)}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--roads", type=int, default=200)
+    parser.add_argument("--per-road", type=int, default=50)
+    parser.add_argument("--queries", type=int, default=300)
+    parser.add_argument("--distance-m", type=float, default=10_000.0)
+    parser.add_argument("--seed", type=int, default=15)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        run(f"sqlite:///{Path(tmp) / 'fleet.sqlite3'}", "SQLite", args)
+    url = fresh_postgres_database()
+    try:
+        run(url, "PostgreSQL", args)
+    finally:
+        get_engine(url).dispose()
+        drop_postgres_database(url)
+
+
+if __name__ == "__main__":
+    main()
