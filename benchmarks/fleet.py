@@ -8,10 +8,15 @@ its road, and the crossings of other roads).  Prints per database the median and
 `app.places.bridges_ahead` (the lookup: the index's bounding box, then the corridor in numpy) and
 of GET /v1/bridges/ahead in process (FastAPI's TestClient: routing, the key, serialisation), and
 the same lookup with the index on the deck's start dropped; and how the database plans the box.
+
+Then the batch call (POST /v1/optimal-damping) against `bfd serve --workers 2` on SQLite with the
+paper's bridge and the default set (benchmarks/.cache/default-set.bfdrs, from dae_engine.py) and
+its stored profile: the wall time of a call of 1, 10 and 50 items at random speeds, one call at a
+time over one kept-alive connection, and of 50 single calls, per item.
 """
 
 # first: one BLAS thread, for this process and those it starts, before numpy loads
-from _common import percentile
+from _common import need_default_set, percentile
 
 # isort: split
 
@@ -152,6 +157,58 @@ def run(url: str, label: str, args) -> None:
     print(f"  {line('bridges_ahead without the index', times)}")
 
 
+def batch_timings(calls: int) -> None:
+    import httpx
+    from api_load import build_database, start_server
+
+    with tempfile.TemporaryDirectory() as tmp:
+        url = f"sqlite:///{Path(tmp) / 'batch.sqlite3'}"
+        bridge_id = build_database(url)
+        server, base = start_server(url, 2)
+        try:
+            for _ in range(300):
+                try:
+                    if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
+                        break
+                except httpx.TransportError:
+                    time.sleep(0.1)
+            rng = random.Random(5)
+            with httpx.Client(base_url=base, headers={"X-API-Key": ADMIN}, timeout=60) as http:
+
+                def call(n: int) -> float:
+                    items = [{"bridge_id": bridge_id, "speed_kmh": rng.uniform(60, 120)} for _ in range(n)]
+                    t = time.perf_counter()
+                    r = http.post(
+                        "/v1/optimal-damping", json={"vehicle_id": "harris2007-5axle", "items": items}
+                    )
+                    elapsed = time.perf_counter() - t
+                    assert r.status_code == 200 and all(i["status"] == 200 for i in r.json()["items"]), r.text
+                    return elapsed
+
+                for _ in range(40):  # both processes: their histories and lookups in memory
+                    call(50)
+                print("\nbatch calls, SQLite, bfd serve --workers 2, the default set, one call at a time:")
+                for n in (1, 10, 50):
+                    times = [call(n) for _ in range(calls)]
+                    med = statistics.median(times)
+                    print(f"  {n} items: median {1e3 * med:.2f} ms a call, {1e3 * med / n:.2f} ms an item")
+                singles = []
+                for _ in range(calls):
+                    t = time.perf_counter()
+                    for _ in range(50):
+                        r = http.post(
+                            f"/v1/bridges/{bridge_id}/optimal-damping",
+                            json={"vehicle_id": "harris2007-5axle", "speed_kmh": rng.uniform(60, 120)},
+                        )
+                        assert r.status_code == 200
+                    singles.append(time.perf_counter() - t)
+                med = statistics.median(singles)
+                print(f"  50 single calls: median {1e3 * med:.1f} ms, {1e3 * med / 50:.2f} ms an item")
+        finally:
+            server.terminate()
+            server.wait(timeout=30)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--roads", type=int, default=200)
@@ -159,7 +216,15 @@ def main() -> None:
     parser.add_argument("--queries", type=int, default=300)
     parser.add_argument("--distance-m", type=float, default=10_000.0)
     parser.add_argument("--seed", type=int, default=15)
+    parser.add_argument("--calls", type=int, default=30, help="batch calls of each size")
+    parser.add_argument("--only", choices=["ahead", "batch"], action="append", help="default: both")
     args = parser.parse_args()
+    only = set(args.only or ["ahead", "batch"])
+    if "batch" in only:
+        need_default_set()
+        batch_timings(args.calls)
+    if "ahead" not in only:
+        return
     with tempfile.TemporaryDirectory() as tmp:
         run(f"sqlite:///{Path(tmp) / 'fleet.sqlite3'}", "SQLite", args)
     url = fresh_postgres_database()

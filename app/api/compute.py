@@ -81,7 +81,7 @@ def _gone(request: Request) -> Callable[[], Awaitable[None]]:
     return wait
 
 
-def _charge(request: Request, tokens: float, what: str) -> None:
+def charge(request: Request, tokens: float, what: str) -> None:
     """Take more from the key's bucket once the body says what the request costs."""
     settings: Settings = request.app.state.settings
     wait = request.app.state.rate.retry_after_s(request.state.bucket, tokens)
@@ -109,7 +109,15 @@ async def optimal_damping(
     bridge_id: PathId, body: OptimalDampingIn, request: Request, settings: SettingsDep, principal: ClientKey
 ) -> OptimalDampingOut:
     if body.speed_uncertainty_kmh > 0:
-        _charge(request, ROBUST_QUERY_TOKENS - 1, "a robust query")
+        charge(request, ROBUST_QUERY_TOKENS - 1, "a robust query")
+    return await answer_one(request, settings, principal, bridge_id, body)
+
+
+async def answer_one(
+    request: Request, settings: Settings, principal: Principal, bridge_id: str, body: OptimalDampingIn
+) -> OptimalDampingOut:
+    """One optimal-damping question, its key charged already: the single call's and each item of
+    a batch (app.api.fleet)."""
     caches = request.app.state.caches
     sent = body.profile.raw() if body.profile is not None else None
     query = partial(
@@ -188,7 +196,7 @@ async def verify(
         )
         if plan.cost_s > VERIFY_INCLUDED_S:  # the route's weight covers a usual verify
             extra = (plan.cost_s - VERIFY_INCLUDED_S) * VERIFY_TOKENS / VERIFY_INCLUDED_S
-            _charge(request, extra, "this verify")
+            charge(request, extra, "this verify")
         sweep = await pool.run(
             sweep_daf, plan.vehicle, plan.bridge, plan.crossing, plan.road, plan.dampings, plan.guess_kns_m
         )

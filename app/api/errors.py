@@ -87,12 +87,23 @@ def _allowed_methods(app: FastAPI, path: str) -> str:
     return next((methods for pattern, methods in patterns if pattern.fullmatch(path)), "")
 
 
+def error_body(exc: Exception) -> dict[str, Any] | None:
+    """The JSON body a failed call answers for ``exc``, or None for an exception that is not one
+    of the service's outcomes (a bug: the caller lets it raise).  The handlers below and the
+    items of a batch (app.api.fleet) say the same thing for the same error."""
+    if isinstance(exc, ServiceError):
+        return {"detail": exc.message, **exc.detail}
+    if isinstance(exc, OperationalError):
+        return {"detail": "the database is not reachable; try again shortly"}
+    if isinstance(exc, ResponseFormatError):
+        return {"detail": f"the stored response set cannot be used: {exc}"}
+    return None
+
+
 def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(ServiceError)
     async def service_error(_: Request, exc: ServiceError) -> JSONResponse:
-        return JSONResponse(
-            {"detail": exc.message, **exc.detail}, status_code=status_of(exc), headers=exc.headers
-        )
+        return JSONResponse(error_body(exc), status_code=status_of(exc), headers=exc.headers)
 
     @app.exception_handler(ClientGone)
     async def client_gone(_: Request, exc: ClientGone) -> Response:
@@ -116,14 +127,8 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(OperationalError)
     async def database_down(_: Request, exc: OperationalError) -> JSONResponse:
-        return JSONResponse(
-            {"detail": "the database is not reachable; try again shortly"},
-            status_code=status_of(exc),
-            headers={"Retry-After": "2"},
-        )
+        return JSONResponse(error_body(exc), status_code=status_of(exc), headers={"Retry-After": "2"})
 
     @app.exception_handler(ResponseFormatError)
     async def corrupted(_: Request, exc: ResponseFormatError) -> JSONResponse:
-        return JSONResponse(
-            {"detail": f"the stored response set cannot be used: {exc}"}, status_code=status_of(exc)
-        )
+        return JSONResponse(error_body(exc), status_code=status_of(exc))

@@ -364,3 +364,48 @@ class BlockStoreOut(BaseModel):
         "(kept here), db_rows (read from the database), computed (made from their blocks and "
         "stored), replaced (a stored row refused: damaged or made from another block)",
     )
+
+
+MAX_BATCH_ITEMS = 50
+
+
+class BatchItemIn(BaseModel):
+    """One bridge of a batch: its values are checked per item (a bad one is that item's 422)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    bridge_id: str = Field(max_length=200, examples=["br_0123456789abcdef"])
+    speed_kmh: float = Field(allow_inf_nan=False, examples=[83.4])
+    speed_uncertainty_kmh: float = Field(0.0, allow_inf_nan=False)
+
+
+class OptimalDampingBatchIn(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid",
+        strict=True,
+        json_schema_extra={
+            "examples": [
+                {
+                    "vehicle_id": "harris2007-5axle",
+                    "items": [
+                        {"bridge_id": "br_0123456789abcdef", "speed_kmh": 83.4},
+                        {"bridge_id": "br_fedcba9876543210", "speed_kmh": 71.0, "speed_uncertainty_kmh": 3.0},
+                    ],
+                }
+            ]
+        },
+    )
+
+    vehicle_id: Identifier
+    items: list[BatchItemIn] = Field(min_length=1, max_length=MAX_BATCH_ITEMS)
+
+
+class BatchItemOut(BaseModel):
+    bridge_id: str
+    status: int = Field(description="200, or the status the single call would have answered", examples=[200])
+    result: OptimalDampingOut | None = Field(default=None, description="on 200: the single call's answer")
+    error: ErrorOut | None = Field(default=None, description="otherwise: the single call's error body")
+
+
+class OptimalDampingBatchOut(BaseModel):
+    items: list[BatchItemOut] = Field(description="one per item asked, in order")
