@@ -9,6 +9,9 @@ its road, and the crossings of other roads).  Prints per database the median and
 of GET /v1/bridges/ahead in process (FastAPI's TestClient: routing, the key, serialisation), and
 the same lookup with the index on the deck's start dropped; and how the database plans the box.
 
+The bulk import (POST /v1/bridges:import) of a 1,000-row CSV, in process, on both databases: all
+rows new, then the same file again (all updates).
+
 Then the batch call (POST /v1/optimal-damping) against `bfd serve --workers 2` on SQLite with the
 paper's bridge and the default set (benchmarks/.cache/default-set.bfdrs, from dae_engine.py) and
 its stored profile: the wall time of a call of 1, 10 and 50 items at random speeds, one call at a
@@ -209,6 +212,34 @@ def batch_timings(calls: int) -> None:
             server.wait(timeout=30)
 
 
+def import_timings(url: str, label: str, n: int) -> None:
+    """POST /v1/bridges:import of an n-row CSV (in process), then the same file again (updates)."""
+    from app.bridge_files import COLUMNS
+
+    upgrade(url)
+    rng = random.Random(4)
+    lines = [",".join(COLUMNS)]
+    for k in range(n):
+        span = rng.uniform(8.0, 30.0)
+        a = (rng.uniform(BOX[0], BOX[1]), rng.uniform(BOX[2], BOX[3]))
+        b = destination(*a, rng.uniform(0, 360), span)
+        f1 = 95.4 / span**0.933 if span > 10 else 10.0
+        lines.append(
+            f"INV-{k:05d},bridge {k},{span:.2f},{f1:.3f},17125,0.015,6,"
+            f"{a[0]:.7f},{a[1]:.7f},{b[0]:.7f},{b[1]:.7f},road {k % 37}"
+        )
+    text = "\n".join(lines) + "\n"
+    settings = Settings(database_url=url, admin_api_key=ADMIN, rate_limit_per_s=0)
+    with TestClient(create_app(settings)) as api:
+        headers = {"X-API-Key": ADMIN, "Content-Type": "text/csv"}
+        for what in ("created", "updated"):
+            t = time.perf_counter()
+            r = api.post("/v1/bridges:import", headers=headers, content=text)
+            elapsed = time.perf_counter() - t
+            assert r.status_code == 200 and r.json()[what] == n, r.text
+            print(f"  {label}: import of {n} rows ({len(text) / 1024:.0f} KiB), all {what}: {elapsed:.2f} s")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--roads", type=int, default=200)
@@ -217,9 +248,19 @@ def main() -> None:
     parser.add_argument("--distance-m", type=float, default=10_000.0)
     parser.add_argument("--seed", type=int, default=15)
     parser.add_argument("--calls", type=int, default=30, help="batch calls of each size")
-    parser.add_argument("--only", choices=["ahead", "batch"], action="append", help="default: both")
+    parser.add_argument("--only", choices=["ahead", "batch", "import"], action="append", help="default: all")
     args = parser.parse_args()
-    only = set(args.only or ["ahead", "batch"])
+    only = set(args.only or ["ahead", "batch", "import"])
+    if "import" in only:
+        print("\nbulk import, in process (TestClient):")
+        with tempfile.TemporaryDirectory() as tmp:
+            import_timings(f"sqlite:///{Path(tmp) / 'import.sqlite3'}", "SQLite", 1000)
+        url = fresh_postgres_database()
+        try:
+            import_timings(url, "PostgreSQL", 1000)
+        finally:
+            get_engine(url).dispose()
+            drop_postgres_database(url)
     if "batch" in only:
         need_default_set()
         batch_timings(args.calls)

@@ -21,12 +21,14 @@ from app.api.schemas import (
     BridgePublic,
     BridgesAhead,
     ErrorOut,
+    ImportOut,
     JobPublic,
     Page,
     PathId,
     PrecomputeIn,
     ProfileSummary,
 )
+from app.bridge_files import COLUMNS, Record, parse_bridges
 from app.catalog import (
     add_profile,
     create_bridge,
@@ -37,6 +39,7 @@ from app.catalog import (
 )
 from app.db import within_session
 from app.errors import Invalid, UnsupportedMedia
+from app.imports import import_bridges
 from app.inputs import BridgeIn, BridgeLocation, ProfileIn, error_field
 from app.mapping import bridge_public, job_public, profile_summary
 from app.physics.profile import MAX_PROFILE_OFFSET_M, ProfileError, RoadProfile, check_extent
@@ -85,6 +88,78 @@ def get_bridges(
         limit=limit,
         offset=offset,
     )
+
+
+IMPORT_EXAMPLE_ROW = "NL-28-0142,A28 over the Vecht,10,10,17125,0.015,6,52.5126,6.0943,52.51269,6.0943,A28\n"
+IMPORT_TYPES = {
+    "text/csv": "one bridge a row, header " + ",".join(COLUMNS),
+    "application/geo+json": "a FeatureCollection, a Feature per bridge: LineString geometry of the deck "
+    "(start first), the other fields as properties",
+}
+
+
+def _parse_import(content_type: str, body: bytes) -> list[Record]:
+    kind = content_type.split(";")[0].strip().lower()
+    if kind not in IMPORT_TYPES and kind != "application/json":
+        raise UnsupportedMedia(
+            f"Content-Type {kind!r} is not an inventory format; use one of "
+            + "; ".join(f"{k} ({v})" for k, v in IMPORT_TYPES.items())
+        )
+    try:
+        text = body.decode("utf-8")
+    except UnicodeDecodeError:
+        raise Invalid("body", "must be UTF-8 text") from None
+    return parse_bridges(kind, text)
+
+
+@router.post(
+    ":import",
+    response_model=ImportOut,
+    summary="Import a bridge inventory (CSV or GeoJSON)",
+    description="Every record is validated first and every error reported with its row (CSV, "
+    "counted from 1 after the header) or feature number; nothing is stored unless all pass, or "
+    "with `partial=true` the valid ones. A record whose `external_id` is already a bridge's "
+    "updates it (its physics only while it has no response set).",
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "text/csv": {
+                    "schema": {"type": "string"},
+                    "example": ",".join(COLUMNS) + "\n" + IMPORT_EXAMPLE_ROW,
+                },
+                "application/geo+json": {"schema": {"type": "object"}},
+            },
+        }
+    },
+    responses={
+        422: {"model": ErrorOut, "description": "records failed; `errors` lists each with its number"}
+    },
+    dependencies=[LargeBody],
+)
+async def import_inventory(
+    request: Request,
+    settings: SettingsDep,
+    _: AdminKey,
+    partial: Annotated[bool, Query(description="store the valid records and report the rest")] = False,
+) -> ImportOut:
+    try:
+        body = await request.body()
+    except ClientDisconnect:
+        raise ClientGone() from None
+    content_type = request.headers.get("content-type", "")
+    records = None
+    if len(body) > PARSE_IN_PROCESS_BYTES:  # as a profile upload: a large file in another process
+        pool: OffloadPool = request.app.state.parse_pool
+        records = await pool.run(_parse_import, content_type, body)
+
+    def store(session: Session) -> ImportOut:
+        found = import_bridges(
+            session=session, records=records or _parse_import(content_type, body), partial=partial
+        )
+        return ImportOut(created=found.created, updated=found.updated, errors=found.errors)
+
+    return await anyio.to_thread.run_sync(within_session, settings, store)
 
 
 @router.get(

@@ -409,3 +409,11 @@ class BatchItemOut(BaseModel):
 
 class OptimalDampingBatchOut(BaseModel):
     items: list[BatchItemOut] = Field(description="one per item asked, in order")
+
+
+class ImportOut(BaseModel):
+    created: int
+    updated: int
+    errors: list[dict[str, Any]] = Field(
+        description="with partial=true, the records not stored: {row or feature, field, detail}"
+    )

@@ -1,0 +1,170 @@
+"""Bridge inventory files (issue 15): CSV with one bridge a row, or GeoJSON with a Feature per
+bridge, read into plain field dicts for `app.imports` to validate.  Input, not physics: each
+record keeps its number (a CSV row counts from 1 after the header; a feature from 1), and a value
+that cannot be read is that record's error, named by its field, so every error of a file is
+reported at once."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+from app.errors import Invalid
+
+COLUMNS = (
+    "external_id",
+    "name",
+    "span_m",
+    "first_frequency_hz",
+    "mass_per_length_kg_m",
+    "damping_ratio",
+    "n_modes",
+    "start_lat",
+    "start_lon",
+    "end_lat",
+    "end_lon",
+    "road",
+)
+FLOATS = {"span_m", "first_frequency_hz", "mass_per_length_kg_m", "damping_ratio"}
+INTEGERS = {"n_modes"}
+LOCATION = ("start_lat", "start_lon", "end_lat", "end_lon")
+MAX_RECORDS = 10_000
+
+
+@dataclass
+class Record:
+    """One bridge of a file: its number there (``row`` in a CSV, ``feature`` in GeoJSON), its
+    fields as BridgeIn takes them, and the errors found while reading it."""
+
+    kind: str
+    number: int
+    fields: dict[str, Any]
+    errors: list[tuple[str, str]] = field(default_factory=list)
+
+
+def parse_bridges(content_type: str, text: str) -> list[Record]:
+    kind = content_type.split(";")[0].strip().lower()
+    if kind == "text/csv":
+        return _csv(text)
+    if kind in ("application/geo+json", "application/json"):
+        return _geojson(text)
+    raise ValueError(kind)
+
+
+def _record(kind: str, number: int, raw: dict[str, Any], numbers_as_text: bool) -> Record:
+    rec = Record(kind, number, {})
+    location: dict[str, Any] = {}
+    for name, value in raw.items():
+        if value is None or (isinstance(value, str) and value.strip() == "" and name != "name"):
+            continue  # absent: BridgeIn's default, or no location
+        if numbers_as_text and (name in FLOATS or name in INTEGERS or name in LOCATION):
+            try:
+                value = int(value) if name in INTEGERS else float(value)
+            except ValueError:
+                rec.errors.append((name, f"not a number (got {str(value)[:40]!r})"))
+                continue
+        if name in LOCATION:
+            location[name] = value
+        elif name == "road":
+            location["road"] = value
+        else:
+            rec.fields[name] = value
+    given = [n for n in LOCATION if n in location]
+    if given and len(given) < len(LOCATION):
+        missing = [n for n in LOCATION if n not in location]
+        rec.errors.append((missing[0], f"give all four of {', '.join(LOCATION)} or none"))
+    elif given:
+        rec.fields["location"] = location
+    elif "road" in location:
+        rec.errors.append(("road", "a road needs the deck's ends (start_lat, start_lon, end_lat, end_lon)"))
+    return rec
+
+
+def _csv(text: str) -> list[Record]:
+    reader = csv.reader(io.StringIO(text.lstrip("\ufeff")))
+    try:
+        header = [h.strip() for h in next(reader)]
+    except StopIteration:
+        raise Invalid("body", "an empty file: the first line must be the header") from None
+    except csv.Error as exc:
+        raise Invalid("body", f"line 1: {exc}") from None
+    if tuple(header) != COLUMNS:
+        unknown = [h for h in header if h not in COLUMNS]
+        missing = [c for c in COLUMNS if c not in header]
+        what = (f"unknown {', '.join(unknown)}; " if unknown else "") + (
+            f"missing {', '.join(missing)}; " if missing else ""
+        )
+        got = ",".join(header)[:200]
+        raise Invalid(
+            "body", f"the header must be {','.join(COLUMNS)} ({what or 'in that order; '}got {got})"
+        )
+    records: list[Record] = []
+    try:
+        for number, row in enumerate(reader, start=1):
+            if not any(cell.strip() for cell in row):
+                continue  # blank lines
+            if len(records) >= MAX_RECORDS:
+                raise Invalid("body", f"more than {MAX_RECORDS} bridges; split the file")
+            if len(row) != len(COLUMNS):
+                records.append(
+                    Record("row", number, {}, [("body", f"{len(row)} fields, not {len(COLUMNS)}")])
+                )
+                continue
+            records.append(
+                _record("row", number, dict(zip(COLUMNS, (c.strip() for c in row), strict=True)), True)
+            )
+    except csv.Error as exc:
+        raise Invalid("body", f"line {reader.line_num}: {exc}") from None
+    return records
+
+
+def _geojson(text: str) -> list[Record]:
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise Invalid("body", f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    if (
+        not isinstance(doc, dict)
+        or doc.get("type") != "FeatureCollection"
+        or not isinstance(doc.get("features"), list)
+    ):
+        raise Invalid("body", 'a GeoJSON FeatureCollection: {"type": "FeatureCollection", "features": [...]}')
+    features = doc["features"]
+    if len(features) > MAX_RECORDS:
+        raise Invalid("body", f"more than {MAX_RECORDS} bridges; split the file")
+    records = []
+    for number, feature in enumerate(features, start=1):
+        if not isinstance(feature, dict) or feature.get("type") != "Feature":
+            records.append(Record("feature", number, {}, [("body", "not a GeoJSON Feature")]))
+            continue
+        props = feature.get("properties") or {}
+        if not isinstance(props, dict):
+            records.append(Record("feature", number, {}, [("properties", "must be an object")]))
+            continue
+        raw = {k: v for k, v in props.items() if k not in LOCATION}
+        unknown = sorted(set(raw) - set(COLUMNS))
+        geometry = feature.get("geometry")
+        problems: list[tuple[str, str]] = [(u, "not a bridge field") for u in unknown]
+        if geometry is not None:
+            coords = geometry.get("coordinates") if isinstance(geometry, dict) else None
+            ok = (
+                isinstance(geometry, dict)
+                and geometry.get("type") == "LineString"
+                and isinstance(coords, list)
+                and len(coords) >= 2
+                and all(isinstance(c, list) and len(c) >= 2 for c in (coords[0], coords[-1]))
+            )
+            if not ok or not isinstance(coords, list):
+                problems.append(
+                    ("geometry", "a LineString of the deck, [[lon, lat], ..., [lon, lat]], start first")
+                )
+            else:
+                (lon0, lat0), (lon1, lat1) = coords[0][:2], coords[-1][:2]
+                raw.update(start_lat=lat0, start_lon=lon0, end_lat=lat1, end_lon=lon1)
+        rec = _record("feature", number, {k: v for k, v in raw.items() if k in COLUMNS}, False)
+        rec.errors[:0] = problems
+        records.append(rec)
+    return records
