@@ -196,3 +196,60 @@ def test_a_client_key_cannot_import(api):
         content="\n".join([HEADER, ROWS[0]]),
     )
     assert r.status_code == 403
+
+
+def test_the_example_inventory_imports_and_the_fleet_client_plans_a_trip(db_url, tmp_path):
+    """examples/inventory.csv is a valid inventory; examples/fleet_client.py finds the bridges
+    ahead of its default position and gets each one's answer or error in one batch call."""
+    import sys
+    from pathlib import Path
+
+    from tests.support.seeding import seed_small_set
+
+    root = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root / "examples"))
+    try:
+        import fleet_client
+    finally:
+        sys.path.pop(0)
+    seeded = seed_small_set(db_url)  # the paper's bridge with a set and a profile
+    settings = Settings(
+        database_url=db_url, admin_api_key=LIVE_ADMIN, rate_limit_per_s=0, cache_dir=str(tmp_path)
+    )
+    with TestClient(create_app(settings)) as api:
+        r = send(api, (root / "examples" / "inventory.csv").read_text())
+        assert r.status_code == 200, r.text
+        assert r.json()["created"] == 36 and r.json()["errors"] == []
+        spans = [b["span_m"] for b in bridges(api).values()]
+        assert min(spans) >= 8 and max(spans) <= 30
+        # the paper's bridge on the A28, 100 m ahead of the client's default position (before the rest)
+        lat, lon = 52.42, 6.02
+        start = destination_m(lat, lon, 20.0, 100.0)
+        end = destination_m(*start, 20.0, 10.0)
+        where = {
+            "start_lat": start[0],
+            "start_lon": start[1],
+            "end_lat": end[0],
+            "end_lon": end[1],
+            "road": "A28",
+        }
+        assert api.put(f"/v1/bridges/{seeded}/location", headers=H, json=where).status_code == 200
+        api.headers.update(H)
+        trip = fleet_client.plan(api, lat=lat, lon=lon, heading_deg=20.0, speed_kmh=81.3)
+    names = [t["bridge"]["name"] for t in trip]
+    assert names[0] == "paper" and all(n.startswith("A28") for n in names[1:]) and len(names) >= 3
+    assert [t["distance_m"] for t in trip] == sorted(t["distance_m"] for t in trip)
+    assert trip[0]["status"] == 200 and 5.0 <= trip[0]["result"]["damping_kns_m"] <= 45.0
+    # the inventory's bridges have no profile yet: each is its own 422, the trip goes on
+    assert {t["status"] for t in trip[1:]} == {422}
+    assert "no stored profile" in trip[1]["error"]["detail"]
+
+
+def destination_m(lat: float, lon: float, bearing_deg: float, d_m: float) -> tuple[float, float]:
+    import math
+
+    r = 6_371_008.8
+    p1, l1, b, a = math.radians(lat), math.radians(lon), math.radians(bearing_deg), d_m / r
+    p2 = math.asin(math.sin(p1) * math.cos(a) + math.cos(p1) * math.sin(a) * math.cos(b))
+    l2 = l1 + math.atan2(math.sin(b) * math.sin(a) * math.cos(p1), math.cos(a) - math.sin(p1) * math.sin(p2))
+    return math.degrees(p2), math.degrees(l2)
