@@ -10,9 +10,7 @@ import anyio.to_thread
 from fastapi import APIRouter, BackgroundTasks, Query, Request, Response
 from pydantic import ValidationError
 from sqlalchemy.orm import Session
-from starlette.requests import ClientDisconnect
 
-from app.api.admission import ClientGone
 from app.api.deps import AdminKey, ClientKey, LargeBody, SessionDep, SettingsDep
 from app.api.pool import OffloadPool
 from app.api.schemas import (
@@ -28,6 +26,7 @@ from app.api.schemas import (
     PrecomputeIn,
     ProfileSummary,
 )
+from app.api.uploads import MULTIPART_SCHEMA, upload_body
 from app.bridge_files import COLUMNS, Record, parse_bridges
 from app.catalog import (
     add_profile,
@@ -129,6 +128,7 @@ def _parse_import(content_type: str, body: bytes) -> list[Record]:
                     "example": ",".join(COLUMNS) + "\n" + IMPORT_EXAMPLE_ROW,
                 },
                 "application/geo+json": {"schema": {"type": "object"}},
+                "multipart/form-data": MULTIPART_SCHEMA,
             },
         }
     },
@@ -143,11 +143,7 @@ async def import_inventory(
     _: AdminKey,
     partial: Annotated[bool, Query(description="store the valid records and report the rest")] = False,
 ) -> ImportOut:
-    try:
-        body = await request.body()
-    except ClientDisconnect:
-        raise ClientGone() from None
-    content_type = request.headers.get("content-type", "")
+    content_type, body = await upload_body(request)
     records = None
     if len(body) > PARSE_IN_PROCESS_BYTES:  # as a profile upload: a large file in another process
         pool: OffloadPool = request.app.state.parse_pool
@@ -277,6 +273,7 @@ def _parse_profile(content_type: str, body: bytes, x0_m: float | None = None) ->
                     "example": "x_m,elevation_m\n-50.0,0.0\n-49.9,0.0003\n",
                 },
                 "application/x-erd": {"schema": {"type": "string"}},
+                "multipart/form-data": MULTIPART_SCHEMA,
             },
         }
     },
@@ -302,11 +299,8 @@ async def put_profile(
     # the only route with bodies up to BFD_MAX_BODY_BYTES: read here, parsed in another process
     # (app.api.pool) when large, and stored from a thread, so a 32 MiB upload never holds the
     # event loop up; a small one is parsed in the thread (a few ms, less than the hand-over)
-    try:
-        body = await request.body()
-    except ClientDisconnect:  # the admin gave up mid-upload: nothing to answer, nothing stored
-        raise ClientGone() from None
-    content_type = request.headers.get("content-type", "")
+    # the admin who gives up mid-upload: nothing to answer, nothing stored (ClientGone)
+    content_type, body = await upload_body(request)
     parsed = None
     if len(body) > PARSE_IN_PROCESS_BYTES:
         pool: OffloadPool = request.app.state.parse_pool
