@@ -255,4 +255,6 @@ def test_openapi_document_has_examples_and_the_contract_paths(api):
     ):
         assert path in doc["paths"], path
     assert doc["components"]["schemas"]["PrecomputeIn"].get("examples")
-    assert "text/csv" in doc["paths"]["/v1/bridges/{bridge_id}/profile"]["put"]["requestBody"]["content"]
+    upload = doc["paths"]["/v1/bridges/{bridge_id}/profile"]["put"]
+    # raw text/csv and ERD are described, not declared: generated clients cannot send them
+    assert "multipart/form-data" in upload["requestBody"]["content"] and "text/csv" in upload["description"]

@@ -69,3 +69,59 @@ def test_the_openapi_document_offers_the_form_upload(api):
     for path, method in (("/v1/bridges/{bridge_id}/profile", "put"), ("/v1/bridges:import", "post")):
         form = doc["paths"][path][method]["requestBody"]["content"]["multipart/form-data"]["schema"]
         assert form["properties"]["file"] == {"type": "string", "format": "binary", "description": "the file"}
+
+
+def test_a_generated_client_uploads_a_csv_profile_and_the_generator_warns_of_nothing(db_url, tmp_path):
+    """openapi-python-client (a dev dependency) on /openapi.json: no warning, and the client it
+    makes uploads a CSV profile as a form file."""
+    import importlib
+    import io
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    bin_dir = Path(sys.executable).parent
+    generator = bin_dir / "openapi-python-client"
+    assert generator.exists(), "install the dev dependencies: make install"
+    settings = Settings(database_url=db_url, admin_api_key=LIVE_ADMIN, rate_limit_per_s=0)
+    with TestClient(create_app(settings)) as api:
+        spec = tmp_path / "openapi.json"
+        spec.write_text(json.dumps(api.get("/openapi.json").json()))
+        out = subprocess.run(
+            [str(generator), "generate", "--path", str(spec), "--output-path", str(tmp_path / "gen")],
+            capture_output=True,
+            text=True,
+            env={**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}"},
+            timeout=300,
+        )
+        said = out.stdout + out.stderr
+        assert out.returncode == 0, said
+        assert "Warning" not in said and "WARNING" not in said, said
+        package = next(p.name for p in (tmp_path / "gen").iterdir() if (p / "client.py").exists())
+        sys.path.insert(0, str(tmp_path / "gen"))
+        try:
+            client_module = importlib.import_module(f"{package}.client")
+            types = importlib.import_module(f"{package}.types")
+            upload = importlib.import_module(
+                f"{package}.api.bridges.put_profile_v1_bridges_bridge_id_profile_put"
+            )
+            body_module = importlib.import_module(
+                f"{package}.models.put_profile_v1_bridges_bridge_id_profile_put_files_body"
+            )
+        finally:
+            sys.path.pop(0)
+        bridge_id = api.post("/v1/bridges", headers=H, json=PAPER).json()["id"]
+        client = client_module.AuthenticatedClient(
+            base_url="http://testserver", token=LIVE_ADMIN, prefix="", auth_header_name="X-API-Key"
+        )
+        client.set_httpx_client(api)  # the generated client's calls go to this app
+        api.headers.update(H)  # (the httpx client given carries the key itself)
+        body = body_module.PutProfileV1BridgesBridgeIdProfilePutFilesBody(
+            file=types.File(payload=io.BytesIO(CSV.encode()), file_name="road.csv", mime_type="text/csv")
+        )
+        response = upload.sync_detailed(bridge_id, client=client, body=body)
+        assert response.status_code == 200, response.content
+        assert response.parsed.version == 1 and response.parsed.source == "csv"
+        assert api.get(f"/v1/bridges/{bridge_id}", headers=H).json()["profile"]["version"] == 1

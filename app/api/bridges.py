@@ -115,7 +115,13 @@ def _parse_import(content_type: str, body: bytes) -> list[Record]:
     ":import",
     response_model=ImportOut,
     summary="Import a bridge inventory (CSV or GeoJSON)",
-    description="Every record is validated first and every error reported with its row (CSV, "
+    description="The body: raw `text/csv` (header "
+    + ",".join(COLUMNS)
+    + "; e.g. "
+    + IMPORT_EXAMPLE_ROW.strip()
+    + "), a GeoJSON FeatureCollection (`application/geo+json`), or either as the one file part of a "
+    "multipart/form-data body (.csv, .geojson). "
+    "Every record is validated first and every error reported with its row (CSV, "
     "counted from 1 after the header) or feature number; nothing is stored unless all pass, or "
     "with `partial=true` the valid ones. A record whose `external_id` is already a bridge's "
     "updates it (its physics only while it has no response set).",
@@ -123,10 +129,6 @@ def _parse_import(content_type: str, body: bytes) -> list[Record]:
         "requestBody": {
             "required": True,
             "content": {
-                "text/csv": {
-                    "schema": {"type": "string"},
-                    "example": ",".join(COLUMNS) + "\n" + IMPORT_EXAMPLE_ROW,
-                },
                 "application/geo+json": {"schema": {"type": "object"}},
                 "multipart/form-data": MULTIPART_SCHEMA,
             },
@@ -263,16 +265,17 @@ def _parse_profile(content_type: str, body: bytes, x0_m: float | None = None) ->
     "/{bridge_id}/profile",
     response_model=ProfileSummary,
     summary="Store a new version of the bridge's road profile",
+    description="The body: a Profile as JSON; or a file as the one part of a multipart/form-data "
+    "body (its format from the part's Content-Type or its name: .csv, .erd, .json); or, raw, "
+    "`text/csv` (two columns x (m), elevation (m); a header line is allowed, e.g. "
+    "`x_m,elevation_m\\n-50.0,0.0\\n-49.9,0.0003`) or `application/x-erd` (a UMTRI ERD file, "
+    "first channel; `x0_m` places its first sample). The raw text types are not in the "
+    "request body's schema so that generated clients, which cannot send them, see none.",
     openapi_extra={
         "requestBody": {
             "required": True,
             "content": {
                 "application/json": {"schema": {"$ref": "#/components/schemas/ProfileIn"}},
-                "text/csv": {
-                    "schema": {"type": "string"},
-                    "example": "x_m,elevation_m\n-50.0,0.0\n-49.9,0.0003\n",
-                },
-                "application/x-erd": {"schema": {"type": "string"}},
                 "multipart/form-data": MULTIPART_SCHEMA,
             },
         }
