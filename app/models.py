@@ -224,3 +224,26 @@ class ApiKey(Base):
     expires_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     # admin-role keys: `app.keys.issuer_of` the environment's admin key that created them
     issuer: Mapped[str | None] = mapped_column(String(16), nullable=True)
+
+
+class CampaignRow(Base):
+    """A bulk precompute: one job per bridge and vehicle, grouped (app.campaigns)."""
+
+    __tablename__ = "campaigns"
+
+    id: Mapped[str] = mapped_column(String(40), primary_key=True, default=lambda: new_id("cp"))
+    request: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class CampaignJobRow(Base):
+    """A campaign's job for one bridge and vehicle (a job may serve several campaigns)."""
+
+    __tablename__ = "campaign_jobs"
+    __table_args__ = (UniqueConstraint("campaign_id", "bridge_id", "vehicle_id"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    campaign_id: Mapped[str] = mapped_column(ForeignKey("campaigns.id", ondelete="CASCADE"), index=True)
+    job_id: Mapped[str] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), index=True)
+    bridge_id: Mapped[str] = mapped_column(String(40))
+    vehicle_id: Mapped[str] = mapped_column(String(60))

@@ -24,7 +24,7 @@ from sqlalchemy.orm import Session
 from app.catalog import get_bridge, get_vehicle
 from app.errors import Invalid, NotFound, NotPrecomputed, ServiceError
 from app.mapping import beam, vehicle_model
-from app.models import Job, ResponseBlockRecord, ResponseSetRecord, utcnow
+from app.models import BridgeRow, Job, ResponseBlockRecord, ResponseSetRecord, utcnow
 from app.physics.beam import Bridge as BeamBridge
 from app.physics.response_codec import (
     ResponseFormatError,
@@ -177,6 +177,15 @@ def check_budget(estimate: SetEstimate, budget: PrecomputeBudget) -> None:
 def request_key(bridge_id: str, vehicle_id: str, grid: ResponseGrid) -> str:
     payload = json.dumps([bridge_id, vehicle_id, grid.as_dict()], sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()
+
+
+def request_speeds(bridge: BridgeRow, speed_kmh: tuple[float, float] | None) -> tuple[float, float]:
+    """The speeds a precompute request covers: those asked, else the bridge's speed band, else
+    the default 60-120 km/h."""
+    if speed_kmh is not None:
+        return speed_kmh
+    band = bridge.speed_band_kmh
+    return (band["min"], band["max"]) if band else DEFAULT_SPEED_RANGE_KMH
 
 
 def precompute_grid(

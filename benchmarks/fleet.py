@@ -10,7 +10,8 @@ of GET /v1/bridges/ahead in process (FastAPI's TestClient: routing, the key, ser
 the same lookup with the index on the deck's start dropped; and how the database plans the box.
 
 The bulk import (POST /v1/bridges:import) of a 1,000-row CSV, in process, on both databases: all
-rows new, then the same file again (all updates).
+rows new, then the same file again (all updates).  A campaign of 20 bridges run by the worker on a
+LocalCluster of 2 (`--only campaign`).
 
 Then the batch call (POST /v1/optimal-damping) against `bfd serve --workers 2` on SQLite with the
 paper's bridge and the default set (benchmarks/.cache/default-set.bfdrs, from dae_engine.py) and
@@ -240,6 +241,45 @@ def import_timings(url: str, label: str, n: int) -> None:
             print(f"  {label}: import of {n} rows ({len(text) / 1024:.0f} KiB), all {what}: {elapsed:.2f} s")
 
 
+def campaign_timing(n_bridges: int) -> None:
+    """A campaign of n bridges (spans 8-30 m, the paper truck, 80-90 km/h: 10 speed nodes each)
+    on SQLite, run by `bfd worker`'s loop on a LocalCluster of 2 single-threaded workers."""
+    from app.campaigns import CampaignRequest, campaign_status, create_campaign
+    from app.catalog import create_bridge, ensure_presets
+    from app.inputs import BridgeIn
+    from workers.runner import run as run_worker
+
+    rng = random.Random(20)
+    with tempfile.TemporaryDirectory() as tmp:
+        url = f"sqlite:///{Path(tmp) / 'campaign.sqlite3'}"
+        upgrade(url)
+        with session_scope(url) as session:
+            ensure_presets(session=session)
+            for k in range(n_bridges):
+                span = rng.uniform(8.0, 30.0)
+                f1 = 95.4 / span**0.933 if span > 10 else 10.0
+                create_bridge(
+                    session=session,
+                    data=BridgeIn(
+                        name=f"c{k}", span_m=span, first_frequency_hz=f1, mass_per_length_kg_m=17125.0
+                    ),
+                )
+            request = CampaignRequest(["harris2007-5axle"], None, (80.0, 90.0), (5.0, 45.0), 50.0)
+            campaign_id = create_campaign(session=session, request=request, budget=None).id
+        t = time.perf_counter()
+        run_worker(
+            Settings(database_url=url, worker_poll_s=0.05, cache_dir=str(Path(tmp) / "c")), until_idle=True
+        )
+        elapsed = time.perf_counter() - t
+        with session_scope(url) as session:
+            status = campaign_status(session=session, campaign_id=campaign_id)
+        print(
+            f"\ncampaign of {n_bridges} bridges (80-90 km/h, the paper truck), bfd worker on a LocalCluster "
+            f"of 2: {elapsed:.0f} s ({elapsed / n_bridges:.1f} s a bridge); state {status.state}, "
+            f"jobs {status.jobs}"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--roads", type=int, default=200)
@@ -248,9 +288,14 @@ def main() -> None:
     parser.add_argument("--distance-m", type=float, default=10_000.0)
     parser.add_argument("--seed", type=int, default=15)
     parser.add_argument("--calls", type=int, default=30, help="batch calls of each size")
-    parser.add_argument("--only", choices=["ahead", "batch", "import"], action="append", help="default: all")
+    parser.add_argument(
+        "--only", choices=["ahead", "batch", "import", "campaign"], action="append", help="default: all"
+    )
+    parser.add_argument("--campaign-bridges", type=int, default=20)
     args = parser.parse_args()
-    only = set(args.only or ["ahead", "batch", "import"])
+    only = set(args.only or ["ahead", "batch", "import", "campaign"])
+    if "campaign" in only:
+        campaign_timing(args.campaign_bridges)
     if "import" in only:
         print("\nbulk import, in process (TestClient):")
         with tempfile.TemporaryDirectory() as tmp:

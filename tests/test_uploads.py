@@ -50,6 +50,15 @@ def test_a_profile_uploaded_as_a_form_file_is_the_raw_uploads_profile(api):
         content=b'--xyz\r\nContent-Disposition: form-data; name="note"\r\n\r\nhello\r\n--xyz--\r\n',
     )
     assert no_file.status_code == 422 and no_file.json()["detail"].startswith("body.file")
+    parts = "".join(f'--xyz\r\nContent-Disposition: form-data; name="f{k}"\r\n\r\n{k}\r\n' for k in range(9))
+    crowded = api.put(
+        put,
+        headers={**H, "content-type": "multipart/form-data; boundary=xyz"},
+        content=(parts + "--xyz--\r\n").encode(),
+    )
+    assert crowded.status_code == 422 and crowded.json()["detail"].startswith(
+        "body: not a usable multipart form"
+    )
     assert api.get(f"/v1/bridges/{bridge_id}", headers=H).json()["profile"]["version"] == 3
 
 

@@ -43,7 +43,7 @@ from app.inputs import BridgeIn, BridgeLocation, ProfileIn, error_field
 from app.mapping import bridge_public, job_public, profile_summary
 from app.physics.profile import MAX_PROFILE_OFFSET_M, ProfileError, RoadProfile, check_extent
 from app.places import MAX_AHEAD_M, bridges_ahead, set_location
-from app.precompute import DEFAULT_SPEED_RANGE_KMH, PrecomputeBudget, precompute_grid, request_precompute
+from app.precompute import PrecomputeBudget, precompute_grid, request_precompute, request_speeds
 from app.profile_files import parse_csv_profile, parse_erd_profile
 from app.queries import Caches, fill_histories
 from app.settings import Settings
@@ -345,13 +345,9 @@ def post_precompute(
     _: AdminKey,
     response: Response,
 ) -> JobPublic:
-    if body.speed_kmh is not None:
-        speeds = (body.speed_kmh.min, body.speed_kmh.max)
-    else:
-        band = get_bridge(session=session, bridge_id=bridge_id).speed_band_kmh
-        speeds = (band["min"], band["max"]) if band else DEFAULT_SPEED_RANGE_KMH
+    asked = (body.speed_kmh.min, body.speed_kmh.max) if body.speed_kmh is not None else None
     grid = precompute_grid(
-        speed_kmh=speeds,
+        speed_kmh=request_speeds(get_bridge(session=session, bridge_id=bridge_id), asked),
         damping_kns_m=(body.damping_kns_m.min, body.damping_kns_m.max),
         approach_m=body.approach_m,
         n_speeds=body.n_speeds,

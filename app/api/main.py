@@ -19,7 +19,7 @@ from sqlalchemy import text
 from sqlalchemy.exc import OperationalError
 from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
-from app.api import bridges, compute, fleet, jobs, keys, store, vehicles
+from app.api import bridges, campaigns, compute, fleet, jobs, keys, store, vehicles
 from app.api.compute import lanes
 from app.api.errors import ERROR_RESPONSES, install_error_handlers
 from app.api.gate import KEY_CACHE_S, Gate, KeyCache
@@ -30,7 +30,7 @@ from app.db import get_engine
 from app.queries import Caches
 from app.settings import Settings, get_settings
 
-ROUTERS = (bridges, compute, fleet, vehicles, jobs, keys, store)
+ROUTERS = (bridges, compute, fleet, vehicles, jobs, campaigns, keys, store)
 DESCRIPTION = """Bridge-Friendly Damping: the drive-axle damping a heavy truck should set before a
 short-span bridge so that the bridge is loaded as little as possible.  Authenticate with the
 `X-API-Key` header.  Errors are JSON `{"detail": "..."}`: 422 names the field, 404 an unknown id,

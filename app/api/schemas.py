@@ -417,3 +417,56 @@ class ImportOut(BaseModel):
     errors: list[dict[str, Any]] = Field(
         description="with partial=true, the records not stored: {row or feature, field, detail}"
     )
+
+
+class CampaignIn(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid",
+        strict=True,
+        json_schema_extra={"examples": [{"vehicle_ids": ["harris2007-5axle"], "all_bridges": True}]},
+    )
+
+    vehicle_ids: list[Identifier] = Field(min_length=1, max_length=20)
+    bridge_ids: list[Identifier] | None = Field(None, min_length=1, max_length=10_000)
+    all_bridges: bool = False
+    speed_kmh: SpeedRange | None = Field(
+        None, description="default: each bridge's speed_band_kmh, else 60-120 km/h"
+    )
+    damping_kns_m: DampingRange = Field(default_factory=lambda: DampingRange(min=5.0, max=45.0))
+    approach_m: float = Field(50.0, ge=0, le=1000, allow_inf_nan=False)
+    n_speeds: int | None = Field(None, ge=2, le=400)
+
+    @model_validator(mode="after")
+    def _which_bridges(self) -> CampaignIn:
+        if (self.bridge_ids is None) == (not self.all_bridges):
+            raise ValueError("give bridge_ids or all_bridges: true, not both")
+        return self
+
+
+class CampaignCreated(BaseModel):
+    campaign_id: str
+    jobs: int = Field(description="one per bridge and vehicle (existing jobs reused)")
+
+
+class CampaignJobs(BaseModel):
+    queued: int
+    running: int
+    done: int
+    failed: int
+
+
+class FailedJob(BaseModel):
+    job_id: str
+    bridge_id: str
+    vehicle_id: str
+    error: str | None
+
+
+class CampaignOut(BaseModel):
+    campaign_id: str
+    state: Literal["queued", "running", "done", "failed"] = Field(
+        description="done: every job done; failed: every job finished and some failed"
+    )
+    progress: float = Field(description="0..1, the jobs' mean (a finished job counts 1)")
+    jobs: CampaignJobs
+    failed_jobs: list[FailedJob]

@@ -9,6 +9,7 @@ from pathlib import PurePath
 
 from fastapi import Request
 from starlette.datastructures import UploadFile
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 
 from app.api.admission import ClientGone
@@ -39,6 +40,11 @@ async def upload_body(request: Request) -> tuple[str, bytes]:
         form = await request.form(max_files=1, max_fields=8)
     except ClientDisconnect:
         raise ClientGone() from None
+    except StarletteHTTPException as exc:
+        if exc.status_code != 400:  # the gate's 413 and 408, raised as the body arrives
+            raise
+        # a form Starlette cannot parse (too many parts, no boundary): its 400, our 422
+        raise Invalid("body", f"not a usable multipart form: {exc.detail}") from None
     files = [v for v in form.values() if isinstance(v, UploadFile)]
     if not files:
         raise Invalid("body.file", "a multipart upload needs one file part (named file)")
