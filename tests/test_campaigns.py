@@ -112,6 +112,7 @@ def test_a_campaign_reports_its_failed_jobs_and_its_state(api, db_url):
         ({"vehicle_ids": [TRUCK]}, 422, "body: Value error, give bridge_ids or all_bridges"),
         ({"vehicle_ids": [TRUCK], "bridge_ids": ["x"], "all_bridges": True}, 422, "body: Value error, give"),
         ({"vehicle_ids": [], "all_bridges": True}, 422, "body.vehicle_ids"),
+        ({"vehicle_ids": [TRUCK] * 21, "all_bridges": True}, 422, "body.vehicle_ids"),
     ],
 )
 def test_a_bad_campaign_is_refused_and_queues_nothing(api, db_url, body, status, start):

@@ -253,3 +253,12 @@ def destination_m(lat: float, lon: float, bearing_deg: float, d_m: float) -> tup
     p2 = math.asin(math.sin(p1) * math.cos(a) + math.cos(p1) * math.sin(a) * math.cos(b))
     l2 = l1 + math.atan2(math.sin(b) * math.sin(a) * math.cos(p1), math.cos(a) - math.sin(p1) * math.sin(p2))
     return math.degrees(p2), math.degrees(l2)
+
+
+def test_an_inventory_of_more_than_the_limit_is_refused_whole(api, monkeypatch):
+    import app.bridge_files as bridge_files
+
+    monkeypatch.setattr(bridge_files, "MAX_RECORDS", 2)
+    r = send(api, "\n".join([HEADER, *ROWS]))
+    assert r.status_code == 422 and r.json()["detail"] == "body: more than 2 bridges; split the file"
+    assert bridges(api) == {}
