@@ -153,15 +153,7 @@ class HistoryStore:
         try:
             with blocks.open_session() as session:
                 digests = blocks.block_digests(session, set_id)
-                have = set(
-                    session.scalars(
-                        select(ProfileHistoryRecord.speed_index).where(
-                            ProfileHistoryRecord.set_id == set_id,
-                            ProfileHistoryRecord.profile_id == profile_id,
-                            ProfileHistoryRecord.speed_index.in_(speed_indices),
-                        )
-                    )
-                )
+                have = _stored_nodes(session, set_id, profile_id)
                 todo = [i for i in speed_indices if i not in have]  # another process may have
                 if todo:
                     session.commit()  # no connection held while the blocks load
@@ -189,13 +181,7 @@ class HistoryStore:
         """Make and store the histories of every node not stored yet, a few blocks at a time (so
         that at most that many are mapped at once for it); returns how many were made."""
         digests = blocks.block_digests(session, set_id)
-        have = set(
-            session.scalars(
-                select(ProfileHistoryRecord.speed_index).where(
-                    ProfileHistoryRecord.set_id == set_id, ProfileHistoryRecord.profile_id == profile_id
-                )
-            )
-        )
+        have = _stored_nodes(session, set_id, profile_id)
         todo = [i for i in range(rs.grid.n_speeds) if i not in have]
         made = 0
         for start in range(0, len(todo), FILL_BLOCKS_AT_ONCE):
@@ -308,6 +294,17 @@ class HistoryStore:
 FILL_BLOCKS_AT_ONCE = 4
 # nodes a process makes in the background at most waiting at once (`HistoryStore.make_later`)
 MAX_PENDING = 256
+
+
+def _stored_nodes(session: Session, set_id: str, profile_id: str) -> set[int]:
+    """The speed nodes whose histories of this set and profile are stored."""
+    return set(
+        session.scalars(
+            select(ProfileHistoryRecord.speed_index).where(
+                ProfileHistoryRecord.set_id == set_id, ProfileHistoryRecord.profile_id == profile_id
+            )
+        )
+    )
 
 
 def _digest(data: bytes) -> str:

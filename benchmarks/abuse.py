@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 import httpx
-from api_load import ADMIN, LUA, build_database, figures, start_server
+from api_load import ADMIN, LUA, build_database, figures, start_server, wait_healthy
 from api_load import wrk as wrk_run
 
 from tests.support.floods import flood_without_key
@@ -112,12 +112,7 @@ def main() -> None:
     server, base = start_server(url, args.workers)
     port = int(base.rsplit(":", 1)[1])
     try:
-        for _ in range(300):
-            try:
-                if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                time.sleep(0.1)
+        wait_healthy(base)
 
         def new_key(name: str) -> str:
             r = httpx.post(f"{base}/v1/api-keys", headers={"X-API-Key": ADMIN}, json={"name": name})

@@ -105,6 +105,16 @@ def wrk(base: str, script: Path, connections: int, seconds: int) -> str:
     return subprocess.run(command, capture_output=True, text=True).stdout
 
 
+def wait_healthy(base: str, tries: int = 300) -> None:
+    """Until the server at ``base`` answers /healthz (at most ``tries`` tenths of a second)."""
+    for _ in range(tries):
+        try:
+            if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
+                return
+        except httpx.TransportError:
+            time.sleep(0.1)
+
+
 def start_server(url: str, workers: int, log: Any = subprocess.DEVNULL) -> tuple[subprocess.Popen, str]:
     """`bfd serve --workers N` over ``url`` on a free port; its output goes to ``log``."""
     port = free_port()
@@ -139,12 +149,7 @@ def main() -> None:
     print(f"database with the default set: {time.perf_counter() - t0:.1f} s ({url.split('@')[-1]})")
     server, base = start_server(url, args.workers)
     try:
-        for _ in range(300):
-            try:
-                if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                time.sleep(0.1)
+        wait_healthy(base)
         key = httpx.post(f"{base}/v1/api-keys", headers={"X-API-Key": ADMIN}, json={"name": "load"}).json()[
             "key"
         ]

@@ -163,19 +163,14 @@ def run(url: str, label: str, args) -> None:
 
 def batch_timings(calls: int) -> None:
     import httpx
-    from api_load import build_database, start_server
+    from api_load import build_database, start_server, wait_healthy
 
     with tempfile.TemporaryDirectory() as tmp:
         url = f"sqlite:///{Path(tmp) / 'batch.sqlite3'}"
         bridge_id = build_database(url)
         server, base = start_server(url, 2)
         try:
-            for _ in range(300):
-                try:
-                    if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
-                        break
-                except httpx.TransportError:
-                    time.sleep(0.1)
+            wait_healthy(base)
             rng = random.Random(5)
             with httpx.Client(base_url=base, headers={"X-API-Key": ADMIN}, timeout=60) as http:
 

@@ -16,7 +16,7 @@ from app.physics.beam import Bridge  # noqa: E402
 from app.physics.presets import build_vehicle  # noqa: E402
 from tests.support.databases import drop_postgres_database, fresh_postgres_database, migrated  # noqa: E402
 from tests.support.seeding import in_process_dask, seed_small_set  # noqa: E402
-from tests.support.servers import LiveServer  # noqa: E402
+from tests.support.servers import LIVE_ADMIN, LiveServer  # noqa: E402
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -89,3 +89,18 @@ def live(db_url, tmp_path):
         yield server, bridge_id
     finally:
         server.stop()
+
+
+@pytest.fixture
+def api(db_url):
+    """The app over the migrated database in this process, with the tests' admin key and no rate
+    limit (modules that need other settings define their own ``api``)."""
+    from fastapi.testclient import TestClient
+
+    from app.api.main import create_app
+    from app.settings import Settings
+
+    with TestClient(
+        create_app(Settings(database_url=db_url, admin_api_key=LIVE_ADMIN, rate_limit_per_s=0))
+    ) as client:
+        yield client

@@ -4,27 +4,16 @@ ones), checks every id first, and sums its jobs up; the worker runs them as any 
 from __future__ import annotations
 
 import pytest
-from fastapi.testclient import TestClient
 from sqlalchemy import select, update
 
-from app.api.main import create_app
 from app.db import session_scope
 from app.models import Job
-from app.settings import Settings
 from tests.support.seeding import run_jobs
 from tests.support.servers import LIVE_ADMIN
 
 H = {"X-API-Key": LIVE_ADMIN}
 TRUCK = "harris2007-5axle"
 SMALL = {"speed_kmh": {"min": 80.0, "max": 82.0}, "n_speeds": 2, "approach_m": 5.0}
-
-
-@pytest.fixture
-def api(db_url):
-    with TestClient(
-        create_app(Settings(database_url=db_url, admin_api_key=LIVE_ADMIN, rate_limit_per_s=0))
-    ) as client:
-        yield client
 
 
 def _bridges(api, n: int) -> list[str]:

@@ -13,6 +13,7 @@ from app.api.main import create_app
 from app.bridge_files import COLUMNS
 from app.settings import Settings
 from tests.support.servers import LIVE_ADMIN
+from tests.test_places import destination
 
 H = {"X-API-Key": LIVE_ADMIN}
 HEADER = ",".join(COLUMNS)
@@ -22,14 +23,6 @@ ROWS = [
     "NL-2,Dedemsvaart,20,5.2,15000,,,52.6,6.1,52.60018,6.1,N377",
     "NL-3,no place,15,7,16000,0.02,4,,,,,",
 ]
-
-
-@pytest.fixture
-def api(db_url):
-    with TestClient(
-        create_app(Settings(database_url=db_url, admin_api_key=LIVE_ADMIN, rate_limit_per_s=0))
-    ) as client:
-        yield client
 
 
 def send(api, text: str, content_type: str = "text/csv", **params):
@@ -224,8 +217,8 @@ def test_the_example_inventory_imports_and_the_fleet_client_plans_a_trip(db_url,
         assert min(spans) >= 8 and max(spans) <= 30
         # the paper's bridge on the A28, 100 m ahead of the client's default position (before the rest)
         lat, lon = 52.42, 6.02
-        start = destination_m(lat, lon, 20.0, 100.0)
-        end = destination_m(*start, 20.0, 10.0)
+        start = destination(lat, lon, 20.0, 100.0)
+        end = destination(*start, 20.0, 10.0)
         where = {
             "start_lat": start[0],
             "start_lon": start[1],
@@ -243,22 +236,3 @@ def test_the_example_inventory_imports_and_the_fleet_client_plans_a_trip(db_url,
     # the inventory's bridges have no profile yet: each is its own 422, the trip goes on
     assert {t["status"] for t in trip[1:]} == {422}
     assert "no stored profile" in trip[1]["error"]["detail"]
-
-
-def destination_m(lat: float, lon: float, bearing_deg: float, d_m: float) -> tuple[float, float]:
-    import math
-
-    r = 6_371_008.8
-    p1, l1, b, a = math.radians(lat), math.radians(lon), math.radians(bearing_deg), d_m / r
-    p2 = math.asin(math.sin(p1) * math.cos(a) + math.cos(p1) * math.sin(a) * math.cos(b))
-    l2 = l1 + math.atan2(math.sin(b) * math.sin(a) * math.cos(p1), math.cos(a) - math.sin(p1) * math.sin(p2))
-    return math.degrees(p2), math.degrees(l2)
-
-
-def test_an_inventory_of_more_than_the_limit_is_refused_whole(api, monkeypatch):
-    import app.bridge_files as bridge_files
-
-    monkeypatch.setattr(bridge_files, "MAX_RECORDS", 2)
-    r = send(api, "\n".join([HEADER, *ROWS]))
-    assert r.status_code == 422 and r.json()["detail"] == "body: more than 2 bridges; split the file"
-    assert bridges(api) == {}

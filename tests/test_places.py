@@ -9,8 +9,6 @@ import math
 import pytest
 from fastapi.testclient import TestClient
 
-from app.api.main import create_app
-from app.settings import Settings
 from tests.support.servers import LIVE_ADMIN
 
 H = {"X-API-Key": LIVE_ADMIN}
@@ -55,14 +53,6 @@ def bridge(api: TestClient, name: str, start, end, **extra) -> dict:
     )
     assert r.status_code == 201, r.text
     return r.json()
-
-
-@pytest.fixture
-def api(db_url):
-    with TestClient(
-        create_app(Settings(database_url=db_url, admin_api_key=LIVE_ADMIN, rate_limit_per_s=0))
-    ) as client:
-        yield client
 
 
 def ahead(api, origin=TRUCK, heading=30.0, distance=2000.0, headers=H):

@@ -4,7 +4,6 @@ the raw upload of the same bytes is."""
 
 from __future__ import annotations
 
-import pytest
 from fastapi.testclient import TestClient
 
 from app.api.main import create_app
@@ -15,14 +14,6 @@ from tests.test_import import HEADER, ROWS
 H = {"X-API-Key": LIVE_ADMIN}
 PAPER = {"name": "paper", "span_m": 10.0, "first_frequency_hz": 10.0, "mass_per_length_kg_m": 17125.0}
 CSV = "x_m,elevation_m\n" + "".join(f"{-12 + 0.25 * k:.2f},{0.001 * (k % 3):.4f}\n" for k in range(93))
-
-
-@pytest.fixture
-def api(db_url):
-    with TestClient(
-        create_app(Settings(database_url=db_url, admin_api_key=LIVE_ADMIN, rate_limit_per_s=0))
-    ) as client:
-        yield client
 
 
 def test_a_profile_uploaded_as_a_form_file_is_the_raw_uploads_profile(api):

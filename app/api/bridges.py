@@ -97,17 +97,25 @@ IMPORT_TYPES = {
 }
 
 
-def _parse_import(content_type: str, body: bytes) -> list[Record]:
+def _upload_text(
+    content_type: str, body: bytes, known: dict[str, str], also: set[str], what: str
+) -> tuple[str, str]:
+    """The upload's media type and its text: a type neither in ``known`` (the formats named in
+    the 415) nor in ``also`` is refused, and so are bytes that are not UTF-8."""
     kind = content_type.split(";")[0].strip().lower()
-    if kind not in IMPORT_TYPES and kind != "application/json":
+    if kind not in known and kind not in also:
         raise UnsupportedMedia(
-            f"Content-Type {kind!r} is not an inventory format; use one of "
-            + "; ".join(f"{k} ({v})" for k, v in IMPORT_TYPES.items())
+            f"Content-Type {kind!r} is not {what}; use one of "
+            + "; ".join(f"{k} ({v})" for k, v in known.items())
         )
     try:
-        text = body.decode("utf-8")
+        return kind, body.decode("utf-8")
     except UnicodeDecodeError:
         raise Invalid("body", "must be UTF-8 text") from None
+
+
+def _parse_import(content_type: str, body: bytes) -> list[Record]:
+    kind, text = _upload_text(content_type, body, IMPORT_TYPES, {"application/json"}, "an inventory format")
     return parse_bridges(kind, text)
 
 
@@ -226,16 +234,7 @@ TEXT_PARSERS = {
 def _parse_profile(content_type: str, body: bytes, x0_m: float | None = None) -> tuple[RoadProfile, str]:
     """The profile in the body; ``x0_m`` places an ERD file's first sample (ERD has no position
     of its own, and a profile at x = 0 would miss the approach every query needs)."""
-    kind = content_type.split(";")[0].strip().lower()
-    if kind not in ("application/json", "") and kind not in TEXT_PARSERS:
-        raise UnsupportedMedia(
-            f"Content-Type {kind!r} is not a profile format; use one of "
-            + "; ".join(f"{k} ({v})" for k, v in CONTENT_TYPES.items())
-        )
-    try:
-        text = body.decode("utf-8")
-    except UnicodeDecodeError:
-        raise Invalid("body", "must be UTF-8 text") from None
+    kind, text = _upload_text(content_type, body, CONTENT_TYPES, {""} | set(TEXT_PARSERS), "a profile format")
     if kind in ("application/json", ""):
         if x0_m is not None:
             raise Invalid("x0_m", "only for ERD uploads (CSV and JSON carry their own positions)")

@@ -59,8 +59,9 @@ DEFAULT_DT_MAX_S = 1e-3
 # Upper bound on the bytes of one chunk of state history; the loop's cost does not depend on it.
 CHUNK_BYTES = 16 * 2**20
 # up to this many road columns `run_deck` applies each step to the state instead of forming its
-# map (measured, 7 dampings: direct 152 / 217 / 340 ms against maps 291 / 315 / 379 ms for 1 / 16
-# / 48 columns; benchmarks/verify_speed.py prints both forms' cost for a verify)
+# map (a throwaway script on 2026-12-18, 7 dampings, deck phase only: direct 152 / 217 / 340 ms
+# against maps 291 / 315 / 379 ms for 1 / 16 / 48 columns; benchmarks/verify_speed.py prints both
+# forms' cost for a verify's one column)
 DIRECT_MAX_COLUMNS = 32
 
 
