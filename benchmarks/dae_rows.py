@@ -59,9 +59,9 @@ def sampling() -> None:
         )
 
 
-def two_stage(path: Path) -> None:
-    rs = decode_set(path.read_bytes())
-    _, L = dae._curve_dampings(rs)
+def rough_cases() -> list[tuple]:
+    """The 60 very rough cases: 40 class-D roads at 60-75 km/h, 20 class-B roads with a 5 cm deep,
+    0.5 m long pothole 3-5 m along the deck at 60-79 km/h."""
     cases = [
         (synthesize_profile(60.0, roughness="D", seed=100 + k, x0_m=-50.0), 60.0 + 0.37 * k)
         for k in range(40)
@@ -75,6 +75,13 @@ def two_stage(path: Path) -> None:
         )
         for k in range(20)
     ]
+    return cases
+
+
+def two_stage(path: Path) -> None:
+    rs = decode_set(path.read_bytes())
+    _, L = dae._curve_dampings(rs)
+    cases = rough_cases()
     default = dae.COARSE_MARGIN
     for margin in (default, 0.0):
         dae.COARSE_MARGIN = margin
@@ -106,19 +113,7 @@ def histories_against_full(path: Path) -> None:
     rs = decode_set(path.read_bytes())
     _, L = dae._curve_dampings(rs)
     rng = np.random.default_rng(11)
-    cases = [
-        (synthesize_profile(60.0, roughness="D", seed=100 + k, x0_m=-50.0), 60.0 + 0.37 * k)
-        for k in range(40)
-    ]
-    cases += [
-        (
-            with_pothole(
-                synthesize_profile(60.0, roughness="B", seed=300 + k, x0_m=-50.0), 3.0 + 0.1 * k, 0.5, 0.05
-            ),
-            60.0 + k,
-        )
-        for k in range(20)
-    ]
+    cases = rough_cases()
     cases += [(p, float(rng.uniform(60.5, 119.5))) for _, p in profiles(54)]
     worst_curve, worst_dae, worst_c, kept, times = 0.0, 0.0, 0.0, [], []
     for profile, v in cases:
