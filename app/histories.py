@@ -120,10 +120,12 @@ class HistoryStore:
         speed_indices: Iterable[int],
     ) -> None:
         """Make and store these nodes' histories in this process's background thread, after the
-        query that found them missing has answered from its blocks: making them costs a query
-        ~5x its blocks' arithmetic and a write (measured: a cold query's p99 203 ms against 76 ms
-        when the request made them), and is done once for every host.  A node already on its way
-        is not asked twice; past `MAX_PENDING` nodes the rest are left to later queries."""
+        query that found them missing has answered from its blocks, so that the request does not
+        wait for their arithmetic and their write (done once for every host).  Measured in one
+        session (benchmarks/network.py --only cold, one cold query at a time): p50 100 ms made in
+        the request, 108 ms made here, 108.5 ms not made at all; the queries there are the
+        block reads' cost.  A node already on its way is not asked twice; past `MAX_PENDING`
+        nodes the rest are left to later queries."""
         with self._lock:
             todo = [
                 i
