@@ -236,3 +236,12 @@ def test_the_example_inventory_imports_and_the_fleet_client_plans_a_trip(db_url,
     # the inventory's bridges have no profile yet: each is its own 422, the trip goes on
     assert {t["status"] for t in trip[1:]} == {422}
     assert "no stored profile" in trip[1]["error"]["detail"]
+
+
+def test_an_inventory_of_more_than_the_limit_is_refused_whole(api, monkeypatch):
+    import app.bridge_files as bridge_files
+
+    monkeypatch.setattr(bridge_files, "MAX_RECORDS", 2)
+    r = send(api, "\n".join([HEADER, *ROWS]))
+    assert r.status_code == 422 and r.json()["detail"] == "body: more than 2 bridges; split the file"
+    assert bridges(api) == {}
