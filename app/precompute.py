@@ -13,6 +13,7 @@ import hmac
 import json
 import logging
 import math
+from collections.abc import Collection
 from dataclasses import dataclass
 from datetime import timedelta
 from typing import Any, NoReturn
@@ -438,6 +439,22 @@ def finish_job(*, session: Session, job_id: str) -> None:
     if finished.rowcount != 1:  # type: ignore[attr-defined]
         return  # another worker finished it between our look and now
     record.complete, record.completed_at = True, now
+
+
+def beat_jobs(*, session: Session, worker: str, job_ids: Collection[str]) -> int:
+    """Beat the heartbeat of the running jobs that ``worker`` still holds, so that a job whose
+    blocks wait on a busy cluster behind another job's is not taken over as if its worker had died.
+    A job another worker took over (its ``worker`` changed) or that ended is left alone.  Returns
+    the number of jobs beaten."""
+    if not job_ids:
+        return 0
+    beaten = session.execute(
+        update(Job)
+        .where(Job.id.in_(list(job_ids)), Job.state == "running", Job.worker == worker)
+        .values(heartbeat_at=utcnow())
+        .execution_options(synchronize_session=False)
+    )
+    return int(beaten.rowcount)  # type: ignore[attr-defined]
 
 
 def release_job(*, session: Session, job_id: str) -> None:

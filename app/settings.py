@@ -53,6 +53,10 @@ class Settings(BaseSettings):
     # a running job whose worker has not reported for this long is taken over by another worker
     job_lease_s: float = Field(default=120.0, gt=0)
     worker_poll_s: float = Field(default=1.0, gt=0)
+    # the jobs one `bfd worker` runs at once, their blocks queued together on the Dask cluster: a
+    # job's last blocks, and its reads and writes around them, leave Dask workers idle that the next
+    # job's blocks fill (benchmarks/fleet.py --only campaign measures it)
+    worker_jobs: int = Field(default=2, ge=1, le=64)
     # the response blocks a host keeps for its queries: the block files of cache_dir, all
     # API processes together (and, apart, what each process maps); see app/blockstore.py.  The
     # directory defaults to one per database, in memory (/dev/shm) where it has room for

@@ -236,9 +236,10 @@ def import_timings(url: str, label: str, n: int) -> None:
             print(f"  {label}: import of {n} rows ({len(text) / 1024:.0f} KiB), all {what}: {elapsed:.2f} s")
 
 
-def campaign_timing(n_bridges: int) -> None:
-    """A campaign of n bridges (spans 8-30 m, the paper truck, 80-90 km/h: 10 speed nodes each)
-    on SQLite, run by `bfd worker`'s loop on a LocalCluster of 2 single-threaded workers."""
+def campaign_timing(n_bridges: int, worker_jobs: int, n_speeds: int | None = None) -> None:
+    """A campaign of n bridges (spans 8-30 m, the paper truck, 80-90 km/h: 10 speed nodes each,
+    or ``n_speeds``) on SQLite, run by `bfd worker`'s loop on a LocalCluster of 2 single-threaded
+    workers, with ``worker_jobs`` jobs at once."""
     from app.campaigns import CampaignRequest, campaign_status, create_campaign
     from app.catalog import create_bridge, ensure_presets
     from app.inputs import BridgeIn
@@ -259,18 +260,23 @@ def campaign_timing(n_bridges: int) -> None:
                         name=f"c{k}", span_m=span, first_frequency_hz=f1, mass_per_length_kg_m=17125.0
                     ),
                 )
-            request = CampaignRequest(["harris2007-5axle"], None, (80.0, 90.0), (5.0, 45.0), 50.0)
+            request = CampaignRequest(["harris2007-5axle"], None, (80.0, 90.0), (5.0, 45.0), 50.0, n_speeds)
             campaign_id = create_campaign(session=session, request=request, budget=None).id
         t = time.perf_counter()
         run_worker(
-            Settings(database_url=url, worker_poll_s=0.05, cache_dir=str(Path(tmp) / "c")), until_idle=True
+            Settings(
+                database_url=url, worker_poll_s=0.05, cache_dir=str(Path(tmp) / "c"), worker_jobs=worker_jobs
+            ),
+            until_idle=True,
         )
         elapsed = time.perf_counter() - t
         with session_scope(url) as session:
             status = campaign_status(session=session, campaign_id=campaign_id)
         print(
-            f"\ncampaign of {n_bridges} bridges (80-90 km/h, the paper truck), bfd worker on a LocalCluster "
-            f"of 2: {elapsed:.0f} s ({elapsed / n_bridges:.1f} s a bridge); state {status.state}, "
+            f"\ncampaign of {n_bridges} bridges (80-90 km/h, {n_speeds or 'default'} speed nodes, "
+            "the paper truck), bfd worker on a LocalCluster "
+            f"of 2, {worker_jobs} job(s) at once: {elapsed:.0f} s ({elapsed / n_bridges:.1f} s a bridge); "
+            f"state {status.state}, "
             f"jobs {status.jobs}"
         )
 
@@ -287,10 +293,17 @@ def main() -> None:
         "--only", choices=["ahead", "batch", "import", "campaign"], action="append", help="default: all"
     )
     parser.add_argument("--campaign-bridges", type=int, default=20)
+    parser.add_argument(
+        "--campaign-speeds", type=int, default=None, help="speed nodes a bridge (default: 10)"
+    )
+    parser.add_argument(
+        "--worker-jobs", default="1,2", help="BFD_WORKER_JOBS values to run the campaign with, in turn"
+    )
     args = parser.parse_args()
     only = set(args.only or ["ahead", "batch", "import", "campaign"])
     if "campaign" in only:
-        campaign_timing(args.campaign_bridges)
+        for worker_jobs in (int(j) for j in args.worker_jobs.split(",")):
+            campaign_timing(args.campaign_bridges, worker_jobs, args.campaign_speeds)
     if "import" in only:
         print("\nbulk import, in process (TestClient):")
         with tempfile.TemporaryDirectory() as tmp:

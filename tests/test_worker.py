@@ -6,7 +6,8 @@ import hashlib
 import json
 import threading
 import time
-from datetime import timedelta
+from datetime import UTC, timedelta
+from typing import Any
 
 import pytest
 from sqlalchemy import func, select, update
@@ -19,7 +20,15 @@ from app.physics.beam import Bridge
 from app.physics.presets import build_vehicle
 from app.physics.response_codec import encode_block
 from app.physics.responses import ResponseGrid, compute_block
-from app.precompute import BlockTask, block_tasks, claim_job, get_job, load_response_set, request_precompute
+from app.precompute import (
+    BlockTask,
+    beat_jobs,
+    block_tasks,
+    claim_job,
+    get_job,
+    load_response_set,
+    request_precompute,
+)
 from app.settings import Settings
 from tests.support.seeding import in_process_dask
 from workers.runner import run
@@ -71,6 +80,48 @@ def broken(task: BlockTask) -> bytes:
         while len(_stored(BROKEN_DB["url"], BROKEN_DB["job_id"])[3]) < 2 and time.monotonic() < deadline:
             time.sleep(0.05)
         raise RuntimeError("solver blew up")
+    return compute_block_bytes(task)
+
+
+# the blocks in flight by set (module state, as CALLS), and the most sets seen in flight at once
+IN_FLIGHT: dict[str, int] = {}
+MOST_SETS: list[int] = [0]
+FLIGHT_LOCK = threading.Lock()
+
+
+def together(task: BlockTask) -> bytes:
+    """Holds each block until blocks of two sets are in flight (or 10 s pass): only a worker that
+    runs two jobs at once gets past at once, and MOST_SETS says whether it did."""
+    with FLIGHT_LOCK:
+        IN_FLIGHT[task.set_id] = IN_FLIGHT.get(task.set_id, 0) + 1
+    deadline = time.monotonic() + 10
+    try:
+        while time.monotonic() < deadline:
+            with FLIGHT_LOCK:
+                MOST_SETS[0] = max(MOST_SETS[0], len(IN_FLIGHT))
+                if len(IN_FLIGHT) >= 2:
+                    break
+            time.sleep(0.01)
+        return compute_block_bytes(task)
+    finally:
+        with FLIGHT_LOCK:
+            IN_FLIGHT[task.set_id] -= 1
+            if not IN_FLIGHT[task.set_id]:
+                del IN_FLIGHT[task.set_id]
+
+
+# what a second worker got when it tried to take the job over mid-block
+THIEF: dict[str, Any] = {}
+
+
+def slow_with_thief(task: BlockTask) -> bytes:
+    """A block that takes longer than the lease, with another worker trying to take its job over
+    once the lease has run out since the claim."""
+    if task.speed_index == 0:
+        time.sleep(THIEF["after_s"])
+        with session_scope(THIEF["url"]) as session:
+            job = claim_job(session=session, worker="thief", lease_s=THIEF["lease_s"])
+            THIEF["took"] = None if job is None else job.id
     return compute_block_bytes(task)
 
 
@@ -216,3 +267,55 @@ def test_block_tasks_skip_stored_blocks(db_url, expected):
         assert json.dumps(tasks[0].grid, sort_keys=True) == json.dumps(GRID.as_dict(), sort_keys=True)
         n = session.scalar(select(func.count(ResponseBlockRecord.id)))
         assert n == 1
+
+
+@pytest.mark.parametrize("worker_jobs", [2, 1])
+def test_a_worker_runs_several_jobs_at_once(db_url, worker_jobs, expected):
+    """BFD_WORKER_JOBS=2: blocks of two jobs are on the cluster together (with 1, never), and
+    both sets come out byte-identical to a direct computation."""
+    jobs = [_job(db_url), _job(db_url)]
+    MOST_SETS[0] = 0
+    with in_process_dask(threads=4) as four:
+        settings = _settings(db_url, worker_jobs=worker_jobs)
+        assert run(settings, client=four, until_idle=True, compute=together) == 2
+    assert MOST_SETS[0] == worker_jobs
+    for job_id in jobs:
+        state, progress, error, blocks, _ = _stored(db_url, job_id)
+        assert (state, progress, error, blocks) == ("done", 1.0, None, expected)
+
+
+def test_a_job_whose_blocks_take_longer_than_the_lease_is_not_taken_over(db_url, client, expected):
+    """The worker beats the heartbeat of the jobs it holds, not only when a block is stored: a job
+    waiting on a busy cluster for longer than the lease stays its own."""
+    job_id = _job(db_url)
+    THIEF.clear()
+    THIEF.update(url=db_url, lease_s=0.5, after_s=2.0)
+    settings = _settings(db_url, job_lease_s=0.5)
+    assert run(settings, client=client, until_idle=True, compute=slow_with_thief) == 1
+    assert THIEF["took"] is None
+    state, _, _, blocks, _ = _stored(db_url, job_id)
+    assert state == "done" and blocks == expected
+    with session_scope(db_url) as session:
+        assert get_job(session=session, job_id=job_id).worker != "thief"
+
+
+def test_beat_jobs_beats_only_the_running_jobs_the_worker_holds(db_url):
+    ids = [_job(db_url) for _ in range(3)]
+    long_ago = utcnow() - timedelta(seconds=600)
+    with session_scope(db_url) as session:
+        for worker in ("me", "other"):
+            claim_job(session=session, worker=worker, lease_s=60)
+        session.execute(update(Job).values(heartbeat_at=long_ago))
+    with session_scope(db_url) as session:  # ids[2] is still queued; ids[1] is the other's
+        assert beat_jobs(session=session, worker="me", job_ids=ids) == 1
+    with session_scope(db_url) as session:
+        beats = {j: _utc(get_job(session=session, job_id=j).heartbeat_at) for j in ids}
+    assert beats[ids[0]] > _utc(long_ago) + timedelta(seconds=500)
+    assert beats[ids[1]] == beats[ids[2]] == _utc(long_ago)
+
+
+def _utc(moment):
+    """SQLite gives the stored UTC moments back without their zone, PostgreSQL with it."""
+    return (
+        moment.replace(tzinfo=None) if moment.tzinfo is None else moment.astimezone(UTC).replace(tzinfo=None)
+    )

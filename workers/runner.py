@@ -15,7 +15,9 @@ import os
 import socket
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, as_completed
+from concurrent.futures import wait as wait_futures
 from typing import Any
 
 from sqlalchemy.exc import OperationalError, SQLAlchemyError
@@ -25,6 +27,7 @@ from app.db import session_for, session_scope
 from app.physics.response_codec import ResponseFormatError
 from app.precompute import (
     BlockTask,
+    beat_jobs,
     block_tasks,
     claim_job,
     fail_job,
@@ -229,25 +232,48 @@ def run(
     until_idle: bool = False,
     compute: Callable[[BlockTask], bytes] | None = None,
 ) -> int:
-    """Claim and run jobs until ``stop`` is set (or, with ``until_idle``, no job is left).
-    Returns the number of jobs run."""
+    """Claim and run jobs, up to ``BFD_WORKER_JOBS`` at once, until ``stop`` is set (or, with
+    ``until_idle``, no job is left).  Returns the number of jobs run.
+
+    Each job runs in a thread of its own and submits its blocks to the one Dask client; the
+    scheduler runs the earlier job's blocks first, so jobs finish in the order they were claimed
+    and a job's tail (fewer blocks left than Dask workers) is filled by the next job's blocks.
+    This thread beats the heartbeat of every job held, every quarter lease: a job whose blocks wait
+    behind another's stores none for a while, and must not look abandoned meanwhile."""
     stop = stop or threading.Event()
     own_client = client is None
     client = client or make_client(settings)
     name = worker_name()
+    beat_every_s = settings.job_lease_s / 4
+    held: dict[Future[str], str] = {}
     n = 0
+    pool = ThreadPoolExecutor(max_workers=settings.worker_jobs, thread_name_prefix="bfd-job")
     try:
+        last_beat = time.monotonic()
         while not stop.is_set():
-            job_id = claim_next(settings, name)
-            if job_id is None:
+            while len(held) < settings.worker_jobs and not stop.is_set():
+                job_id = claim_next(settings, name)
+                if job_id is None:
+                    break
+                log.info("claimed job %s", job_id)
+                held[pool.submit(run_job, job_id, client, settings, compute, stop)] = job_id
+            if not held:
                 if until_idle:
                     break
                 stop.wait(settings.worker_poll_s)
                 continue
-            log.info("claimed job %s", job_id)
-            run_job(job_id, client, settings, compute, stop)
-            n += 1
+            finished, _ = wait_futures(
+                list(held), timeout=settings.worker_poll_s, return_when=FIRST_COMPLETED
+            )
+            for future in finished:
+                n += _ended(future, held.pop(future))
+            if time.monotonic() - last_beat >= beat_every_s:
+                last_beat = time.monotonic()
+                _beat(settings, name, held.values())
+        for future in as_completed(list(held)):  # stopping: each job stores its block in hand
+            n += _ended(future, held.pop(future))
     finally:
+        pool.shutdown(wait=True)
         if own_client:
             cluster = getattr(client, "cluster", None)
             client.close(timeout=CLOSE_TIMEOUT_S)
@@ -257,6 +283,28 @@ def run(
                 except TimeoutError:
                     log.warning("the Dask cluster did not close in %.0f s", CLOSE_TIMEOUT_S)
     return n
+
+
+def _ended(future: Future[str], job_id: str) -> int:
+    """1 for a job that ran to an end (done, failed or given back).  A job whose run raised (its
+    database went away between two blocks, say) is logged and left as it is: no longer beaten, it
+    is claimed again once its lease runs out, and resumes from the blocks it stored."""
+    try:
+        future.result()
+        return 1
+    except Exception:
+        log.error(
+            "job %s: the run stopped on an error; it resumes once its lease runs out", job_id, exc_info=True
+        )
+        return 0
+
+
+def _beat(settings: Settings, name: str, job_ids: Collection[str]) -> None:
+    try:
+        with session_for(settings) as session:
+            beat_jobs(session=session, worker=name, job_ids=list(job_ids))
+    except SQLAlchemyError as exc:  # the next beat, or the next block stored, tries again
+        log.warning("could not beat the jobs' heartbeat: %s", exc)
 
 
 def main(settings: Settings) -> None:
