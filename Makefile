@@ -10,7 +10,7 @@ export OMP_NUM_THREADS := 1
 export OPENBLAS_NUM_THREADS := 1
 export MKL_NUM_THREADS := 1
 
-.PHONY: run test lint bench install clean
+.PHONY: run test lint bench install clean browser
 
 $(UV):
 	$(PYTHON) -m venv $(TOOLS)
@@ -32,7 +32,23 @@ lint: install
 	$(BIN)/ruff format --check app workers tests benchmarks migrations examples
 	$(BIN)/mypy
 
-test: lint
+# the browser tests (tests/test_console.py) drive Debian's Chromium through Playwright, no browser
+# download: installed here when run as root (as .ci/run is), else one line says what to install
+CHROMIUM := $(or $(BFD_TEST_CHROMIUM),/usr/bin/chromium)
+browser:
+	@test -x $(CHROMIUM) || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "installing Debian's chromium for the browser tests"; \
+	    export DEBIAN_FRONTEND=noninteractive; \
+	    apt-get install -y -q chromium >/dev/null 2>&1 || \
+	      { apt-get update -q >/dev/null && apt-get install -y -q chromium >/dev/null; } || \
+	      { echo "make test: apt-get could not install chromium, which the browser tests need"; exit 1; }; \
+	  else \
+	    echo "make test: the browser tests need Chromium at $(CHROMIUM): sudo apt-get install chromium"; \
+	    exit 1; \
+	  fi; }
+
+test: lint browser
 	$(BIN)/pytest -q
 
 bench: install

@@ -71,10 +71,22 @@ def get_bridge(*, session: Session, bridge_id: str) -> BridgeRow:
     return bridge
 
 
-def list_bridges(*, session: Session, limit: int, offset: int) -> tuple[list[BridgeRow], int]:
-    total = session.scalar(select(func.count()).select_from(BridgeRow)) or 0
+def list_bridges(
+    *, session: Session, limit: int, offset: int, name: str | None = None
+) -> tuple[list[BridgeRow], int]:
+    """A page of bridges, oldest first; ``name``: only those whose name holds it, in any case
+    (``%`` and ``_`` in it are plain characters, not patterns)."""
+    where = []
+    if name:
+        escaped = name.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_")
+        where.append(func.lower(BridgeRow.name).like(f"%{escaped.lower()}%", escape="\\"))
+    total = session.scalar(select(func.count()).select_from(BridgeRow).where(*where)) or 0
     items = session.scalars(
-        select(BridgeRow).order_by(BridgeRow.created_at, BridgeRow.id).limit(limit).offset(offset)
+        select(BridgeRow)
+        .where(*where)
+        .order_by(BridgeRow.created_at, BridgeRow.id)
+        .limit(limit)
+        .offset(offset)
     )
     return list(items), total
 
@@ -160,6 +172,29 @@ def current_profile_ref(*, session: Session, bridge_id: str) -> tuple[str, int] 
         .limit(1)
     ).first()
     return None if row is None else (row[0], row[1])
+
+
+def profile_versions(*, session: Session, bridge_id: str) -> list[ProfileRow]:
+    """Every stored version of the bridge's profile, newest first, without their samples."""
+    get_bridge(session=session, bridge_id=bridge_id)
+    return list(
+        session.scalars(
+            select(ProfileRow)
+            .options(defer(ProfileRow.elevation))
+            .where(ProfileRow.bridge_id == bridge_id)
+            .order_by(ProfileRow.version.desc())
+        )
+    )
+
+
+def profile_version(*, session: Session, bridge_id: str, version: int) -> ProfileRow:
+    record = session.scalars(
+        select(ProfileRow).where(ProfileRow.bridge_id == bridge_id, ProfileRow.version == version)
+    ).first()
+    if record is None:
+        get_bridge(session=session, bridge_id=bridge_id)  # an unknown bridge says so first
+        raise NotFound(f"bridge {bridge_id!r} has no profile version {version}")
+    return record
 
 
 def get_profile(*, session: Session, profile_id: str) -> ProfileRow:

@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from sqlalchemy import select
+from sqlalchemy.orm import Session
 
 from app.catalog import add_profile, create_bridge
 from app.db import session_for
@@ -41,14 +42,21 @@ SEED_BRIDGE = BridgeIn.model_validate(
 )
 
 
+def seed_bridge(session: Session) -> BridgeRow:
+    """The paper's bridge with a class-B profile over its 50 m approach (created the first time
+    only)."""
+    bridge = session.scalars(select(BridgeRow).where(BridgeRow.name == SEED_NAME)).first()
+    if bridge is None:
+        bridge = create_bridge(session=session, data=SEED_BRIDGE)
+        profile = synthesize_profile(61.0, roughness="B", seed=2026, x0_m=-50.0)
+        add_profile(session=session, bridge_id=bridge.id, profile=profile, source="synthetic ISO 8608 B")
+    return bridge
+
+
 def seed(settings: Settings) -> tuple[str, str]:
     """The seeded bridge's id and its precompute job's id (created the first time only)."""
     with session_for(settings) as session:
-        bridge = session.scalars(select(BridgeRow).where(BridgeRow.name == SEED_NAME)).first()
-        if bridge is None:
-            bridge = create_bridge(session=session, data=SEED_BRIDGE)
-            profile = synthesize_profile(61.0, roughness="B", seed=2026, x0_m=-50.0)
-            add_profile(session=session, bridge_id=bridge.id, profile=profile, source="synthetic ISO 8608 B")
+        bridge = seed_bridge(session)
         job = request_precompute(
             session=session, bridge_id=bridge.id, vehicle_id="harris2007-5axle", grid=ResponseGrid()
         )
@@ -122,8 +130,8 @@ def up() -> None:
     base = f"http://{settings.host}:{settings.port}"
     print(
         f"""
-BFD is starting on {base} (docs: {base}/docs). A worker is computing the paper bridge's response set
-(about a minute on 2 cores).
+BFD is starting on {base} (docs: {base}/docs, console in a browser: {base}/console/).
+A worker is computing the paper bridge's response set (about a minute on 2 cores).
 
   admin key:  {key}   (saved in .bfd/admin-key)
   job:        curl -s -H 'X-API-Key: {key}' {base}/v1/jobs/{job_id}

@@ -539,6 +539,46 @@ class CorruptedSet(ResponseFormatError):
         self.set_id, self.speed_index = set_id, speed_index
 
 
+@dataclass(frozen=True)
+class SetListing:
+    """A response set of a bridge as its owner sees it: what it covers, how much of it is stored
+    (blocks and their bytes in the database) and its newest job."""
+
+    record: ResponseSetRecord
+    blocks_stored: int
+    stored_bytes: int
+    job: Job | None
+
+
+def bridge_sets(*, session: Session, bridge_id: str) -> list[SetListing]:
+    """The bridge's response sets, newest first, in three queries whatever their number."""
+    get_bridge(session=session, bridge_id=bridge_id)
+    records = list(
+        session.scalars(
+            select(ResponseSetRecord)
+            .where(ResponseSetRecord.bridge_id == bridge_id)
+            .order_by(ResponseSetRecord.created_at.desc(), ResponseSetRecord.id)
+        )
+    )
+    ids = [r.id for r in records]
+    stored = {
+        set_id: (int(n), int(size or 0))
+        for set_id, n, size in session.execute(
+            select(
+                ResponseBlockRecord.set_id,
+                func.count(ResponseBlockRecord.id),
+                func.sum(func.length(ResponseBlockRecord.data)),
+            )
+            .where(ResponseBlockRecord.set_id.in_(ids))
+            .group_by(ResponseBlockRecord.set_id)
+        )
+    }
+    newest: dict[str, Job] = {}
+    for job in session.scalars(select(Job).where(Job.set_id.in_(ids)).order_by(Job.created_at, Job.id)):
+        newest[job.set_id] = job  # the last one of each set is its newest
+    return [SetListing(r, *stored.get(r.id, (0, 0)), newest.get(r.id)) for r in records]
+
+
 def covering_ranges(*, session: Session, bridge_id: str, vehicle_id: str) -> list[tuple[str, float, float]]:
     """(set id, lowest, highest speed) of the complete sets, newest first: one query, no row
     objects (the hot path of optimal-damping)."""

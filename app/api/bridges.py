@@ -78,8 +78,12 @@ def get_bridges(
     _: ClientKey,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
+    name: Annotated[
+        str | None,
+        Query(min_length=1, max_length=200, description="only bridges whose name holds this, in any case"),
+    ] = None,
 ) -> Page[BridgePublic]:
-    items, total = list_bridges(session=session, limit=limit, offset=offset)
+    items, total = list_bridges(session=session, limit=limit, offset=offset, name=name)
     profiles = current_profiles(session=session, bridge_ids=[b.id for b in items])
     return Page(
         items=[bridge_public(b, profiles.get(b.id)) for b in items],

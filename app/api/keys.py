@@ -6,13 +6,19 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, Response
 
-from app.api.deps import AdminKey, SessionDep, SettingsDep
-from app.api.schemas import ApiKeyCreate, ApiKeyCreated, ApiKeyPublic, Page, PathId
+from app.api.deps import AdminKey, ClientKey, SessionDep, SettingsDep
+from app.api.schemas import ApiKeyCreate, ApiKeyCreated, ApiKeyPublic, Page, PathId, WhoAmI
 from app.errors import Forbidden, NotFound
 from app.keys import create_key, list_keys, revoke_key
 from app.mapping import key_public
 
 router = APIRouter(tags=["keys"])
+
+
+@router.get("/v1/me", response_model=WhoAmI, summary="The role of the key this request carries")
+async def get_me(principal: ClientKey) -> WhoAmI:
+    # what the console shows or hides; the endpoints still check every request themselves
+    return WhoAmI(role=principal.role, key_id=principal.key_id, expires_at=principal.expires_at)  # type: ignore[arg-type]
 
 
 @router.get("/v1/api-keys", response_model=Page[ApiKeyPublic], summary="API keys (never the keys themselves)")

@@ -19,8 +19,9 @@ from sqlalchemy import text
 from sqlalchemy.exc import OperationalError
 from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
-from app.api import bridges, campaigns, compute, fleet, jobs, keys, store, vehicles
+from app.api import bridge_records, bridges, campaigns, compute, fleet, jobs, keys, store, vehicles
 from app.api.compute import lanes
+from app.api.console import console_app
 from app.api.errors import ERROR_RESPONSES, install_error_handlers
 from app.api.gate import KEY_CACHE_S, Gate, KeyCache
 from app.api.limits import RateLimiter
@@ -30,11 +31,12 @@ from app.db import get_engine
 from app.queries import Caches
 from app.settings import Settings, get_settings
 
-ROUTERS = (bridges, compute, fleet, vehicles, jobs, campaigns, keys, store)
+ROUTERS = (bridges, bridge_records, compute, fleet, vehicles, jobs, campaigns, keys, store)
 DESCRIPTION = """Bridge-Friendly Damping: the drive-axle damping a heavy truck should set before a
 short-span bridge so that the bridge is loaded as little as possible.  Authenticate with the
 `X-API-Key` header.  Errors are JSON `{"detail": "..."}`: 422 names the field, 404 an unknown id,
-409 says which precompute would cover the request."""
+409 says which precompute would cover the request.  People: the [admin console](/console/) shows
+bridges, profiles, precompute progress and the DAE curve in a browser."""
 
 
 _frozen: list[bool] = []  # whether this process has frozen its startup objects
@@ -110,6 +112,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(module.router)
 
     install_error_handlers(app)
+    app.mount("/console", console_app(), name="console")
 
     @app.get(
         "/healthz",

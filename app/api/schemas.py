@@ -470,3 +470,47 @@ class CampaignOut(BaseModel):
     progress: float = Field(description="0..1, the jobs' mean (a finished job counts 1)")
     jobs: CampaignJobs
     failed_jobs: list[FailedJob]
+
+
+class ProfileVersions(BaseModel):
+    items: list[ProfileSummary] = Field(description="every stored version, newest first")
+
+
+class ProfileData(ProfileSummary):
+    """One stored version with its samples: the contract's Profile fields and the summary's."""
+
+    elevation_m: list[float] = Field(description="elevation (m, up positive) at x0_m + k * dx_m")
+
+
+class SetJob(BaseModel):
+    job_id: str
+    state: Literal["queued", "running", "done", "failed"]
+    progress: float
+    error: str | None
+
+
+class ResponseSetPublic(BaseModel):
+    id: str
+    vehicle_id: str
+    speed_kmh: tuple[float, float] = Field(description="the speed nodes' range (min, max)")
+    n_speeds: int
+    damping_kns_m: tuple[float, float] = Field(description="the damping nodes' range (min, max)")
+    n_dampings: int
+    approach_m: float
+    complete: bool = Field(description="every block stored: queries may use it")
+    n_blocks: int
+    blocks_stored: int
+    stored_bytes: int = Field(description="the stored blocks' bytes in the database")
+    created_at: Timestamp
+    completed_at: Timestamp | None
+    job: SetJob | None = Field(description="the newest job computing the set")
+
+
+class ResponseSets(BaseModel):
+    items: list[ResponseSetPublic] = Field(description="newest first")
+
+
+class WhoAmI(BaseModel):
+    role: Literal["admin", "client"]
+    key_id: str | None = Field(description="None: the environment's admin key (BFD_ADMIN_API_KEY)")
+    expires_at: Timestamp | None

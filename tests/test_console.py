@@ -1,0 +1,352 @@
+"""The admin console (issue 16) in a real browser: Debian's Chromium driven by Playwright, against a
+live `bfd serve` and `bfd worker` over the seeded paper bridge, found by the accessible names a
+person with a screen reader would use.  Each step writes a screenshot under test-output/console/
+(BFD_TEST_OUTPUT moves it).  SQLite only: the browser drives the API that the other tests check on
+both databases (tests/test_bridge_records.py for the console's reads)."""
+
+import os
+import re
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from app.db import session_scope
+from app.local import SEED_NAME, seed_bridge
+from app.physics.synthesis import synthesize_profile
+from tests.support.databases import migrated
+from tests.support.servers import LIVE_ADMIN, LiveServer
+
+ROOT = Path(__file__).resolve().parent.parent
+CHROMIUM = Path(os.environ.get("BFD_TEST_CHROMIUM", "/usr/bin/chromium"))
+OUTPUT = Path(os.environ.get("BFD_TEST_OUTPUT", ROOT / "test-output")) / "console"
+TIMEOUT_MS = 120_000  # a precompute on a machine many times slower than ours, not a window to hit
+# a small set, so the worker finishes it in seconds: 3 speed nodes, a 10 m approach
+ASK_KMH = 81.3
+PRECOMPUTE = {"speed_min": "80", "speed_max": "82", "n_speeds": "3", "approach": "10"}
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    """A live server and a worker over a database holding what `make run` seeds (the paper
+    bridge and its profile), without its default precompute: (server, bridge_id)."""
+    tmp = tmp_path_factory.mktemp("console")
+    url = migrated(f"sqlite:///{tmp / 'console.sqlite3'}")
+    with session_scope(url) as session:
+        bridge_id = seed_bridge(session).id
+    server = LiveServer(url, tmp / "server.log", BFD_RATE_LIMIT_PER_S="0", BFD_CACHE_DIR=str(tmp / "c"))
+    server.start()
+    log = open(tmp / "worker.log", "ab")
+    worker = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "worker"],
+        env={**server.env, "BFD_WORKER_POLL_S": "0.2"},
+        stdout=log,
+        stderr=log,
+        start_new_session=True,
+    )
+    try:
+        yield server, bridge_id
+    finally:
+        worker.send_signal(signal.SIGTERM)
+        try:
+            worker.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(worker.pid, signal.SIGKILL)
+            worker.wait()
+        log.close()
+        server.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    if not CHROMIUM.exists():
+        pytest.fail(
+            f"the browser tests need Chromium at {CHROMIUM}: apt-get install chromium (make test does)"
+        )
+    with sync_playwright() as p:
+        # root (as CI runs) has no user namespace sandbox to give Chromium
+        chromium = p.chromium.launch(executable_path=str(CHROMIUM), args=["--no-sandbox"])
+        try:
+            yield chromium
+        finally:
+            chromium.close()
+
+
+@pytest.fixture
+def page(browser, site):
+    server, _ = site
+    context = browser.new_context(base_url=server.base, viewport={"width": 1200, "height": 900})
+    context.set_default_timeout(TIMEOUT_MS)
+    tab = context.new_page()
+    tab.outside: list[str] = []  # type: ignore[attr-defined]
+    tab.on(
+        "request",
+        lambda r: None if r.url.startswith(server.base) else tab.outside.append(r.url),  # type: ignore[attr-defined]
+    )
+    yield tab
+    context.close()
+
+
+def shot(page, name: str) -> Path:
+    OUTPUT.mkdir(parents=True, exist_ok=True)
+    path = OUTPUT / f"{name}.png"
+    page.screenshot(path=str(path), full_page=True)
+    return path
+
+
+def shot_between(page, name: str, top: str, bottom: str) -> Path:
+    """The page from the top of one element to the bottom of another (the README's pictures)."""
+    a, b = page.locator(top).bounding_box(), page.locator(bottom).bounding_box()
+    OUTPUT.mkdir(parents=True, exist_ok=True)
+    path = OUTPUT / f"{name}.png"
+    scroll = page.evaluate("() => window.scrollY")  # the boxes are the viewport's, the clip the page's
+    y0, y1 = scroll + a["y"] - 12, scroll + b["y"] + b["height"] + 12
+    page.screenshot(path=str(path), full_page=True, clip={"x": 40, "y": y0, "width": 1120, "height": y1 - y0})
+    return path
+
+
+def sign_in(page, key: str) -> None:
+    page.goto("/console/")
+    page.get_by_label("API key", exact=True).fill(key)
+    page.get_by_role("button", name="Sign in").click()
+    page.get_by_role("table", name="Bridges").wait_for()
+
+
+def open_bridge(page, name: str) -> None:
+    page.get_by_label("Search by name").fill("paper")
+    page.get_by_role("button", name="Search").click()
+    page.get_by_role("table", name="Bridges").get_by_role("link", name=name).click()
+    page.get_by_role("heading", name=name).wait_for()
+
+
+def upload_outcome(page) -> str:
+    """What the page says once an upload has an answer, stored or refused."""
+    page.wait_for_function(
+        "() => { const t = document.getElementById('upload-result').textContent;"
+        " return t && t !== 'Uploading…'; }"
+    )
+    return page.locator("#upload-result").inner_text()
+
+
+def api(site, method: str, path: str, key: str = LIVE_ADMIN, **kw) -> httpx.Response:
+    server, _ = site
+    return httpx.request(method, f"{server.base}{path}", headers={"X-API-Key": key}, timeout=60, **kw)
+
+
+def profile_csv() -> tuple[bytes, int, float]:
+    """A class-C profile over a 12 m approach and the deck, as a measured file would come (the
+    one on which tests/test_api.py finds the optimum inside the damping range at 81.3 km/h):
+    the file, its number of samples and its last x."""
+    p = synthesize_profile(23.0, roughness="C", seed=1, x0_m=-12.0)
+    x = p.x0_m + p.dx_m * np.arange(p.elevation_m.size)
+    text = "x_m,elevation_m\n" + "".join(
+        f"{float(a)!r},{float(b)!r}\n" for a, b in zip(x, p.elevation_m, strict=True)
+    )
+    return text.encode(), p.elevation_m.size, float(x[-1])
+
+
+def test_an_admin_signs_in_uploads_precomputes_asks_and_verifies(page, site, tmp_path):
+    server, bridge_id = site
+    sign_in(page, LIVE_ADMIN)
+    rows = page.get_by_role("table", name="Bridges").get_by_role("row")
+    rows.filter(has_text=SEED_NAME).wait_for()
+    assert rows.count() == 2  # the header and the seeded bridge
+    shot(page, "01-bridges")
+
+    open_bridge(page, SEED_NAME)
+    plot = page.get_by_role("img", name=re.compile("^Road profile: version 1"))
+    plot.wait_for()
+    assert "the deck from 0 to 10 m marked" in plot.get_attribute("aria-label")
+    shot(page, "02-bridge")
+
+    csv = tmp_path / "measured.csv"
+    text, n_samples, end_m = profile_csv()
+    csv.write_bytes(text)
+    page.get_by_label("Profile file").set_input_files(str(csv))
+    page.get_by_role("button", name="Upload").click()
+    assert "Stored as version 2" in upload_outcome(page)
+    page.get_by_role(
+        "img", name=re.compile(f"^Road profile: version 2, .* from -12.0 m to {end_m:.1f} m")
+    ).wait_for()
+    versions = page.get_by_role("table", name="Profile versions").get_by_role("row")
+    assert versions.nth(1).get_by_role("cell").first.inner_text() == "v2"  # newest first, after the header
+    stored = api(site, "GET", f"/v1/bridges/{bridge_id}/profiles/2").json()
+    assert stored["n_samples"] == n_samples and stored["source"] == "csv"
+    shot(page, "03-uploaded")
+    shot_between(page, "readme-bridge", "#bridge-title", "#upload-form")
+
+    page.get_by_label("Lowest speed (km/h)").fill(PRECOMPUTE["speed_min"])
+    page.get_by_label("Highest speed (km/h)").fill(PRECOMPUTE["speed_max"])
+    page.get_by_label("Approach (m)").fill(PRECOMPUTE["approach"])
+    page.get_by_label("Speed nodes").fill(PRECOMPUTE["n_speeds"])
+    page.get_by_role("button", name="Precompute").click()
+    bar = page.get_by_role("progressbar", name="Precompute progress")
+    bar.wait_for()
+    page.wait_for_function(
+        "() => document.querySelector('[role=progressbar]').getAttribute('aria-valuenow') === '100'",
+        timeout=TIMEOUT_MS,
+    )
+    page.get_by_role("status").filter(has_text=re.compile("^Done: 100 %")).wait_for()
+    sets = page.get_by_role("table", name="Response sets")
+    sets.get_by_role("cell", name="complete").wait_for()
+    assert sets.get_by_role("cell", name="3 of 3").count() == 1
+    shot(page, "04-precomputed")
+
+    page.get_by_label("Speed (km/h)", exact=True).fill(str(ASK_KMH))
+    page.get_by_role("button", name="Optimal damping").click()
+    curve = page.get_by_role("img", name=re.compile("^DAE against damping: optimum"))
+    curve.wait_for()
+    truth = api(
+        site,
+        "POST",
+        f"/v1/bridges/{bridge_id}/optimal-damping",
+        json={"vehicle_id": "harris2007-5axle", "speed_kmh": ASK_KMH},
+    ).json()
+    assert truth["at_bound"] is None  # the DAF's minimum is inside 5-45 kNs/m here (tests/test_api.py)
+    answer = page.get_by_role("table", name="Answer")
+    shown = answer.get_by_role("row", name=re.compile("^Optimal damping")).get_by_role("cell").inner_text()
+    assert shown == f"{truth['damping_kns_m']:.2f}"
+    shown_passive = (
+        answer.get_by_role("row", name=re.compile("^Passive damping")).get_by_role("cell").inner_text()
+    )
+    assert shown_passive == f"{truth['passive_damping_kns_m']:.2f}"
+    assert f"optimum {truth['damping_kns_m']:.2f} kN·s/m" in curve.get_attribute("aria-label")
+    shot(page, "05-answer")
+
+    page.get_by_role("button", name="Verify").click()
+    page.get_by_role("table", name="Verify results").wait_for()
+    page.get_by_role("img", name=re.compile("full-simulation DAF points")).wait_for()
+    shown_rows = page.get_by_role("table", name="Verify results").locator("tbody tr")
+    verified = api(
+        site,
+        "POST",
+        f"/v1/bridges/{bridge_id}/verify",
+        json={"vehicle_id": "harris2007-5axle", "speed_kmh": ASK_KMH},
+    ).json()
+    assert shown_rows.count() == len(verified["results"])
+    first = shown_rows.first.get_by_role("cell").all_inner_texts()
+    assert first[:2] == [
+        f"{verified['results'][0]['damping_kns_m']:.2f}",
+        f"{verified['results'][0]['daf']:.4f}",
+    ]
+    shot(page, "06-verified")
+    shot_between(page, "readme-dae", "#answer-form", "#verify-table")
+    assert page.outside == []  # every script, style and call went to this server
+
+
+def test_refused_requests_show_the_servers_message(page, site, tmp_path):
+    server, bridge_id = site
+    bad = tmp_path / "broken.csv"
+    bad.write_bytes(b"x_m,elevation_m\n0.0,0.0\n0.1,not-a-number\n")
+    refused = api(
+        site,
+        "PUT",
+        f"/v1/bridges/{bridge_id}/profile",
+        files={"file": ("broken.csv", bad.read_bytes(), "text/csv")},
+    )
+    assert refused.status_code == 422
+    sign_in(page, LIVE_ADMIN)
+    open_bridge(page, SEED_NAME)
+    page.get_by_label("Profile file").set_input_files(str(bad))
+    page.get_by_role("button", name="Upload").click()
+    shown = upload_outcome(page)
+    assert shown.startswith("422: ") and refused.json()["detail"] in shown
+    shot(page, "07-refused-upload")
+
+    page.get_by_label("Lowest speed (km/h)").fill("90")
+    page.get_by_label("Highest speed (km/h)").fill("80")
+    page.get_by_role("button", name="Precompute").click()
+    said = page.locator("#job-state.error")
+    said.wait_for()
+    refused = api(
+        site,
+        "POST",
+        f"/v1/bridges/{bridge_id}/precompute",
+        json={"vehicle_id": "harris2007-5axle", "speed_kmh": {"min": 90, "max": 80}},
+    )
+    assert refused.status_code == 422 and refused.json()["detail"] in said.inner_text()
+    assert page.get_by_role("progressbar").get_attribute("aria-valuenow") == "0"
+
+
+def test_keys_are_created_shown_once_and_revoked(page, site):
+    page.on("dialog", lambda dialog: dialog.accept())
+    sign_in(page, LIVE_ADMIN)
+    page.get_by_role("link", name="Keys").click()
+    page.get_by_label("Key name").fill("console-made")
+    page.get_by_role("button", name="Create key").click()
+    made = page.locator("#new-key-value")
+    made.wait_for()
+    key = made.inner_text()
+    assert api(site, "GET", "/v1/me", key=key).json()["role"] == "client"
+    page.context.grant_permissions(["clipboard-read", "clipboard-write"])
+    page.get_by_role("button", name="Copy key").click()
+    page.get_by_role("status").filter(has_text=re.compile("Copied|Selected")).wait_for()
+    shot(page, "08-key-created")
+    keys = page.get_by_role("table", name="API keys")
+    keys.get_by_role("button", name=re.compile("^Revoke console-made")).click()
+    keys.get_by_role("row", name=re.compile("console-made")).get_by_role("button").wait_for(state="detached")
+    assert api(site, "GET", "/v1/me", key=key).status_code == 401
+    page.reload()  # shown once: a new page has only the key's record
+    keys.wait_for()
+    assert key not in page.content()
+
+
+def test_a_client_key_sees_no_admin_control(page, site):
+    made = api(site, "POST", "/v1/api-keys", json={"name": "fleet", "role": "client"})
+    client_key = made.json()["key"]
+    sign_in(page, client_key)
+    assert page.get_by_text("Signed in with a client key").is_visible()
+    assert not page.get_by_role("link", name="Keys").is_visible()
+    open_bridge(page, SEED_NAME)
+    page.get_by_role("button", name="Optimal damping").wait_for()
+    for control in ("Upload", "Precompute"):
+        assert (
+            page.get_by_role("button", name=control, exact=True).count() == 0
+            or not page.get_by_role("button", name=control, exact=True).is_visible()
+        )
+    assert not page.get_by_label("Profile file").is_visible()
+    shot(page, "09-client-key")
+    page.goto("/console/#/keys")
+    page.get_by_role("alert").filter(has_text="admin key").wait_for()
+    # and the API behind it refuses what the page does not show
+    _, bridge_id = site
+    put = api(
+        site,
+        "PUT",
+        f"/v1/bridges/{bridge_id}/profile",
+        key=client_key,
+        json={"x0_m": 0, "dx_m": 1, "elevation_m": [0, 0]},
+    )
+    assert put.status_code == 403
+
+
+def test_a_wrong_key_is_refused_and_nothing_is_kept(page):
+    page.goto("/console/")
+    page.get_by_label("API key", exact=True).fill("not-a-key-at-all-0000000000")
+    page.get_by_role("button", name="Sign in").click()
+    page.get_by_role("alert").filter(has_text="401").wait_for()
+    assert page.evaluate("() => sessionStorage.length") == 0
+    assert page.context.cookies() == []
+    assert not page.get_by_role("table", name="Bridges").is_visible()
+
+
+def test_the_console_is_served_with_a_policy_that_keeps_it_to_this_server(site):
+    server, _ = site
+    for path in ("/console/", "/console/console.js", "/console/plot.js", "/console/console.css"):
+        r = httpx.get(f"{server.base}{path}")
+        assert r.status_code == 200, path
+        policy = r.headers["content-security-policy"]
+        assert (
+            "script-src 'self'" in policy
+            and "connect-src 'self'" in policy
+            and "default-src 'none'" in policy
+        )
+    page = httpx.get(f"{server.base}/console/").text
+    assert "http://" not in page and "https://" not in page  # no CDN, no font service
+    assert "/console/" in httpx.get(f"{server.base}/openapi.json").json()["info"]["description"]
