@@ -3,6 +3,7 @@ a bridge's profile versions and their samples, its response sets with what is st
 their jobs, and the role of the key a request carries."""
 
 import hashlib
+import json
 
 import numpy as np
 import pytest
@@ -55,25 +56,27 @@ def test_profile_versions_and_their_samples(api):
     versions = api.get(path, headers=key).json()["items"]
     assert [v["version"] for v in versions] == [2, 1]  # newest first
     assert [v["x0_m"] for v in versions] == [-12.5, -5.0]
-    one = api.get(f"{path}/1", headers=key).json()
+    assert api.get(f"{path}/1", headers=key).status_code == 403  # all samples: the owner's, admin only
+    one = api.get(f"{path}/1", headers=ADMIN).json()
     # the samples as stored: float64, so the JSON numbers come back exactly
     assert one["elevation_m"] == sent[0]["elevation_m"] and one["x0_m"] == -5.0 and one["n_samples"] == 200
     with session_scope(api.app.state.settings.database_url) as session:
         row = session.scalars(select(ProfileRow).where(ProfileRow.version == 2)).one()
         assert (
             np.frombuffer(row.elevation, "<f8").tolist()
-            == api.get(f"{path}/2", headers=key).json()["elevation_m"]
+            == api.get(f"{path}/2", headers=ADMIN).json()["elevation_m"]
         )
-    missing = api.get(f"{path}/3", headers=key)
+    missing = api.get(f"{path}/3", headers=ADMIN)
     assert missing.status_code == 404 and "no profile version 3" in missing.json()["detail"]
     assert (
-        api.get("/v1/bridges/br_unknown/profiles/1", headers=key).json()["detail"]
+        api.get("/v1/bridges/br_unknown/profiles/1", headers=ADMIN).json()["detail"]
         == "bridge 'br_unknown' not found"
     )
     assert api.get("/v1/bridges/br_unknown/profiles", headers=key).status_code == 404
-    for bad in ("0", "-1", "x", "99999999999"):
-        r = api.get(f"{path}/{bad}", headers=key)
-        assert r.status_code == 422 and "version" in str(r.json()), bad
+    for bad in ("0", "-1", "x", "99999999999", "1_0", "+1", "1.0", "%201", "01"):
+        for where in (f"{path}/{bad}", f"{path}/{bad}/outline"):
+            r = api.get(where, headers=ADMIN)
+            assert r.status_code == 422 and "version" in str(r.json()), where
     assert api.get(path).status_code == 401
 
 
@@ -124,6 +127,72 @@ def test_response_sets_say_what_they_cover_what_is_stored_and_their_job(api, db_
     assert api.get("/v1/bridges/br_unknown/response-sets", headers=key).status_code == 404
     other = api.post("/v1/bridges", headers=ADMIN, json=PAPER).json()["id"]
     assert api.get(f"/v1/bridges/{other}/response-sets", headers=key).json() == {"items": []}
+
+
+def test_an_outline_keeps_every_stretchs_extremes(api):
+    """The outline against an independent reading of its rule: the first and last sample, and
+    of each of points/2 - 1 equal stretches (the last one short) the lowest and the highest."""
+    bridge = api.post("/v1/bridges", headers=ADMIN, json=PAPER).json()
+    rng = np.random.default_rng(11)
+    elevation = np.cumsum(rng.normal(0, 1e-4, 99_991))
+    elevation[51_234] = 0.9  # a spike a plain subsample would skip
+    body = {"x0_m": -60.0, "dx_m": 0.05, "elevation_m": elevation.tolist()}
+    big = {"X-API-Key": LIVE_ADMIN, "Content-Type": "application/json"}
+    assert (
+        api.put(f"/v1/bridges/{bridge['id']}/profile", headers=big, content=json.dumps(body)).status_code
+        == 200
+    )
+    key = client_key(api)
+    out = api.get(
+        f"/v1/bridges/{bridge['id']}/profiles/1/outline", headers=key, params={"points": 500}
+    ).json()
+    stretches, n = 500 // 2 - 1, elevation.size
+    size = -(-n // stretches)
+    expected = {0, n - 1}
+    for start in range(0, n, size):
+        part = elevation[start : start + size]
+        expected |= {start + int(np.argmin(part)), start + int(np.argmax(part))}
+    x = np.array(out["x_m"])
+    picked = np.rint((x + 60.0) / 0.05).astype(int)
+    assert sorted(expected) == picked.tolist() and len(picked) <= 500
+    assert out["elevation_m"] == elevation[picked].tolist()
+    assert max(out["elevation_m"]) == 0.9 and min(out["elevation_m"]) == elevation.min()
+    assert (out["x0_m"], out["n_samples"]) == (-60.0, n) and out["end_m"] == pytest.approx(
+        -60.0 + (n - 1) * 0.05
+    )
+    small = api.get(f"/v1/bridges/{bridge['id']}/profiles/1/outline", headers=key, params={"points": 10_000})
+    assert len(small.json()["x_m"]) <= 10_000
+    for bad in (15, 10_001, "x"):
+        r = api.get(f"/v1/bridges/{bridge['id']}/profiles/1/outline", headers=key, params={"points": bad})
+        assert r.status_code == 422 and "points" in str(r.json())
+
+
+def test_a_short_profile_is_its_own_outline(api):
+    bridge = api.post("/v1/bridges", headers=ADMIN, json=PAPER).json()
+    body = {"x0_m": -3.0, "dx_m": 0.25, "elevation_m": [0.001 * k for k in range(40)]}
+    api.put(f"/v1/bridges/{bridge['id']}/profile", headers=ADMIN, json=body)
+    out = api.get(f"/v1/bridges/{bridge['id']}/profiles/1/outline", headers=client_key(api)).json()
+    assert out["elevation_m"] == body["elevation_m"] and out["x_m"] == [-3.0 + 0.25 * k for k in range(40)]
+
+
+def test_names_are_searched_in_any_case_beyond_ascii_and_control_characters_refused(api):
+    for name in ("Ölbach-Brücke", "ÉCLUSE 3", "plain"):
+        api.post("/v1/bridges", headers=ADMIN, json={**PAPER, "name": name})
+    key = client_key(api)
+
+    def found(q):
+        return [b["name"] for b in api.get("/v1/bridges", headers=key, params={"name": q}).json()["items"]]
+
+    assert found("ölbach") == found("ÖLBACH") == found("brücke") == ["Ölbach-Brücke"]
+    assert found("écluse") == ["ÉCLUSE 3"]
+    for bad in ("\x00", "a\x00b", "\n", "\x7f"):
+        r = api.get("/v1/bridges", headers=key, params={"name": bad})
+        assert r.status_code == 422 and "name" in str(r.json()), repr(bad)
+
+
+def test_a_created_key_is_never_cached(api):
+    made = api.post("/v1/api-keys", headers=ADMIN, json={"name": "fleet"})
+    assert made.status_code == 201 and made.headers["cache-control"] == "no-store"
 
 
 @pytest.mark.parametrize("role", ["root", "admin", "client"])

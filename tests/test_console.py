@@ -4,6 +4,7 @@ person with a screen reader would use.  Each step writes a screenshot under test
 (BFD_TEST_OUTPUT moves it).  SQLite only: the browser drives the API that the other tests check on
 both databases (tests/test_bridge_records.py for the console's reads)."""
 
+import json
 import os
 import re
 import signal
@@ -274,6 +275,39 @@ def test_refused_requests_show_the_servers_message(page, site, tmp_path):
     assert page.get_by_role("progressbar").get_attribute("aria-valuenow") == "0"
 
 
+def test_erd_and_json_files_are_uploaded_too(page, site, tmp_path):
+    """An ERD file has no positions: the page sends where its first sample lies."""
+    _, bridge_id = site
+    values_mm = [0.1 * (k % 7) for k in range(240)]
+    erd = tmp_path / "run1.erd"
+    erd.write_text(
+        f"ERDFILEV2.00\n1, {len(values_mm)}, -1, 1, 5, 0.1, -1\nTITLE   t\nUNITSNAMmm\nXUNITS  m\nEND\n"
+        + "\n".join(f"{v:.3f}" for v in values_mm)
+        + "\n"
+    )
+    body = {"x0_m": -20.0, "dx_m": 0.2, "elevation_m": [0.001 * (k % 5) for k in range(160)]}
+    as_json = tmp_path / "profile.json"
+    as_json.write_text(json.dumps(body))
+    sign_in(page, LIVE_ADMIN)
+    open_bridge(page, SEED_NAME)
+    page.get_by_label("ERD files: first sample at x (m)").fill("-12.5")
+    page.get_by_label("Profile file").set_input_files(str(erd))
+    page.get_by_role("button", name="Upload").click()
+    said = upload_outcome(page)
+    version = int(re.search(r"Stored as version (\d+)", said).group(1))
+    stored = api(site, "GET", f"/v1/bridges/{bridge_id}/profiles/{version}").json()
+    assert (stored["source"], stored["x0_m"], stored["n_samples"]) == ("erd", -12.5, 240)
+    assert stored["elevation_m"][:3] == pytest.approx([0.0, 1e-4, 2e-4])  # mm in the file, m stored
+    page.get_by_label("Profile file").set_input_files(str(as_json))
+    page.get_by_role("button", name="Upload").click()
+    page.get_by_role("status").filter(has_text=f"Stored as version {version + 1}").wait_for()
+    stored = api(site, "GET", f"/v1/bridges/{bridge_id}/profiles/{version + 1}").json()
+    assert (stored["source"], stored["x0_m"], stored["dx_m"]) == ("json", -20.0, 0.2)  # x0 is the file's own
+    page.get_by_role(
+        "img", name=re.compile(f"^Road profile: version {version + 1}, .* from -20.0 m")
+    ).wait_for()
+
+
 def test_keys_are_created_shown_once_and_revoked(page, site):
     page.on("dialog", lambda dialog: dialog.accept())
     sign_in(page, LIVE_ADMIN)
@@ -295,6 +329,34 @@ def test_keys_are_created_shown_once_and_revoked(page, site):
     page.reload()  # shown once: a new page has only the key's record
     keys.wait_for()
     assert key not in page.content()
+
+
+def test_a_new_key_is_gone_once_the_person_signs_out(page, site):
+    """The next person at the desk, even with a client key, sees nothing of the last one's."""
+    sign_in(page, LIVE_ADMIN)
+    page.get_by_role("link", name="Keys").click()
+    page.get_by_label("Key name").fill("made-before-sign-out")
+    page.get_by_role("button", name="Create key").click()
+    made = page.locator("#new-key-value")
+    made.wait_for()
+    key = made.inner_text()
+    page.get_by_role("link", name="Bridges").click()  # leaving the view forgets it too
+    page.get_by_role("table", name="Bridges").wait_for()
+    assert key not in page.content()
+    page.get_by_role("link", name="Keys").click()
+    page.get_by_label("Key name").fill("made-before-sign-out-2")
+    page.get_by_role("button", name="Create key").click()
+    page.locator("#new-key-value").filter(has_text=re.compile(".")).wait_for()
+    second = page.locator("#new-key-value").inner_text()
+    page.get_by_role("button", name="Sign out").click()
+    page.get_by_label("API key", exact=True).wait_for()
+    assert second not in page.content() and page.evaluate("() => sessionStorage.length") == 0
+    client_key = api(site, "POST", "/v1/api-keys", json={"name": "desk", "role": "client"}).json()["key"]
+    sign_in(page, client_key)
+    page.goto("/console/#/keys")
+    page.get_by_role("alert").filter(has_text="admin key").wait_for()
+    assert second not in page.content()
+    assert not page.get_by_role("button", name="Create key").is_visible()
 
 
 def test_a_client_key_sees_no_admin_control(page, site):
@@ -336,6 +398,17 @@ def test_a_wrong_key_is_refused_and_nothing_is_kept(page):
     assert not page.get_by_role("table", name="Bridges").is_visible()
 
 
+def test_the_api_docs_render_with_nothing_from_another_site(page):
+    """Served from the app (fastapi-offline's files): it works with no internet, and no other
+    site's script runs on the origin where the console keeps its key."""
+    page.goto("/docs")
+    page.get_by_text("The bridges ahead of a truck").first.wait_for(
+        state="attached"
+    )  # drawn (redoc folds it)
+    assert page.outside == []
+    shot(page, "10-docs")
+
+
 def test_the_console_is_served_with_a_policy_that_keeps_it_to_this_server(site):
     server, _ = site
     for path in ("/console/", "/console/console.js", "/console/plot.js", "/console/console.css"):
@@ -349,4 +422,7 @@ def test_the_console_is_served_with_a_policy_that_keeps_it_to_this_server(site):
         )
     page = httpx.get(f"{server.base}/console/").text
     assert "http://" not in page and "https://" not in page  # no CDN, no font service
+    served = httpx.get(f"{server.base}/docs")
+    assert "https://" not in served.text and "connect-src 'self'" in served.headers["content-security-policy"]
+    assert httpx.get(f"{server.base}/redoc").status_code == 404
     assert "/console/" in httpx.get(f"{server.base}/openapi.json").json()["info"]["description"]

@@ -1,5 +1,6 @@
-"""The package as users install it (`pip install .`, not editable): the console script and the
-migrations work from another directory, from site-packages rather than this checkout."""
+"""The package as users install it (`pip install .`, not editable): the console script, the
+migrations and the admin console's files work from another directory, from site-packages rather
+than this checkout."""
 
 import os
 import shutil
@@ -59,4 +60,20 @@ def test_installed_package_migrates_from_anywhere(tmp_path):
         timeout=120,
     ).stdout.split()
     assert all(str(site) in path for path in where), where  # not this checkout
+    # the console's static files come with the package: the installed app serves them
+    served = subprocess.run(
+        [
+            str(venv / "bin" / "python"),
+            "-c",
+            "from fastapi.testclient import TestClient; from app.api.main import create_app; "
+            f"from app.settings import Settings; c = TestClient(create_app(Settings(database_url={url!r}))); "
+            "print(*(c.get('/console/' + f).status_code for f in ('', 'console.js', 'plot.js')))",
+        ],
+        cwd=work,
+        env=run_env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert served.stdout.split() == ["200", "200", "200"], served.stderr
     shutil.rmtree(venv, ignore_errors=True)

@@ -60,6 +60,7 @@ def test_client_keys_reach_no_admin_endpoint(db_url):
                 ("GET", "/v1/api-keys"),
                 ("DELETE", "/v1/api-keys/{key_id}"),
                 ("GET", "/v1/block-store"),
+                ("GET", "/v1/bridges/{bridge_id}/profiles/{version}"),  # all samples: the owner's
             ]
         )
         # and the admin key passes every one of them

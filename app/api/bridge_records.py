@@ -3,16 +3,30 @@ versions with their samples, and its response sets with their jobs."""
 
 from __future__ import annotations
 
+import json
 from typing import Annotated
 
 import numpy as np
-from fastapi import APIRouter, Path
+from fastapi import APIRouter, Path, Query
+from fastapi.responses import Response
 
-from app.api.deps import ClientKey, SessionDep
-from app.api.schemas import PathId, ProfileData, ProfileVersions, ResponseSetPublic, ResponseSets, SetJob
+from app.api.deps import AdminKey, ClientKey, SessionDep
+from app.api.schemas import (
+    PathId,
+    ProfileData,
+    ProfileOutline,
+    ProfileVersions,
+    ResponseSetPublic,
+    ResponseSets,
+    SetJob,
+)
 from app.catalog import profile_version, profile_versions
 from app.mapping import profile_summary
+from app.outline import outline_indices
 from app.precompute import SetListing, bridge_sets
+
+# a version as written, digits only ("1_0", "+1" and "1.0" are not versions)
+Version = Annotated[str, Path(pattern=r"^[1-9][0-9]{0,8}$", description="a version number, 1 or more")]
 
 router = APIRouter(prefix="/v1/bridges", tags=["bridges"])
 
@@ -28,16 +42,43 @@ def get_profile_versions(bridge_id: PathId, session: SessionDep, _: ClientKey) -
 @router.get(
     "/{bridge_id}/profiles/{version}",
     response_model=ProfileData,
-    summary="One stored profile version with its samples",
+    summary="One stored profile version with all its samples (admin: the owner's measured data)",
+    description="Up to 1,000,000 samples (~22 MB of JSON); `/outline` draws it in a few thousand.",
 )
-def get_profile_version(
-    bridge_id: PathId, version: Annotated[int, Path(ge=1, le=2**31 - 1)], session: SessionDep, _: ClientKey
-) -> ProfileData:
-    row = profile_version(session=session, bridge_id=bridge_id, version=version)
+def get_profile_version(bridge_id: PathId, version: Version, session: SessionDep, _: AdminKey) -> Response:
+    row = profile_version(session=session, bridge_id=bridge_id, version=int(version))
     summary = profile_summary(row)
     assert summary is not None
-    elevation = np.frombuffer(row.elevation, dtype="<f8").tolist()
-    return ProfileData(**summary.model_dump(), elevation_m=elevation)
+    # written here, in the route's thread: a million floats through the response model would
+    # cost the event loop ~80 ms and ~60 MB of objects
+    head = summary.model_dump_json()[:-1]
+    samples = json.dumps(np.frombuffer(row.elevation, dtype="<f8").tolist())
+    return Response(f'{head},"elevation_m":{samples}}}', media_type="application/json")
+
+
+@router.get(
+    "/{bridge_id}/profiles/{version}/outline",
+    response_model=ProfileOutline,
+    summary="A stored profile version drawn in at most `points` samples (each stretch's extremes)",
+)
+def get_profile_outline(
+    bridge_id: PathId,
+    version: Version,
+    session: SessionDep,
+    _: ClientKey,
+    points: Annotated[int, Query(ge=16, le=10_000)] = 2000,
+) -> ProfileOutline:
+    row = profile_version(session=session, bridge_id=bridge_id, version=int(version))
+    elevation = np.frombuffer(row.elevation, dtype="<f8")
+    keep = outline_indices(elevation, points)
+    return ProfileOutline(
+        version=row.version,
+        x0_m=row.x0_m,
+        end_m=row.end_m,
+        n_samples=row.n_samples,
+        x_m=(row.x0_m + keep * row.dx_m).tolist(),
+        elevation_m=elevation[keep].tolist(),
+    )
 
 
 def _set_public(listing: SetListing) -> ResponseSetPublic:

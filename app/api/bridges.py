@@ -80,7 +80,12 @@ def get_bridges(
     offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
     name: Annotated[
         str | None,
-        Query(min_length=1, max_length=200, description="only bridges whose name holds this, in any case"),
+        Query(
+            min_length=1,
+            max_length=200,
+            pattern=r"^[^\x00-\x1f\x7f]+$",  # as a name's; PostgreSQL's text cannot hold NUL
+            description="only bridges whose name holds this, in any case",
+        ),
     ] = None,
 ) -> Page[BridgePublic]:
     items, total = list_bridges(session=session, limit=limit, offset=offset, name=name)

@@ -46,8 +46,9 @@ def get_keys(
     "(BFD_ADMIN_API_KEY), and stop working when it is rotated; client keys with any admin key.",
 )
 def post_key(
-    body: ApiKeyCreate, session: SessionDep, settings: SettingsDep, principal: AdminKey
+    body: ApiKeyCreate, session: SessionDep, settings: SettingsDep, principal: AdminKey, response: Response
 ) -> ApiKeyCreated:
+    response.headers["Cache-Control"] = "no-store"  # the answer holds the key: no cache keeps it
     if body.role == "admin" and not principal.is_root:
         raise Forbidden("body.role: admin-role keys are created only with the environment's admin key")
     record, key = create_key(

@@ -22,6 +22,7 @@ from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 from app.api import bridge_records, bridges, campaigns, compute, fleet, jobs, keys, store, vehicles
 from app.api.compute import lanes
 from app.api.console import console_app
+from app.api.docs import install_docs
 from app.api.errors import ERROR_RESPONSES, install_error_handlers
 from app.api.gate import KEY_CACHE_S, Gate, KeyCache
 from app.api.limits import RateLimiter
@@ -88,6 +89,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         description=DESCRIPTION,
         responses=ERROR_RESPONSES,
         lifespan=lifespan,
+        docs_url=None,  # app.api.docs serves them, with no CDN
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.caches = Caches.for_settings(settings)
@@ -113,6 +116,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     install_error_handlers(app)
     app.mount("/console", console_app(), name="console")
+    install_docs(app)
 
     @app.get(
         "/healthz",

@@ -482,6 +482,17 @@ class ProfileData(ProfileSummary):
     elevation_m: list[float] = Field(description="elevation (m, up positive) at x0_m + k * dx_m")
 
 
+class ProfileOutline(BaseModel):
+    """A stored version drawn in at most ``points`` samples: each stretch's lowest and highest."""
+
+    version: int
+    x0_m: float
+    end_m: float
+    n_samples: int = Field(description="the version's own samples")
+    x_m: list[float] = Field(description="where the outline's samples lie, increasing")
+    elevation_m: list[float]
+
+
 class SetJob(BaseModel):
     job_id: str
     state: Literal["queued", "running", "done", "failed"]

@@ -3,6 +3,7 @@
 "use strict";
 
 const KEY_SLOT = "bfd.api-key"; // sessionStorage: this tab only, never a cookie or a URL
+const FLASH_SLOT = "bfd.flash"; // why the last page signed out, for the fresh one to say
 const PAGE_SIZE = 20;
 const $ = (id) => document.getElementById(id);
 const state = { me: null, page: 0, name: "", bridge: null, answer: null, verify: null, polling: null };
@@ -86,13 +87,12 @@ async function signIn(key) {
   }
 }
 
+// Signing out (or a key refused) reloads the page: nothing the last person saw (a key just
+// created, a table, a plot) stays in the document for the next one.
 function signOut(message) {
   sessionStorage.removeItem(KEY_SLOT);
-  state.me = null;
-  stopPolling();
-  location.hash = "";
-  show("signin");
-  flash(message || "");
+  if (message) sessionStorage.setItem(FLASH_SLOT, message);
+  location.replace(location.pathname);
 }
 
 function applyRole() {
@@ -212,10 +212,10 @@ async function drawProfile(newest) {
     box.replaceChildren(document.createTextNode("No profile stored yet."));
     return;
   }
-  const p = await api("GET", `/v1/bridges/${encodeURIComponent(bridge.id)}/profiles/${newest.version}`);
-  const xs = p.elevation_m.map((_, k) => p.x0_m + k * p.dx_m);
-  const [dx, dy] = bfdPlot.decimate(xs, p.elevation_m.map((e) => e * 1000), 1500);
-  const end = p.x0_m + (p.n_samples - 1) * p.dx_m;
+  // the outline (each stretch's lowest and highest sample), not a million samples for 700 pixels
+  const p = await api("GET", `/v1/bridges/${encodeURIComponent(bridge.id)}/profiles/${newest.version}/outline?points=3000`);
+  const dx = p.x_m, dy = p.elevation_m.map((e) => e * 1000);
+  const end = p.end_m;
   const bands = [];
   if (p.x0_m < 0) bands.push({ x0: p.x0_m, x1: Math.min(0, end), cls: "approach", label: "approach" });
   bands.push({ x0: Math.max(0, p.x0_m), x1: Math.min(bridge.span_m, end), cls: "deck", label: "deck" });
@@ -259,7 +259,10 @@ async function upload(event) {
   out.textContent = "Uploading…";
   out.className = "";
   try {
-    const summary = await api("PUT", `/v1/bridges/${encodeURIComponent(state.bridge.id)}/profile`, form);
+    // an ERD file has no positions: the server places its first sample at x0_m (default 0)
+    const x0 = $("erd-x0").value;
+    const query = x0 !== "" && /\.erd$/i.test(file.name) ? `?x0_m=${encodeURIComponent(x0)}` : "";
+    const summary = await api("PUT", `/v1/bridges/${encodeURIComponent(state.bridge.id)}/profile${query}`, form);
     out.textContent = `Stored as version ${summary.version} (${summary.n_samples} samples).`;
     const versions = await api("GET", `/v1/bridges/${encodeURIComponent(state.bridge.id)}/profiles`);
     renderVersions(versions.items);
@@ -439,6 +442,7 @@ async function showKeys() {
     return;
   }
   const page = await api("GET", "/v1/api-keys?limit=500");
+  $("keys-more").textContent = page.total > page.items.length ? `The first ${page.items.length} of ${page.total} keys.` : "";
   $("key-rows").replaceChildren(
     ...page.items.map((k) => {
       const tr = document.createElement("tr");
@@ -461,6 +465,12 @@ async function showKeys() {
       return tr;
     }),
   );
+}
+
+function forgetNewKey() {
+  $("new-key-value").textContent = "";
+  $("copy-result").textContent = "";
+  $("new-key").hidden = true;
 }
 
 async function createKey(event) {
@@ -509,6 +519,7 @@ async function copyKey() {
 async function route() {
   stopPolling();
   flash("");
+  forgetNewKey(); // shown once: leaving the keys view forgets it
   if (!sessionStorage.getItem(KEY_SLOT)) return show("signin");
   try {
     if (!state.me) state.me = await api("GET", "/v1/me");
@@ -551,5 +562,7 @@ document.addEventListener("DOMContentLoaded", () => {
   $("key-form").addEventListener("submit", createKey);
   $("copy-key").addEventListener("click", copyKey);
   window.addEventListener("hashchange", route);
-  route();
+  const said = sessionStorage.getItem(FLASH_SLOT);
+  sessionStorage.removeItem(FLASH_SLOT);
+  route().then(() => { if (said) flash(said); });
 });

@@ -16,8 +16,15 @@ function ticks(lo, hi, count) {
   const raw = (hi - lo) / count;
   const mag = Math.pow(10, Math.floor(Math.log10(raw)));
   const step = [1, 2, 5, 10].map((m) => m * mag).find((s) => s >= raw);
+  const first = Math.ceil(lo / step) * step;
+  if (!(step > 0) || first + step === first) return [lo, hi]; // a range of a few ulps: no steps
   const out = [];
-  for (let t = Math.ceil(lo / step) * step; t <= hi + step * 1e-9; t += step) out.push(+t.toPrecision(12));
+  // by index, not by adding steps: a bounded loop, whatever rounding does
+  for (let k = 0; k <= 4 * count + 2; k++) {
+    const t = first + k * step;
+    if (t > hi + step * 1e-9) break;
+    out.push(+t.toPrecision(12));
+  }
   return out;
 }
 
@@ -25,25 +32,13 @@ function extent(values, pad) {
   let lo = Infinity, hi = -Infinity;
   for (const v of values) { if (v < lo) lo = v; if (v > hi) hi = v; }
   if (!isFinite(lo)) return [0, 1];
-  if (hi === lo) { const d = Math.abs(lo) * 0.05 || 1; return [lo - d, hi + d]; }
+  // flat, or flat but for rounding (a range of a few ulps would give steps that do not step)
+  if (hi - lo <= 1e-9 * Math.max(Math.abs(lo), Math.abs(hi))) {
+    const d = Math.abs(lo) * 0.05 || 1;
+    return [lo - d, hi + d];
+  }
   const d = (hi - lo) * (pad || 0);
   return [lo - d, hi + d];
-}
-
-// At most ~2*buckets points that keep each bucket's lowest and highest sample: a million-sample
-// profile drawn with its roughness, not aliased away.
-function decimate(xs, ys, buckets) {
-  const n = xs.length;
-  if (n <= 2 * buckets) return [xs, ys];
-  const ox = [], oy = [];
-  const per = n / buckets;
-  for (let b = 0; b < buckets; b++) {
-    const i0 = Math.floor(b * per), i1 = Math.min(n, Math.floor((b + 1) * per));
-    let imin = i0, imax = i0;
-    for (let i = i0; i < i1; i++) { if (ys[i] < ys[imin]) imin = i; if (ys[i] > ys[imax]) imax = i; }
-    for (const i of imin < imax ? [imin, imax] : [imax, imin]) { ox.push(xs[i]); oy.push(ys[i]); }
-  }
-  return [ox, oy];
 }
 
 // plot(container, {xLabel, yLabel, series: [{x, y, kind: "line"|"points", cls, label}],
@@ -98,4 +93,4 @@ function plot(container, spec) {
   container.replaceChildren(svg);
 }
 
-window.bfdPlot = { plot, decimate, ticks };
+window.bfdPlot = { plot, ticks };
