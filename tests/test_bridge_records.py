@@ -4,13 +4,14 @@ their jobs, and the role of the key a request carries."""
 
 import hashlib
 import json
+from datetime import timedelta
 
 import numpy as np
 import pytest
 from sqlalchemy import select
 
 from app.db import session_scope
-from app.models import Job, ProfileRow, ResponseBlockRecord
+from app.models import Job, ProfileRow, ResponseBlockRecord, utcnow
 from app.precompute import claim_job
 from tests.support.seeding import seed_small_set
 from tests.support.servers import LIVE_ADMIN
@@ -35,6 +36,7 @@ def test_bridges_are_searched_by_name_in_any_case_with_no_pattern_characters(api
     assert names("a28") == (["A28 over the Vecht", "a28 ramp"], 2)
     assert names("OVER THE") == (["A28 over the Vecht", "N34 over the Drentse Aa"], 2)
     assert names("%_") == (["100%_bridge"], 1)  # the characters themselves, not LIKE's wildcards
+    assert names("_") == (["100%_bridge"], 1)  # an unescaped _ would match every name
     assert names("0_b") == ([], 0)
     assert names("a28", limit=1, offset=1) == (["a28 ramp"], 2)  # the total counts every page
     assert api.get("/v1/bridges", headers=key, params={"name": ""}).status_code == 422
@@ -108,6 +110,16 @@ def test_response_sets_say_what_they_cover_what_is_stored_and_their_job(api, db_
             )
         )
         session.get(Job, queued["job_id"]).progress = 0.25
+        # an older job of the same set, failed: the listing shows the newest
+        session.add(
+            Job(
+                request_key="older",
+                set_id=queued["response_set_id"],
+                state="failed",
+                error="an older failure",
+                created_at=utcnow() - timedelta(hours=1),
+            )
+        )
     items = api.get(f"/v1/bridges/{bridge_id}/response-sets", headers=key).json()["items"]
     assert [s["id"] for s in items] == [queued["response_set_id"], *sizes]  # newest first
     running, finished = items

@@ -4,6 +4,7 @@ person with a screen reader would use.  Each step writes a screenshot under test
 (BFD_TEST_OUTPUT moves it).  SQLite only: the browser drives the API that the other tests check on
 both databases (tests/test_bridge_records.py for the console's reads)."""
 
+import hashlib
 import json
 import os
 import re
@@ -18,14 +19,18 @@ import pytest
 
 from app.db import session_scope
 from app.local import SEED_NAME, seed_bridge
+from app.models import ResponseBlockRecord
 from app.physics.synthesis import synthesize_profile
+from app.precompute import request_precompute
 from tests.support.databases import migrated
+from tests.support.seeding import live_grid
 from tests.support.servers import LIVE_ADMIN, LiveServer
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = Path(os.environ.get("BFD_TEST_CHROMIUM", "/usr/bin/chromium"))
 OUTPUT = Path(os.environ.get("BFD_TEST_OUTPUT", ROOT / "test-output")) / "console"
 TIMEOUT_MS = 120_000  # a precompute on a machine many times slower than ours, not a window to hit
+STEP_MS = 20_000  # anything else the page does: a failure says what it waited for, soon
 # a small set, so the worker finishes it in seconds: 3 speed nodes, a 10 m approach
 ASK_KMH = 81.3
 PRECOMPUTE = {"speed_min": "80", "speed_max": "82", "n_speeds": "3", "approach": "10"}
@@ -83,7 +88,7 @@ def browser():
 def page(browser, site):
     server, _ = site
     context = browser.new_context(base_url=server.base, viewport={"width": 1200, "height": 900})
-    context.set_default_timeout(TIMEOUT_MS)
+    context.set_default_timeout(STEP_MS)
     tab = context.new_page()
     tab.outside: list[str] = []  # type: ignore[attr-defined]
     tab.on(
@@ -155,9 +160,13 @@ def profile_csv() -> tuple[bytes, int, float]:
 def test_an_admin_signs_in_uploads_precomputes_asks_and_verifies(page, site, tmp_path):
     server, bridge_id = site
     sign_in(page, LIVE_ADMIN)
+    assert page.evaluate("() => [sessionStorage.getItem('bfd.api-key'), localStorage.length]") == [
+        LIVE_ADMIN,
+        0,
+    ]
+    assert page.context.cookies() == []
     rows = page.get_by_role("table", name="Bridges").get_by_role("row")
     rows.filter(has_text=SEED_NAME).wait_for()
-    assert rows.count() == 2  # the header and the seeded bridge
     shot(page, "01-bridges")
 
     open_bridge(page, SEED_NAME)
@@ -193,7 +202,7 @@ def test_an_admin_signs_in_uploads_precomputes_asks_and_verifies(page, site, tmp
         "() => document.querySelector('[role=progressbar]').getAttribute('aria-valuenow') === '100'",
         timeout=TIMEOUT_MS,
     )
-    page.get_by_role("status").filter(has_text=re.compile("^Done: 100 %")).wait_for()
+    page.get_by_role("status").filter(has_text=re.compile("^Done: 100 %")).wait_for(timeout=TIMEOUT_MS)
     sets = page.get_by_role("table", name="Response sets")
     sets.get_by_role("cell", name="complete").wait_for()
     assert sets.get_by_role("cell", name="3 of 3").count() == 1
@@ -217,7 +226,20 @@ def test_an_admin_signs_in_uploads_precomputes_asks_and_verifies(page, site, tmp
         answer.get_by_role("row", name=re.compile("^Passive damping")).get_by_role("cell").inner_text()
     )
     assert shown_passive == f"{truth['passive_damping_kns_m']:.2f}"
-    assert f"optimum {truth['damping_kns_m']:.2f} kN·s/m" in curve.get_attribute("aria-label")
+
+    def cell_of(row: str) -> str:
+        return (
+            answer.get_by_role("row", name=re.compile(f"^{re.escape(row)}")).get_by_role("cell").inner_text()
+        )
+
+    assert cell_of("DAE at the optimum") == f"{truth['dae']:.4f}"
+    assert cell_of("DAE at the passive damping") == f"{truth['dae_passive']:.4f}"
+    label = curve.get_attribute("aria-label")
+    assert f"optimum {truth['damping_kns_m']:.2f} kN·s/m with DAE {truth['dae']:.4f}" in label
+    assert f"passive {truth['passive_damping_kns_m']:.2f} kN·s/m with DAE {truth['dae_passive']:.4f}" in label
+    # the marks where the numbers say: the optimum (8.8) left of the passive damping (10)
+    at = {m: float(page.locator(f"#dae-plot line.{m}").get_attribute("x1")) for m in ("optimum", "passive")}
+    assert (at["optimum"] < at["passive"]) == (truth["damping_kns_m"] < truth["passive_damping_kns_m"])
     shot(page, "05-answer")
 
     page.get_by_role("button", name="Verify").click()
@@ -273,6 +295,21 @@ def test_refused_requests_show_the_servers_message(page, site, tmp_path):
     )
     assert refused.status_code == 422 and refused.json()["detail"] in said.inner_text()
     assert page.get_by_role("progressbar").get_attribute("aria-valuenow") == "0"
+
+    # a refusal that lists its field errors: each is shown, where and why
+    page.get_by_label("Speed (km/h)", exact=True).fill("5")
+    page.get_by_role("button", name="Optimal damping").click()
+    alert = page.get_by_role("alert").filter(has_text="422: ")
+    alert.wait_for()
+    body = api(
+        site,
+        "POST",
+        f"/v1/bridges/{bridge_id}/optimal-damping",
+        json={"vehicle_id": "harris2007-5axle", "speed_kmh": 5},  # as the page sends it
+    ).json()
+    assert body["errors"] and body["detail"] in alert.inner_text()
+    for error in body["errors"]:
+        assert f"{'.'.join(map(str, error['loc']))}: {error['msg']}" in alert.inner_text()
 
 
 def test_erd_and_json_files_are_uploaded_too(page, site, tmp_path):
@@ -414,6 +451,14 @@ def test_the_console_is_served_with_a_policy_that_keeps_it_to_this_server(site):
     for path in ("/console/", "/console/console.js", "/console/plot.js", "/console/console.css"):
         r = httpx.get(f"{server.base}{path}")
         assert r.status_code == 200, path
+        directives = dict(d.strip().split(" ", 1) for d in r.headers["content-security-policy"].split(";"))
+        for name in ("script-src", "style-src", "connect-src"):
+            assert directives[name] == "'self'", (path, name)  # no 'unsafe-inline', no other site
+        for name in ("default-src", "base-uri", "form-action", "frame-ancestors"):
+            assert directives[name] == "'none'", (path, name)
+        assert (
+            r.headers["x-content-type-options"] == "nosniff" and r.headers["referrer-policy"] == "no-referrer"
+        )
         policy = r.headers["content-security-policy"]
         assert (
             "script-src 'self'" in policy
@@ -426,3 +471,66 @@ def test_the_console_is_served_with_a_policy_that_keeps_it_to_this_server(site):
     assert "https://" not in served.text and "connect-src 'self'" in served.headers["content-security-policy"]
     assert httpx.get(f"{server.base}/redoc").status_code == 404
     assert "/console/" in httpx.get(f"{server.base}/openapi.json").json()["info"]["description"]
+
+
+def test_the_bridges_table_searches_pages_and_shows_names_as_text(page, site):
+    """Last in this file: it adds bridges the others do not expect."""
+    server, _ = site
+    odd = "<b>bold</b> & <img src=x onerror=alert(1)>"
+    api(
+        site,
+        "POST",
+        "/v1/bridges",
+        json={"name": odd, "span_m": 12.0, "mass_per_length_kg_m": 9000.0, "first_frequency_hz": 8.0},
+    )
+    for k in range(21):
+        api(
+            site,
+            "POST",
+            "/v1/bridges",
+            json={
+                "name": f"span-{k:02d}",
+                "span_m": 8.0 + k,
+                "mass_per_length_kg_m": 9000.0,
+                "first_frequency_hz": 9.0,
+            },
+        )
+    sign_in(page, LIVE_ADMIN)
+    page.get_by_text("Page 1 of 2 (23 bridges)").wait_for()
+    table = page.get_by_role("table", name="Bridges")
+    assert table.locator("tbody tr").count() == 20
+    page.get_by_role("button", name="Next page").click()
+    page.get_by_text("Page 2 of 2 (23 bridges)").wait_for()
+    assert table.locator("tbody tr").count() == 3
+    assert page.get_by_role("button", name="Next page").is_disabled()
+    page.get_by_label("Search by name").fill("SPAN-0")
+    page.get_by_role("button", name="Search").click()
+    page.get_by_text("Page 1 of 1 (10 bridges)").wait_for()  # span-00 .. span-09, in any case
+    page.get_by_label("Search by name").fill("bold")
+    page.get_by_role("button", name="Search").click()
+    page.get_by_text("(1 bridges)").wait_for()
+    link = table.get_by_role("link")
+    assert link.inner_text() == odd  # the name as text, not markup
+    assert table.locator("tbody b, tbody img").count() == 0
+    link.click()
+    page.get_by_role("heading", name=odd).wait_for()
+    assert page.locator("#bridge-title b, #bridge-title img").count() == 0
+
+    # a set partly stored whose job failed: blocks and size as stored, the job's state and error
+    bridge_id = page.url.rsplit("/", 1)[1]
+    with session_scope(server.db_url) as session:  # one transaction: the worker never sees it queued
+        job = request_precompute(
+            session=session, bridge_id=bridge_id, vehicle_id="harris2007-5axle", grid=live_grid()
+        )
+        data = b"x" * 1000
+        session.add(
+            ResponseBlockRecord(
+                set_id=job.set_id, speed_index=0, data=data, sha256=hashlib.sha256(data).hexdigest()
+            )
+        )
+        job.state, job.progress, job.error = "failed", 1 / 3, "block 2 of 3 failed: a test"
+    page.reload()
+    sets = page.get_by_role("table", name="Response sets")
+    row = sets.get_by_role("row").filter(has_text="harris2007-5axle")
+    row.wait_for()
+    assert row.get_by_role("cell").all_inner_texts()[4:] == ["1 of 3", "1000 B", "failed 33 %"]

@@ -9,6 +9,7 @@ import time
 from datetime import UTC, timedelta
 from typing import Any
 
+import numpy as np
 import pytest
 from sqlalchemy import func, select, update
 
@@ -86,6 +87,8 @@ def broken(task: BlockTask) -> bytes:
 # the blocks in flight by set (module state, as CALLS), and the most sets seen in flight at once
 IN_FLIGHT: dict[str, int] = {}
 MOST_SETS: list[int] = [0]
+MOST_RUNNING: list[int] = [0]  # the most jobs the database showed running at once
+FLIGHT_DB: dict[str, str] = {}
 FLIGHT_LOCK = threading.Lock()
 
 
@@ -94,6 +97,10 @@ def together(task: BlockTask) -> bytes:
     runs two jobs at once gets past at once, and MOST_SETS says whether it did."""
     with FLIGHT_LOCK:
         IN_FLIGHT[task.set_id] = IN_FLIGHT.get(task.set_id, 0) + 1
+    with session_scope(FLIGHT_DB["url"]) as session:  # a worker holds no more jobs than it runs
+        running = session.scalar(select(func.count(Job.id)).where(Job.state == "running")) or 0
+    with FLIGHT_LOCK:
+        MOST_RUNNING[0] = max(MOST_RUNNING[0], running)
     deadline = time.monotonic() + 10
     try:
         while time.monotonic() < deadline:
@@ -274,24 +281,36 @@ def test_a_worker_runs_several_jobs_at_once(db_url, worker_jobs, expected):
     """BFD_WORKER_JOBS=2: blocks of two jobs are on the cluster together (with 1, never), and
     both sets come out byte-identical to a direct computation."""
     jobs = [_job(db_url), _job(db_url)]
-    MOST_SETS[0] = 0
+    MOST_SETS[0] = MOST_RUNNING[0] = 0
+    FLIGHT_DB["url"] = db_url
     with in_process_dask(threads=4) as four:
         settings = _settings(db_url, worker_jobs=worker_jobs)
         assert run(settings, client=four, until_idle=True, compute=together) == 2
     assert MOST_SETS[0] == worker_jobs
+    assert MOST_RUNNING[0] == worker_jobs  # with 1, the second job stays queued meanwhile
     for job_id in jobs:
         state, progress, error, blocks, _ = _stored(db_url, job_id)
         assert (state, progress, error, blocks) == ("done", 1.0, None, expected)
 
 
-def test_a_job_whose_blocks_take_longer_than_the_lease_is_not_taken_over(db_url, client, expected):
-    """The worker beats the heartbeat of the jobs it holds, not only when a block is stored: a job
-    waiting on a busy cluster for longer than the lease stays its own."""
+def test_a_job_whose_blocks_take_longer_than_the_lease_is_not_taken_over(
+    db_url, client, expected, monkeypatch
+):
+    """The worker beats the heartbeat of the jobs it holds each quarter lease, not only when a
+    block is stored: a job waiting on a busy cluster for longer than the lease stays its own."""
+    import workers.runner as runner
+
+    beats: list[float] = []
+    beat = runner._beat
+    monkeypatch.setattr(runner, "_beat", lambda *a: (beats.append(time.monotonic()), beat(*a)))
     job_id = _job(db_url)
     THIEF.clear()
-    THIEF.update(url=db_url, lease_s=0.5, after_s=2.0)
-    settings = _settings(db_url, job_lease_s=0.5)
+    THIEF.update(url=db_url, lease_s=2.0, after_s=5.0)
+    settings = _settings(db_url, job_lease_s=2.0)
     assert run(settings, client=client, until_idle=True, compute=slow_with_thief) == 1
+    gaps = np.diff(beats)
+    # a quarter lease (0.5 s) and a poll (0.05 s) apart, with room for a loaded machine's stall
+    assert len(beats) >= 8 and gaps.max() < 0.5 + 0.05 + 0.4, gaps
     assert THIEF["took"] is None
     state, _, _, blocks, _ = _stored(db_url, job_id)
     assert state == "done" and blocks == expected
@@ -300,18 +319,19 @@ def test_a_job_whose_blocks_take_longer_than_the_lease_is_not_taken_over(db_url,
 
 
 def test_beat_jobs_beats_only_the_running_jobs_the_worker_holds(db_url):
-    ids = [_job(db_url) for _ in range(3)]
+    ids = [_job(db_url) for _ in range(4)]
     long_ago = utcnow() - timedelta(seconds=600)
     with session_scope(db_url) as session:
-        for worker in ("me", "other"):
+        for worker in ("me", "other", "me"):
             claim_job(session=session, worker=worker, lease_s=60)
+        session.get(Job, ids[2]).state = "done"  # mine, but it ended
         session.execute(update(Job).values(heartbeat_at=long_ago))
-    with session_scope(db_url) as session:  # ids[2] is still queued; ids[1] is the other's
+    with session_scope(db_url) as session:  # ids[3] is still queued; ids[1] is the other's
         assert beat_jobs(session=session, worker="me", job_ids=ids) == 1
     with session_scope(db_url) as session:
         beats = {j: _utc(get_job(session=session, job_id=j).heartbeat_at) for j in ids}
     assert beats[ids[0]] > _utc(long_ago) + timedelta(seconds=500)
-    assert beats[ids[1]] == beats[ids[2]] == _utc(long_ago)
+    assert beats[ids[1]] == beats[ids[2]] == beats[ids[3]] == _utc(long_ago)
 
 
 def _utc(moment):
@@ -319,3 +339,33 @@ def _utc(moment):
     return (
         moment.replace(tzinfo=None) if moment.tzinfo is None else moment.astimezone(UTC).replace(tzinfo=None)
     )
+
+
+def test_a_job_whose_run_raises_is_left_to_its_lease_and_the_others_go_on(
+    db_url, client, expected, monkeypatch
+):
+    """One job's run stops on an error (its database went away between two blocks, say): it is
+    not counted, stays running under this worker's name with its heartbeat no longer beaten, and
+    the other job is done."""
+    import workers.runner as runner
+
+    doomed, other = _job(db_url), _job(db_url)
+    real = runner.run_job
+
+    def run_job(job_id, *args):
+        if job_id == doomed:
+            raise RuntimeError("database gone")
+        return real(job_id, *args)
+
+    monkeypatch.setattr(runner, "run_job", run_job)
+    settings = _settings(db_url, worker_jobs=2, job_lease_s=0.4)
+    assert run(settings, client=client, until_idle=True) == 1
+    assert _stored(db_url, other)[0] == "done" and _stored(db_url, other)[3] == expected
+    with session_scope(db_url) as session:
+        job = get_job(session=session, job_id=doomed)
+        assert job.state == "running" and job.worker is not None
+        beaten_at = _utc(job.heartbeat_at)
+    time.sleep(0.5)
+    with session_scope(db_url) as session:  # claimable again once the lease has run out
+        assert claim_job(session=session, worker="next", lease_s=0.4).id == doomed
+        assert _utc(beaten_at) <= _utc(get_job(session=session, job_id=doomed).started_at)
