@@ -19,7 +19,7 @@ import pytest
 
 from app.db import session_scope
 from app.local import SEED_NAME, seed_bridge
-from app.models import ResponseBlockRecord
+from app.models import Job, ResponseBlockRecord
 from app.physics.synthesis import synthesize_profile
 from app.precompute import request_precompute
 from tests.support.databases import migrated
@@ -54,9 +54,11 @@ def site(tmp_path_factory):
         stderr=log,
         start_new_session=True,
     )
+    server.worker = worker  # type: ignore[attr-defined]  # for a test that pauses it
     try:
         yield server, bridge_id
     finally:
+        worker.send_signal(signal.SIGCONT)
         worker.send_signal(signal.SIGTERM)
         try:
             worker.wait(timeout=60)
@@ -471,6 +473,38 @@ def test_the_console_is_served_with_a_policy_that_keeps_it_to_this_server(site):
     assert "https://" not in served.text and "connect-src 'self'" in served.headers["content-security-policy"]
     assert httpx.get(f"{server.base}/redoc").status_code == 404
     assert "/console/" in httpx.get(f"{server.base}/openapi.json").json()["info"]["description"]
+
+
+def test_the_bar_follows_a_job_to_failed_and_shows_its_error(page, site):
+    """The worker paused, so the job is failed here before any worker sees it queued."""
+    server, bridge_id = site
+    sign_in(page, LIVE_ADMIN)
+    open_bridge(page, SEED_NAME)
+    for label, value in (("Lowest speed (km/h)", "70"), ("Highest speed (km/h)", "72"), ("Speed nodes", "3")):
+        page.get_by_label(label).fill(value)
+    page.get_by_label("Approach (m)").fill("12")
+    server.worker.send_signal(signal.SIGSTOP)
+    try:
+        page.get_by_role("button", name="Precompute").click()
+        page.get_by_role("status").filter(has_text=re.compile("^Queued: 0 %")).wait_for()
+        job_id = re.search(r"job (job_\w+)", page.locator("#job-state").inner_text()).group(1)
+        with session_scope(server.db_url) as session:
+            job = session.get(Job, job_id)
+            assert job.state == "queued"
+            job.state, job.progress, job.error = (
+                "failed",
+                0.5,
+                "block 2 of 3 failed after 3 attempts: computation error",
+            )
+        failed = page.locator("#job-state.error")
+        failed.wait_for()
+        assert failed.inner_text() == (
+            f"Failed: 50 % (job {job_id}) — block 2 of 3 failed after 3 attempts: computation error"
+        )
+        assert page.get_by_role("progressbar").get_attribute("aria-valuenow") == "50"
+        shot(page, "11-failed-job")
+    finally:
+        server.worker.send_signal(signal.SIGCONT)
 
 
 def test_the_bridges_table_searches_pages_and_shows_names_as_text(page, site):
