@@ -347,19 +347,27 @@ def test_erd_and_json_files_are_uploaded_too(page, site, tmp_path):
     ).wait_for()
 
 
+def create_key(page, name: str) -> str:
+    """Create a client key on the keys view; the key the page shows."""
+    page.get_by_role("link", name="Keys").click()
+    page.get_by_label("Key name").fill(name)
+    page.get_by_role("button", name="Create key").click()
+    made = page.locator("#new-key-value").filter(has_text=re.compile("."))
+    made.wait_for()
+    return made.inner_text()
+
+
 def test_keys_are_created_shown_once_and_revoked(page, site):
     page.on("dialog", lambda dialog: dialog.accept())
     sign_in(page, LIVE_ADMIN)
-    page.get_by_role("link", name="Keys").click()
-    page.get_by_label("Key name").fill("console-made")
-    page.get_by_role("button", name="Create key").click()
-    made = page.locator("#new-key-value")
-    made.wait_for()
-    key = made.inner_text()
+    key = create_key(page, "console-made")
     assert api(site, "GET", "/v1/me", key=key).json()["role"] == "client"
-    page.context.grant_permissions(["clipboard-read", "clipboard-write"])
+    page.context.grant_permissions(
+        ["clipboard-read", "clipboard-write"], origin=page.url.split("/console")[0]
+    )
     page.get_by_role("button", name="Copy key").click()
-    page.get_by_role("status").filter(has_text=re.compile("Copied|Selected")).wait_for()
+    page.get_by_role("status").filter(has_text="Copied.").wait_for()
+    assert page.evaluate("() => navigator.clipboard.readText()") == key
     shot(page, "08-key-created")
     keys = page.get_by_role("table", name="API keys")
     keys.get_by_role("button", name=re.compile("^Revoke console-made")).click()
@@ -373,20 +381,11 @@ def test_keys_are_created_shown_once_and_revoked(page, site):
 def test_a_new_key_is_gone_once_the_person_signs_out(page, site):
     """The next person at the desk, even with a client key, sees nothing of the last one's."""
     sign_in(page, LIVE_ADMIN)
-    page.get_by_role("link", name="Keys").click()
-    page.get_by_label("Key name").fill("made-before-sign-out")
-    page.get_by_role("button", name="Create key").click()
-    made = page.locator("#new-key-value")
-    made.wait_for()
-    key = made.inner_text()
+    key = create_key(page, "made-before-sign-out")
     page.get_by_role("link", name="Bridges").click()  # leaving the view forgets it too
     page.get_by_role("table", name="Bridges").wait_for()
     assert key not in page.content()
-    page.get_by_role("link", name="Keys").click()
-    page.get_by_label("Key name").fill("made-before-sign-out-2")
-    page.get_by_role("button", name="Create key").click()
-    page.locator("#new-key-value").filter(has_text=re.compile(".")).wait_for()
-    second = page.locator("#new-key-value").inner_text()
+    second = create_key(page, "made-before-sign-out-2")
     page.get_by_role("button", name="Sign out").click()
     page.get_by_label("API key", exact=True).wait_for()
     assert second not in page.content() and page.evaluate("() => sessionStorage.length") == 0
