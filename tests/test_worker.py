@@ -90,10 +90,13 @@ MOST_SETS: list[int] = [0]
 MOST_RUNNING: list[int] = [0]  # the most jobs the database showed running at once
 FLIGHT_DB: dict[str, str] = {}
 FLIGHT_LOCK = threading.Lock()
+# a second job's first block reaches the cluster within a claim and a read of the job (~0.1 s);
+# with one job at a time every block waits this out, so it is the 1-job case's cost
+RENDEZVOUS_S = 5.0
 
 
 def together(task: BlockTask) -> bytes:
-    """Holds each block until blocks of two sets are in flight (or 10 s pass): only a worker that
+    """Holds each block until blocks of two sets are in flight (or RENDEZVOUS_S pass): only a worker that
     runs two jobs at once gets past at once, and MOST_SETS says whether it did."""
     with FLIGHT_LOCK:
         IN_FLIGHT[task.set_id] = IN_FLIGHT.get(task.set_id, 0) + 1
@@ -101,7 +104,7 @@ def together(task: BlockTask) -> bytes:
         running = session.scalar(select(func.count(Job.id)).where(Job.state == "running")) or 0
     with FLIGHT_LOCK:
         MOST_RUNNING[0] = max(MOST_RUNNING[0], running)
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + RENDEZVOUS_S
     try:
         while time.monotonic() < deadline:
             with FLIGHT_LOCK:
