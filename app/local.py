@@ -2,8 +2,9 @@
 
 `bfd seed` puts the paper's 10 m bridge with a synthetic ISO class-B profile into the database and
 queues its precompute with the paper's truck (idempotent).  `bfd up` makes sure there is an admin
-key (BFD_ADMIN_API_KEY, or one generated into .bfd/admin-key), migrates, seeds, starts a worker
-process and then the API, and prints the key and a `curl` that works once the job is done.
+key (BFD_ADMIN_API_KEY, or one generated into .bfd/admin-key), migrates, seeds (and, from a
+checkout, imports the example inventory), starts a worker process and then the API, and prints the
+key and a `curl` that works once the job is done.
 """
 
 from __future__ import annotations
@@ -18,8 +19,10 @@ from pathlib import Path
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from app.bridge_files import parse_bridges
 from app.catalog import add_profile, create_bridge
 from app.db import session_for
+from app.imports import import_bridges
 from app.inputs import BridgeIn
 from app.keys import is_burned
 from app.models import BridgeRow
@@ -51,6 +54,23 @@ def seed_bridge(session: Session) -> BridgeRow:
         profile = synthesize_profile(61.0, roughness="B", seed=2026, x0_m=-50.0)
         add_profile(session=session, bridge_id=bridge.id, profile=profile, source="synthetic ISO 8608 B")
     return bridge
+
+
+# a checkout's made-up inventory (36 bridges of 8-30 m along three roads), for the console and the
+# fleet example to find more than one bridge; an installed package has none
+EXAMPLE_INVENTORY = Path(__file__).resolve().parent.parent / "examples" / "inventory.csv"
+
+
+def seed_inventory(session: Session, path: Path = EXAMPLE_INVENTORY) -> int:
+    """The example inventory's bridges, imported as `POST /v1/bridges:import` would (the second
+    time they are matched by their external_id, not duplicated); none is precomputed.  Returns
+    how many it holds, 0 with no file."""
+    if not path.is_file():
+        return 0
+    result = import_bridges(
+        session=session, records=parse_bridges("text/csv", path.read_text()), partial=False
+    )
+    return result.created + result.updated
 
 
 def seed(settings: Settings) -> tuple[str, str]:
@@ -122,16 +142,24 @@ def up() -> None:
     settings = checked_settings()  # a short key in the file: one line naming the variable
     db_upgrade()
     bridge_id, job_id = seed(settings)
+    with session_for(settings) as session:
+        examples = seed_inventory(session)
     worker = subprocess.Popen(
         [sys.executable, "-m", "app.cli", "worker"],
         env=os.environ.copy(),
         preexec_fn=_stop_with_parent if sys.platform == "linux" else None,
     )
     base = f"http://{settings.host}:{settings.port}"
+    inventory = (
+        f"\nThe {examples} bridges of examples/inventory.csv are there too, with no response set "
+        "(precompute them\nfrom the console or with POST /v1/campaigns)."
+        if examples
+        else ""
+    )
     print(
         f"""
 BFD is starting on {base} (docs: {base}/docs, console in a browser: {base}/console/).
-A worker is computing the paper bridge's response set (about a minute on 2 cores).
+A worker is computing the paper bridge's response set (about a minute on 2 cores).{inventory}
 
   admin key:  {key}   (saved in .bfd/admin-key)
   job:        curl -s -H 'X-API-Key: {key}' {base}/v1/jobs/{job_id}

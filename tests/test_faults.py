@@ -23,7 +23,7 @@ from app.api.main import create_app
 from app.catalog import create_bridge
 from app.db import session_scope
 from app.inputs import BridgeIn
-from app.models import Job, ProfileRow, ResponseBlockRecord, ResponseSetRecord
+from app.models import BridgeRow, Job, ProfileRow, ResponseBlockRecord, ResponseSetRecord
 from app.physics.beam import Bridge
 from app.physics.presets import build_vehicle
 from app.physics.response_codec import encode_block
@@ -511,6 +511,8 @@ def test_bfd_up_stopped_by_sigterm_takes_its_worker_along(tmp_path):
     with session_scope(url) as session:
         job = session.scalars(select(Job)).one()
         stored = session.scalar(select(func.count(ResponseBlockRecord.id)))
+        bridges = session.scalar(select(func.count(BridgeRow.id)))
+    assert bridges == 1 + 36  # the paper's and the example inventory's (whose bridges queue no job)
     # The seeded job is the default set, 61 blocks of 1-2 s each on the one Dask worker, signalled
     # after its first: it cannot have finished.  The worker stored the block it had in hand (the
     # next to complete after the signal: at least one more than before it), then gave the job back

@@ -245,3 +245,35 @@ def test_an_inventory_of_more_than_the_limit_is_refused_whole(api, monkeypatch):
     r = send(api, "\n".join([HEADER, *ROWS]))
     assert r.status_code == 422 and r.json()["detail"] == "body: more than 2 bridges; split the file"
     assert bridges(api) == {}
+
+
+def test_make_run_seeds_the_example_inventory_once(db_url, tmp_path):
+    """`bfd up` imports examples/inventory.csv: every row a bridge with the file's values, a
+    second run matches them by external_id instead of adding 36 more; no file, nothing."""
+    import csv
+
+    from sqlalchemy import func, select
+
+    from app.db import session_scope
+    from app.local import EXAMPLE_INVENTORY, seed_inventory
+    from app.models import BridgeRow, Job
+
+    rows = list(csv.DictReader(EXAMPLE_INVENTORY.read_text().splitlines()))
+    assert len(rows) == 36
+    for _ in range(2):
+        with session_scope(db_url) as session:
+            assert seed_inventory(session) == 36
+    with session_scope(db_url) as session:
+        assert session.scalar(select(func.count(BridgeRow.id))) == 36
+        assert session.scalar(select(func.count(Job.id))) == 0  # nothing precomputed
+        for row in rows:
+            bridge = session.scalars(
+                select(BridgeRow).where(BridgeRow.external_id == row["external_id"])
+            ).one()
+            assert (bridge.name, bridge.span_m, bridge.first_frequency_hz) == (
+                row["name"],
+                float(row["span_m"]),
+                float(row["first_frequency_hz"]),
+            )
+            assert bridge.location["road"] == row["road"]
+        assert seed_inventory(session, tmp_path / "absent.csv") == 0
