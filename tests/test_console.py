@@ -214,26 +214,18 @@ def test_an_admin_signs_in_uploads_precomputes_asks_and_verifies(page, site, tmp
     page.get_by_role("button", name="Optimal damping").click()
     curve = page.get_by_role("img", name=re.compile("^DAE against damping: optimum"))
     curve.wait_for()
-    truth = api(
-        site,
-        "POST",
-        f"/v1/bridges/{bridge_id}/optimal-damping",
-        json={"vehicle_id": "harris2007-5axle", "speed_kmh": ASK_KMH},
-    ).json()
+    ask = {"vehicle_id": "harris2007-5axle", "speed_kmh": ASK_KMH}
+    truth = api(site, "POST", f"/v1/bridges/{bridge_id}/optimal-damping", json=ask).json()
     assert truth["at_bound"] is None  # the DAF's minimum is inside 5-45 kNs/m here (tests/test_api.py)
     answer = page.get_by_role("table", name="Answer")
-    shown = answer.get_by_role("row", name=re.compile("^Optimal damping")).get_by_role("cell").inner_text()
-    assert shown == f"{truth['damping_kns_m']:.2f}"
-    shown_passive = (
-        answer.get_by_role("row", name=re.compile("^Passive damping")).get_by_role("cell").inner_text()
-    )
-    assert shown_passive == f"{truth['passive_damping_kns_m']:.2f}"
 
     def cell_of(row: str) -> str:
         return (
             answer.get_by_role("row", name=re.compile(f"^{re.escape(row)}")).get_by_role("cell").inner_text()
         )
 
+    assert cell_of("Optimal damping") == f"{truth['damping_kns_m']:.2f}"
+    assert cell_of("Passive damping") == f"{truth['passive_damping_kns_m']:.2f}"
     assert cell_of("DAE at the optimum") == f"{truth['dae']:.4f}"
     assert cell_of("DAE at the passive damping") == f"{truth['dae_passive']:.4f}"
     label = curve.get_attribute("aria-label")
@@ -248,12 +240,7 @@ def test_an_admin_signs_in_uploads_precomputes_asks_and_verifies(page, site, tmp
     page.get_by_role("table", name="Verify results").wait_for()
     page.get_by_role("img", name=re.compile("full-simulation DAF points")).wait_for()
     shown_rows = page.get_by_role("table", name="Verify results").locator("tbody tr")
-    verified = api(
-        site,
-        "POST",
-        f"/v1/bridges/{bridge_id}/verify",
-        json={"vehicle_id": "harris2007-5axle", "speed_kmh": ASK_KMH},
-    ).json()
+    verified = api(site, "POST", f"/v1/bridges/{bridge_id}/verify", json=ask).json()
     assert shown_rows.count() == len(verified["results"])
     first = shown_rows.first.get_by_role("cell").all_inner_texts()
     assert first[:2] == [

@@ -51,9 +51,11 @@ def get_profile_version(bridge_id: PathId, version: Version, session: SessionDep
     assert summary is not None
     # written here, in the route's thread: a million floats through the response model would
     # cost the event loop ~80 ms and ~60 MB of objects
-    head = summary.model_dump_json()[:-1]
-    samples = json.dumps(np.frombuffer(row.elevation, dtype="<f8").tolist())
-    return Response(f'{head},"elevation_m":{samples}}}', media_type="application/json")
+    body = {
+        **summary.model_dump(mode="json"),
+        "elevation_m": np.frombuffer(row.elevation, dtype="<f8").tolist(),
+    }
+    return Response(json.dumps(body), media_type="application/json")
 
 
 @router.get(
