@@ -3,14 +3,14 @@ host.
 
 A query reads the 1-4 blocks of its speed stencil (more for a speed band), never a whole set.  A
 block comes from the database once per host: its stored bytes are checked against their SHA-256
-(a mismatch is a `CorruptedSet`: the set is withdrawn), its coarse rows decoded to float32, and
-written to a file of the host's cache directory; every process then maps that file read-only, so
+(a mismatch is a `CorruptedSet`: the set is withdrawn) and
+written, as stored, to a file of the host's cache directory; every process then maps that file read-only, so
 the OS page cache (or the tmpfs) holds one copy for all of them and a query decodes nothing.
 
 Files.  ``<dir>/<set id>/<speed index>-<first 16 hex of the block's SHA-256>.blk``: a header (magic,
 length, JSON: set, node, speed, each array's dtype and shape, the CRC-32 of the payload) and the
-payload, the arrays of `app.physics.responses.SplitBlock` (coarse rows float32, fine rows int16 as
-stored, their scales, the entry states), each 64-byte aligned: 3.7 MiB for a block that decodes to
+payload, the arrays of `app.physics.responses.SplitBlock` (coarse and fine rows int16 as stored,
+their scales, the entry states), each 64-byte aligned: 3.0 MiB for a block that decodes to
 5.7 MiB.
 A file is written to a temporary name and renamed into place, so a reader sees a whole file or
 none.  Its name carries the stored block's digest, so a file made from other bytes (a block
@@ -78,7 +78,8 @@ from app.precompute import CorruptedSet, SetTooLarge, intact
 
 log = logging.getLogger(__name__)
 
-MAGIC = b"BFDBLK2\n"  # 1: the decoded float32 block (files of it are refused, then replaced)
+# 1: the decoded float32 block; 2: coarse rows float32 (files of either are refused, then replaced)
+MAGIC = b"BFDBLK3\n"
 _LENGTH = struct.Struct("<Q")
 ALIGN = 64
 SUFFIX = ".blk"
@@ -101,7 +102,7 @@ def _align(n: int) -> int:
     return -(-n // ALIGN) * ALIGN
 
 
-_ARRAYS = ("coarse", "fine", "fine_scale", "entry")
+_ARRAYS = ("coarse", "fine", "scale", "entry")
 
 
 def block_file_bytes(block: SplitBlock) -> int:
@@ -114,7 +115,7 @@ def planned_file_bytes(layout: ResponseLayout, grid: ResponseGrid) -> int:
     p, c = grid.n_dampings, layout.n_columns
     fine_rows = layout.n_rows - layout.n_coarse
     return (
-        _align(4 * p * layout.n_coarse * c)
+        _align(2 * p * layout.n_coarse * c)
         + _align(2 * p * fine_rows * c)
         + _align(4 * p * c)
         + 4 * p * layout.n_ramps * layout.n_state
@@ -161,7 +162,7 @@ def write_block_file(path: Path, set_id: str, sha256: str, block: SplitBlock) ->
 
 
 # what a file's arrays may be: anything else is not a file this build wrote
-_DTYPES = {"coarse": {"<f4"}, "fine": {"<i2", "<f4"}, "fine_scale": {"<f4"}, "entry": {"<f4"}}
+_DTYPES = {"coarse": {"<i2", "<f4"}, "fine": {"<i2", "<f4"}, "scale": {"<f4"}, "entry": {"<f4"}}
 
 
 def map_block_file(
@@ -195,7 +196,7 @@ def map_block_file(
             sha256,
         )
         if [name for name, _, _ in specs] != list(_ARRAYS) or any(
-            dtype not in _DTYPES[name] or len(shape) != (2 if name == "fine_scale" else 3) or min(shape) < 0
+            dtype not in _DTYPES[name] or len(shape) != (2 if name == "scale" else 3) or min(shape) < 0
             for name, dtype, shape in specs
         ):
             raise ValueError("arrays not as written")

@@ -68,7 +68,7 @@ def test_a_block_file_round_trips_and_refuses_what_it_is_not(tmp_path):
     block = SplitBlock(
         2,
         81.5,
-        rng.normal(size=(3, 7, 5)).astype(np.float32),  # 420 bytes: the next array must be aligned
+        rng.integers(-32767, 32767, size=(3, 7, 5)).astype(np.int16),  # 210 bytes: the next is aligned
         rng.integers(-32767, 32767, size=(3, 9, 5)).astype(np.int16),
         rng.uniform(1e-5, 1e-4, size=(3, 5)).astype(np.float32),
         rng.normal(size=(3, 4, 6)).astype(np.float32),
@@ -78,7 +78,7 @@ def test_a_block_file_round_trips_and_refuses_what_it_is_not(tmp_path):
     assert size == path.stat().st_size and not [p for p in path.parent.iterdir() if p != path]
     back, identity = map_block_file(path, "s", 2, "ab" * 32)
     assert identity[2] == size
-    for name in ("coarse", "fine", "fine_scale", "entry"):
+    for name in ("coarse", "fine", "scale", "entry"):
         np.testing.assert_array_equal(getattr(back, name), getattr(block, name))
         assert getattr(back, name).dtype == getattr(block, name).dtype
     assert (back.speed_index, back.speed_kmh) == (2, 81.5) and not back.fine.flags.writeable
@@ -108,9 +108,8 @@ def test_a_split_block_gives_the_decoded_blocks_rows_times_a_vector(codec):
         ResponseBlock(1, 70.0, moment.astype(np.float32), np.zeros((4, 3, 2), np.float32)), codec
     )
     whole, split = decode_block(stored), decode_split_block(stored, 12)
-    assert split.coarse.dtype == np.float32 and split.fine.dtype == (
-        np.int16 if codec == "int16" else np.float32
-    )
+    as_stored = np.int16 if codec == "int16" else np.float32
+    assert split.coarse.dtype == as_stored and split.fine.dtype == as_stored  # nothing decoded
     z = rng.normal(size=(4, 11)).astype(np.float32)
     for rows in (
         slice(None),
@@ -409,7 +408,7 @@ def test_a_full_cache_is_not_scanned_again_at_every_block_written(tmp_path):
         return SplitBlock(
             i,
             80.0,
-            rng.normal(size=(2, 8, 8)).astype(np.float32),
+            rng.integers(-9, 9, size=(2, 8, 8)).astype(np.int16),
             rng.integers(-9, 9, size=(2, 24, 8)).astype(np.int16),
             np.ones((2, 8), np.float32),
             np.zeros((2, 4, 2), np.float32),

@@ -249,14 +249,15 @@ def _node_vectors(rs: ResponseSet, s: np.ndarray, blocks: list[AnyBlock]) -> lis
     return out
 
 
-def _rows_at(blocks: list[AnyBlock], weights: np.ndarray, z: list[np.ndarray], rows: slice) -> np.ndarray:
-    """(P, rows): the sum over the speed nodes of weight x (the block's rows @ z)."""
-    total: np.ndarray | None = None
+def _rows_at(
+    blocks: list[AnyBlock], weights: np.ndarray, z: list[np.ndarray], starts: np.ndarray, stops: np.ndarray
+) -> np.ndarray:
+    """(P, rows) float64: the sum over the speed nodes of weight x (the block's rows @ z), the rows
+    of the ranges ``starts[i]:stops[i]`` in order."""
+    out = np.zeros((len(z[0]), int((stops - starts).sum())))
     for block, w, zi in zip(blocks, weights, z, strict=True):
-        part = w * block.rows_dot(rows, zi)
-        total = part if total is None else total + part
-    assert total is not None
-    return total
+        block.add_rows(starts, stops, zi, float(w), out)
+    return out
 
 
 def node_histories(rs: ResponseSet, s: np.ndarray, speed_indices: np.ndarray) -> np.ndarray:
@@ -271,7 +272,16 @@ def histories_at_speed(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> np.n
     """(P, rows): the moment / M0 at the damping nodes, interpolated to ``speed_kmh``, all rows."""
     idx, w = speed_weights(rs, speed_kmh)
     blocks = _blocks(rs, idx)
-    return _rows_at(blocks, w, _node_vectors(rs, s, blocks), slice(None))
+    lay = rs.layout
+    starts, stops = np.array([0, lay.n_coarse]), np.array([lay.n_coarse, lay.n_rows])
+    return _rows_at(blocks, w, _node_vectors(rs, s, blocks), starts, stops)
+
+
+def _coarse_range(rs: ResponseSet) -> tuple[np.ndarray, np.ndarray]:
+    if "coarse_range" not in rs._cache:
+        n = rs.layout.n_coarse
+        rs._cache["coarse_range"] = (np.zeros(1, dtype=np.int64), np.full(1, n, dtype=np.int64))
+    return rs._cache["coarse_range"]
 
 
 def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndarray, np.ndarray]:
@@ -291,7 +301,7 @@ def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndar
     idx, w = speed_weights(rs, speed_kmh)
     blocks = _blocks(rs, idx)
     z = _node_vectors(rs, s, blocks)
-    coarse = _rows_at(blocks, w, z, slice(0, lay.n_coarse))
+    coarse = _rows_at(blocks, w, z, *_coarse_range(rs))
     if "detect" not in rs._cache:
         g = rs.grid
         theta = np.linspace(g.theta(g.damping_min_kns_m), g.theta(g.damping_max_kns_m), DETECT_POINTS)
@@ -313,17 +323,19 @@ def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndar
         counts = np.bincount(lay.fine_intervals() + 1, minlength=lay.n_coarse + 1)
         rs._cache["fine_bounds"] = lay.n_coarse + np.concatenate([[0], np.cumsum(counts)])
     bounds = rs._cache["fine_bounds"]
-    # runs of hot intervals are contiguous slices of rows: views, no copies
+    # runs of hot intervals are contiguous ranges of rows
     flags = np.zeros(len(hot_interval) + 2, dtype=np.int8)
     flags[1:-1] = hot_interval
     edges = np.flatnonzero(flags[1:] != flags[:-1])
-    parts, rows = [coarse], [np.arange(lay.n_coarse)]
-    for first, stop in zip(edges[::2], edges[1::2], strict=True):
-        a, b = int(bounds[first]), int(bounds[stop])
-        if b > a:
-            parts.append(_rows_at(blocks, w, z, slice(a, b)))
-            rows.append(np.arange(a, b))
-    return np.concatenate(parts, axis=1), np.concatenate(rows)
+    starts, stops = bounds[edges[::2]], bounds[edges[1::2]]
+    some = stops > starts
+    starts, stops = starts[some], stops[some]
+    if not len(starts):
+        return coarse, np.arange(lay.n_coarse)
+    fine = _rows_at(blocks, w, z, starts, stops)
+    fine_rows = (np.arange(a, b) for a, b in zip(starts, stops, strict=True))
+    rows = np.concatenate([np.arange(lay.n_coarse), *fine_rows])
+    return np.concatenate([coarse, fine], axis=1), rows
 
 
 def _negative_weight(rs: ResponseSet) -> float:

@@ -152,16 +152,16 @@ def decode_block(data: bytes, *, check_payload: bool = True) -> ResponseBlock:
 
 
 def decode_split_block(data: bytes, n_coarse: int, *, check_payload: bool = True) -> SplitBlock:
-    """The block in ``data`` as `SplitBlock`: its first ``n_coarse`` rows decoded to float32, the
-    others left as stored (views of ``data``'s payload, read-only); refusals as `decode_block`."""
+    """The block in ``data`` as `SplitBlock`: its rows as stored (int16 with their scale, or
+    float32 with ones), split at ``n_coarse`` into two C-contiguous copies (as a block file holds
+    them, so that both answer alike: `app.physics.rowdot`), nothing decoded; the scale and entry
+    views of ``data``'s payload (read-only); refusals as `decode_block`."""
     speed_index, speed_kmh, scale, stored, entry = _block_arrays(data, check_payload)
     if not 0 < n_coarse <= stored.shape[1]:
         raise ResponseFormatError(f"response block has {stored.shape[1]} rows, not {n_coarse} coarse ones")
-    if scale is None:
-        coarse, fine_scale = stored[:, :n_coarse], np.ones((stored.shape[0], stored.shape[2]), np.float32)
-    else:
-        coarse, fine_scale = np.multiply(stored[:, :n_coarse], scale, dtype=np.float32), scale[:, 0]
-    return SplitBlock(speed_index, speed_kmh, coarse, stored[:, n_coarse:], fine_scale, entry)
+    scale2 = np.ones((stored.shape[0], stored.shape[2]), np.float32) if scale is None else scale[:, 0]
+    coarse, fine = (np.ascontiguousarray(a) for a in (stored[:, :n_coarse], stored[:, n_coarse:]))
+    return SplitBlock(speed_index, speed_kmh, coarse, fine, scale2, entry)
 
 
 def set_header(rs: ResponseSet) -> dict[str, Any]:

@@ -66,6 +66,7 @@ from app.physics.crossing import (
 )
 from app.physics.ramps import H_UNIT_M, UnitRampRoad
 from app.physics.road import KNOT_SPACING_M
+from app.physics.rowdot import add_rows
 from app.physics.vehicle import VehicleModel
 
 # Speeds and dampings a response set may span: the physics is valid outside, but a set is a product
@@ -327,27 +328,40 @@ class ResponseBlock:
         p, r, c = self.moment.shape
         return p, r, c
 
+    def add_rows(
+        self,
+        starts: np.ndarray,
+        stops: np.ndarray,
+        z: np.ndarray,
+        weight: float,
+        out: np.ndarray,
+        offset: int = 0,
+    ) -> None:
+        """``out[:, offset:] += weight * moment[:, rows] @ z`` per damping node, rows the ranges
+        ``starts[i]:stops[i]`` in order, z (P, columns) float32, out (P, n) float64: the sum of
+        (18) over the columns at these rows (`app.physics.rowdot`)."""
+        add_rows(self.moment, z, weight, starts, stops, out, offset)
+
     def rows_dot(self, rows: slice, z: np.ndarray) -> np.ndarray:
-        """(P, n): ``moment[:, rows] @ z`` per damping node, z (P, columns) float32: the sum of
-        (18) over the columns at these rows."""
-        return np.matmul(self.moment[:, rows], z[:, :, None])[:, :, 0]
+        """(P, n) float32: ``moment[:, rows] @ z`` per damping node, rows a contiguous slice."""
+        return _rows_dot(self, rows, z)
 
 
 @dataclass(frozen=True, eq=False)
 class SplitBlock:
     """A block as a host's cache file holds it (app.blockstore): the ``coarse`` rows (P, n_coarse,
-    columns) float32, as every query reads them all; the ``fine`` rows (P, rows - n_coarse,
-    columns) as the database stores them, int16 with a float32 ``fine_scale`` (P, columns) per
-    damping node and column (ones for float32 rows), since a query reads ~65 of their ~700.  The
-    scale goes into the query's vector, ``(q s) z = q (s z)``, so the fine rows are never decoded:
-    the file is ~35 % smaller than the decoded block and the values are the database's own.
+    columns), which every query reads whole, and the ``fine`` rows (P, rows - n_coarse, columns),
+    of which a query reads ~65 of ~700, both as the database stores them: int16 with a float32
+    ``scale`` (P, columns) per damping node and column (float32 rows and ones for a float32
+    set).  The scale goes into the query's vector, ``(q s) z = q (s z)``, so the rows are never
+    decoded: the file is the stored block's size and the values are the database's own.
     ``entry`` as in `ResponseBlock`."""
 
     speed_index: int
     speed_kmh: float
     coarse: np.ndarray
     fine: np.ndarray
-    fine_scale: np.ndarray
+    scale: np.ndarray
     entry: np.ndarray
 
     @property
@@ -355,24 +369,46 @@ class SplitBlock:
         p, nc, c = self.coarse.shape
         return p, nc + self.fine.shape[1], c
 
-    def rows_dot(self, rows: slice, z: np.ndarray) -> np.ndarray:
-        """As `ResponseBlock.rows_dot`, for a contiguous slice of rows."""
+    def add_rows(
+        self,
+        starts: np.ndarray,
+        stops: np.ndarray,
+        z: np.ndarray,
+        weight: float,
+        out: np.ndarray,
+        offset: int = 0,
+    ) -> None:
+        """As `ResponseBlock.add_rows`, the ranges in row order, none straddling the coarse and
+        the fine rows."""
         n_coarse = self.coarse.shape[1]
-        start, stop, step = rows.indices(n_coarse + self.fine.shape[1])
-        if step != 1:
-            raise ValueError("rows must be a contiguous slice")
-        parts = []
-        if start < n_coarse:
-            parts.append(np.matmul(self.coarse[:, start : min(stop, n_coarse)], z[:, :, None])[:, :, 0])
-        if stop > n_coarse:
-            a, b = max(start, n_coarse) - n_coarse, stop - n_coarse
-            scaled = (self.fine_scale * z)[:, :, None]
-            parts.append(np.matmul(self.fine[:, a:b], scaled, dtype=np.float32)[:, :, 0])
-        if len(parts) == 1:
-            return parts[0]
-        if not parts:
-            return np.empty((self.coarse.shape[0], 0), dtype=np.float32)
-        return np.concatenate(parts, axis=1)
+        zs = np.multiply(self.scale, z, dtype=np.float32)
+        k = int(np.searchsorted(starts, n_coarse))  # the ranges of coarse rows
+        if k and stops[k - 1] > n_coarse:
+            raise ValueError("a row range straddles the coarse and fine rows")
+        if k:
+            add_rows(self.coarse, zs, weight, starts[:k], stops[:k], out, offset)
+        if k < len(starts):
+            done = offset + int((stops[:k] - starts[:k]).sum())
+            add_rows(self.fine, zs, weight, starts[k:] - n_coarse, stops[k:] - n_coarse, out, done)
+
+    def rows_dot(self, rows: slice, z: np.ndarray) -> np.ndarray:
+        """As `ResponseBlock.rows_dot`."""
+        return _rows_dot(self, rows, z)
+
+
+def _rows_dot(block: ResponseBlock | SplitBlock, rows: slice, z: np.ndarray) -> np.ndarray:
+    p, n_rows, _ = block.moment_shape
+    start, stop, step = rows.indices(n_rows)
+    if step != 1:
+        raise ValueError("rows must be a contiguous slice")
+    stop = max(start, stop)
+    n_coarse = block.coarse.shape[1] if isinstance(block, SplitBlock) else stop
+    # a split block's coarse and fine rows are two arrays: one range each side of n_coarse
+    cuts = sorted({start, min(max(n_coarse, start), stop), stop})
+    starts, stops = np.array(cuts[:-1], dtype=np.int64), np.array(cuts[1:], dtype=np.int64)
+    out = np.zeros((p, stop - start))
+    block.add_rows(starts, stops, np.asarray(z, dtype=np.float32), 1.0, out)
+    return out.astype(np.float32)
 
 
 AnyBlock = ResponseBlock | SplitBlock
@@ -429,7 +465,10 @@ def compute_block(
     }
     run_deck(system, tg, road, base, start_state, sink, moment_form=grid.moment_form)
     moment = sink["moment"][layout.row_steps].transpose(1, 0, 2) / m0
-    return ResponseBlock(speed_index, speed, moment.astype(np.float32), entry.astype(np.float32))
+    # C order: the query's compiled loop runs along a row's columns (app.physics.rowdot)
+    return ResponseBlock(
+        speed_index, speed, np.ascontiguousarray(moment, dtype=np.float32), entry.astype(np.float32)
+    )
 
 
 def block_nbytes(layout: ResponseLayout, grid: ResponseGrid) -> int:
