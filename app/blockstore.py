@@ -9,8 +9,8 @@ the OS page cache (or the tmpfs) holds one copy for all of them and a query deco
 
 Files.  ``<dir>/<set id>/<speed index>-<first 16 hex of the block's SHA-256>.blk``: a header (magic,
 length, JSON: set, node, speed, each array's dtype and shape, the CRC-32 of the payload) and the
-payload, the arrays of `app.physics.responses.SplitBlock` (coarse and fine rows int16 as stored,
-their scales, the entry states), each 64-byte aligned: 3.0 MiB for a block that decodes to
+payload, the arrays of `app.physics.responses.SplitBlock` (coarse and fine rows row-major, int16
+as stored, their scales, the entry states), each 64-byte aligned: 3.0 MiB for a block that decodes to
 5.7 MiB.
 A file is written to a temporary name and renamed into place, so a reader sees a whole file or
 none.  Its name carries the stored block's digest, so a file made from other bytes (a block
@@ -78,7 +78,8 @@ from app.precompute import CorruptedSet, SetTooLarge, intact
 
 log = logging.getLogger(__name__)
 
-# 1: the decoded float32 block; 2: coarse rows float32 (files of either are refused, then replaced)
+# 1: the decoded float32 block; 2: coarse rows float32, damping-major (files of either are refused,
+# then replaced)
 MAGIC = b"BFDBLK3\n"
 _LENGTH = struct.Struct("<Q")
 ALIGN = 64
@@ -126,9 +127,7 @@ def write_block_file(path: Path, set_id: str, sha256: str, block: SplitBlock) ->
     """Write ``block`` to ``path`` atomically (temporary file, then rename); its size in bytes."""
     arrays = [getattr(block, name) for name in _ARRAYS]
     pads = [b"\0" * (_align(a.nbytes) - a.nbytes) for a in arrays]
-    # the fine rows are a view that skips each damping node's coarse rows: written node by node,
-    # not copied whole first (2 MiB a block)
-    pieces = [[np.ascontiguousarray(x).data for x in (a if a.ndim == 3 else [a])] for a in arrays]
+    pieces = [[np.ascontiguousarray(a).data] for a in arrays]
     crc = 0
     for parts, pad in zip(pieces, pads, strict=True):
         for part in parts:

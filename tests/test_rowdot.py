@@ -17,9 +17,10 @@ def test_row_ranges_add_the_weighted_sums_of_both_block_kinds(codec):
     starts, stops = np.array([0, 7, 15, 30]), np.array([4, 15, 21, 40])  # coarse, then fine ranges
     rows = np.concatenate([np.arange(a, b) for a, b in zip(starts, stops, strict=True)])
     expected = -0.37 * np.einsum("prc,pc->pr", whole.moment[:, rows].astype(np.float64), z)
-    for block in (whole, split):
+    # add_rows takes the vector for the rows as stored: a split int16 block's scale folded in
+    for block, zs in ((whole, z), (split, np.multiply(split.scale, z, dtype=np.float32))):
         out = np.full((3, 2 + len(rows)), 5.0)
-        block.add_rows(starts, stops, z, -0.37, out, offset=2)
+        block.add_rows(starts, stops, zs, -0.37, out, offset=2)
         np.testing.assert_array_equal(out[:, :2], 5.0)  # before the offset: untouched
         np.testing.assert_allclose(out[:, 2:] - 5.0, expected, rtol=1e-5, atol=1e-5 * np.abs(expected).max())
     with pytest.raises(ValueError, match="straddles"):
@@ -27,7 +28,40 @@ def test_row_ranges_add_the_weighted_sums_of_both_block_kinds(codec):
 
 
 def test_rows_that_are_not_c_contiguous_are_refused_not_summed_another_way():
-    moment = np.zeros((3, 13, 40), np.float32).transpose(0, 2, 1)  # (3, 40, 13), strided
-    block = ResponseBlock(0, 70.0, moment, np.zeros((3, 2, 2), np.float32))
+    from app.physics.rowdot import add_rows
+
+    strided = np.zeros((40, 13, 3), np.float32).transpose(0, 2, 1)  # (40 rows, 3 nodes, 13 columns)
     with pytest.raises(ValueError, match="C-contiguous"):
-        block.rows_dot(slice(None), np.zeros((3, 13), np.float32))
+        add_rows(
+            strided, np.zeros((3, 13), np.float32), 1.0, np.array([0]), np.array([5]), np.zeros((3, 5)), 0
+        )
+    # a block holds its rows row-major and contiguous whatever it was given (a transposed array)
+    block = ResponseBlock(0, 70.0, strided.transpose(1, 0, 2), np.zeros((3, 2, 2), np.float32))
+    assert block.by_row.flags.c_contiguous and block.by_row.shape == (40, 3, 13)
+
+
+@pytest.mark.parametrize("codec", ["int16", "float32"])
+def test_the_query_vector_is_one_entry_states_and_the_direct_ramps_times_the_rows_scale(codec):
+    rng = np.random.default_rng(5)
+    n_p, n_ramps, n_state, n_far, n_reached = 3, 20, 4, 12, 16
+    entry = rng.normal(size=(n_p, n_ramps, n_state)).astype(np.float32)
+    entry[:, n_reached:] = 0.0  # ramps no axle has reached at entry
+    moment = rng.normal(size=(n_p, 6, 1 + n_state + n_ramps - n_far)).astype(np.float32)
+    stored = encode_block(ResponseBlock(0, 70.0, moment, entry), codec)
+    whole, split = decode_block(stored), decode_split_block(stored, 2)
+    s = rng.normal(size=n_ramps).astype(np.float32)
+    expected = np.concatenate(
+        [
+            np.ones((n_p, 1)),
+            np.einsum("k,pkj->pj", s.astype(np.float64), entry),
+            np.tile(s[n_far:], (n_p, 1)),
+        ],
+        axis=1,
+    )
+    np.testing.assert_allclose(whole.query_vector(s, n_far, n_reached), expected, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        split.query_vector(s, n_far, n_reached),
+        expected * split.scale,
+        rtol=1e-5,
+        atol=1e-6 * split.scale.max(),
+    )

@@ -21,6 +21,7 @@ The robust variant minimises ``max over the speed band of DAE(c, v)``, the band 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import weakref
 from collections.abc import Mapping
@@ -33,7 +34,7 @@ from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, CrossingResult, ProfileRoad, simulate_crossing
 from app.physics.profile import RoadProfile
 from app.physics.ramps import unit_ramp_coefficients
-from app.physics.responses import AnyBlock, QueryError, ResponseError, ResponseSet, fingerprint
+from app.physics.responses import AnyBlock, QueryError, ResponseError, ResponseGrid, ResponseSet, fingerprint
 from app.physics.road import KNOT_SPACING_M, elevation_at
 from app.physics.vehicle import VehicleModel
 
@@ -173,21 +174,39 @@ def speed_weights(rs: ResponseSet, speed_kmh: float) -> tuple[np.ndarray, np.nda
 
 def damping_weights(rs: ResponseSet, damping_kns_m: np.ndarray | list[float]) -> np.ndarray:
     """(len(c), P): interpolation weights of the damping nodes at each damping (rows sum to 1)."""
-    if "theta" not in rs._cache:
-        p = rs.grid.n_dampings
-        w = (-1.0) ** np.arange(p)
-        w[0] *= 0.5
-        w[-1] *= 0.5
-        rs._cache["theta"] = (rs.grid.theta_nodes(), w)
-    nodes, w = rs._cache["theta"]
-    theta = rs.grid.theta(np.atleast_1d(np.asarray(damping_kns_m, dtype=float)))
-    diff = theta[:, None] - nodes[None, :]
+    return _weights(rs.grid, np.atleast_1d(np.asarray(damping_kns_m, dtype=float)))
+
+
+def _weights(grid: ResponseGrid, c: np.ndarray) -> np.ndarray:
+    nodes, w = _barycentric(grid)
+    diff = grid.theta(c)[:, None] - nodes[None, :]
     exact = np.abs(diff) < 1e-14
     diff[exact] = 1.0
     L = w / diff
     L /= L.sum(axis=1, keepdims=True)
     hit = exact.any(axis=1)
     L[hit] = exact[hit].astype(float)
+    return L
+
+
+@functools.lru_cache(maxsize=64)
+def _barycentric(grid: ResponseGrid) -> tuple[np.ndarray, np.ndarray]:
+    """The damping nodes in theta and their barycentric weights (Chebyshev-Lobatto)."""
+    w = (-1.0) ** np.arange(grid.n_dampings)
+    w[0] *= 0.5
+    w[-1] *= 0.5
+    return grid.theta_nodes(), w
+
+
+@functools.lru_cache(maxsize=4096)
+def _zoom_weights(grid: ResponseGrid, lo: float, hi: float, points: int, extra_c: float | None) -> np.ndarray:
+    """`damping_weights` of ``points`` dampings from ``lo`` to ``hi`` (and ``extra_c`` last): the
+    zoom of `_refine` asks for the same few thousand intervals of a grid again and again (each
+    grid point's neighbours, then those of the first round's best), so they are kept, read-only,
+    shared by the sets of one grid (measured: computing them was half of the zoom's cost)."""
+    cs = np.linspace(lo, hi, points)
+    L = _weights(grid, cs if extra_c is None else np.append(cs, extra_c))
+    L.flags.writeable = False
     return L
 
 
@@ -236,17 +255,13 @@ def _blocks(rs: ResponseSet, speed_indices: np.ndarray) -> list[AnyBlock]:
 
 
 def _node_vectors(rs: ResponseSet, s: np.ndarray, blocks: list[AnyBlock]) -> list[np.ndarray]:
-    """Per speed node the (P, columns) vectors ``[1, E^T s, s_direct]`` of (18)."""
+    """Per speed node the (P, columns) vectors ``[1, E^T s, s_direct]`` of (18), for the rows as
+    the block stores them (`ResponseBlock.query_vector`)."""
     lay = rs.layout
+    if "reached" not in rs._cache:
+        rs._cache["reached"] = int((lay.entry_lags() >= 0).sum())  # entry states of the rest are 0
     s32 = np.asarray(s, dtype=np.float32)
-    out = []
-    for block in blocks:
-        z = np.empty((rs.grid.n_dampings, lay.n_columns), dtype=np.float32)
-        z[:, 0] = 1.0
-        z[:, 1 : 1 + lay.n_state] = s32 @ block.entry  # (P, ns)
-        z[:, 1 + lay.n_state :] = s32[lay.n_far :]
-        out.append(z)
-    return out
+    return [block.query_vector(s32, lay.n_far, rs._cache["reached"]) for block in blocks]
 
 
 def _rows_at(
@@ -264,17 +279,24 @@ def node_histories(rs: ResponseSet, s: np.ndarray, speed_indices: np.ndarray) ->
     """(len(speed_indices), P, rows) float32: the moment / M0 of (18) at speed and damping nodes,
     all rows.  For one profile these are all a query needs (`dae_curve`'s ``histories``)."""
     blocks = _blocks(rs, speed_indices)
-    z = _node_vectors(rs, s, blocks)
-    return np.stack([b.rows_dot(slice(None), zi) for b, zi in zip(blocks, z, strict=True)])
+    starts, stops = _all_rows(rs)
+    out = np.zeros((len(blocks), rs.grid.n_dampings, rs.layout.n_rows))
+    for k, (block, z) in enumerate(zip(blocks, _node_vectors(rs, s, blocks), strict=True)):
+        block.add_rows(starts, stops, z, 1.0, out[k])
+    return out.astype(np.float32)
 
 
 def histories_at_speed(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> np.ndarray:
     """(P, rows): the moment / M0 at the damping nodes, interpolated to ``speed_kmh``, all rows."""
     idx, w = speed_weights(rs, speed_kmh)
     blocks = _blocks(rs, idx)
+    return _rows_at(blocks, w, _node_vectors(rs, s, blocks), *_all_rows(rs))
+
+
+def _all_rows(rs: ResponseSet) -> tuple[np.ndarray, np.ndarray]:
+    """Every row as ranges: the coarse, then the fine (a split block's two arrays)."""
     lay = rs.layout
-    starts, stops = np.array([0, lay.n_coarse]), np.array([lay.n_coarse, lay.n_rows])
-    return _rows_at(blocks, w, _node_vectors(rs, s, blocks), starts, stops)
+    return np.array([0, lay.n_coarse]), np.array([lay.n_coarse, lay.n_rows])
 
 
 def _coarse_range(rs: ResponseSet) -> tuple[np.ndarray, np.ndarray]:
@@ -376,24 +398,31 @@ def _history(histories: Mapping[int, np.ndarray], speed_index: int) -> np.ndarra
 
 
 def _refine(
-    f, c_grid: np.ndarray, curve: np.ndarray, extra_c: float, rounds: int = 2, points: int = 21
+    f,
+    grid: ResponseGrid,
+    c_grid: np.ndarray,
+    curve: np.ndarray,
+    extra_c: float,
+    rounds: int = 2,
+    points: int = 21,
 ) -> tuple[float, float, float]:
     """Zoom on the grid minimum: ``points`` evaluations between its neighbours, ``rounds`` times
-    (resolution step / (points - 1)^rounds); f maps an array of dampings to DAE values.  Returns
-    the minimiser, the minimum and f(extra_c), which rides along with the first round."""
+    (resolution step / (points - 1)^rounds); f maps the damping weights of an array of dampings
+    to DAE values.  Returns the minimiser, the minimum and f at extra_c, which rides along with
+    the first round."""
     j = int(np.argmin(curve))
-    lo, hi = c_grid[max(j - 1, 0)], c_grid[min(j + 1, len(c_grid) - 1)]
+    lo, hi = float(c_grid[max(j - 1, 0)]), float(c_grid[min(j + 1, len(c_grid) - 1)])
     best_c, best = float(c_grid[j]), float(curve[j])
     extra = float("nan")
     for n in range(rounds):
         cs = np.linspace(lo, hi, points)
-        values = f(np.append(cs, extra_c) if n == 0 else cs)
+        values = f(_zoom_weights(grid, lo, hi, points, float(extra_c) if n == 0 else None))
         if n == 0:
             extra, values = float(values[-1]), values[:-1]
         k = int(np.argmin(values))
         if values[k] < best:
             best_c, best = float(cs[k]), float(values[k])
-        step = cs[1] - cs[0]
+        step = float(cs[1] - cs[0])
         lo, hi = max(lo, best_c - step), min(hi, best_c + step)
     return best_c, best, extra
 
@@ -473,13 +502,13 @@ def dae_curve(
         outside = m[:, :, n_in:].max(axis=2).max(axis=0) if m.shape[2] > n_in else np.full(len(L), -np.inf)
         return inside, outside
 
-    def dae_at(c: np.ndarray) -> np.ndarray:
-        return np.maximum(*worst(damping_weights(rs, c)))
+    def dae_at(L: np.ndarray) -> np.ndarray:
+        return np.maximum(*worst(L))
 
     c_grid, L_grid = _curve_dampings(rs)
     inside, outside = worst(L_grid)
     curve = np.maximum(inside, outside)
-    c_hat, dae_hat, dae_passive = _refine(dae_at, c_grid, curve, passive_damping_kns_m)
+    c_hat, dae_hat, dae_passive = _refine(dae_at, g, c_grid, curve, passive_damping_kns_m)
     # the zoom includes the range's end points, so a minimum there is returned exactly
     at_bound: Literal["lower", "upper"] | None = None
     if c_hat <= g.damping_min_kns_m + 1e-9:

@@ -153,15 +153,17 @@ def decode_block(data: bytes, *, check_payload: bool = True) -> ResponseBlock:
 
 def decode_split_block(data: bytes, n_coarse: int, *, check_payload: bool = True) -> SplitBlock:
     """The block in ``data`` as `SplitBlock`: its rows as stored (int16 with their scale, or
-    float32 with ones), split at ``n_coarse`` into two C-contiguous copies (as a block file holds
-    them, so that both answer alike: `app.physics.rowdot`), nothing decoded; the scale and entry
-    views of ``data``'s payload (read-only); refusals as `decode_block`."""
+    float32 with ones), split at ``n_coarse`` into two row-major copies (as a block file holds
+    them, so that both answer alike: `app.physics.rowdot`), nothing decoded; the entry states
+    copied too (in the payload they follow the int16 rows at an offset that misaligns float32,
+    which halved the speed of their product); refusals as `decode_block`."""
     speed_index, speed_kmh, scale, stored, entry = _block_arrays(data, check_payload)
     if not 0 < n_coarse <= stored.shape[1]:
         raise ResponseFormatError(f"response block has {stored.shape[1]} rows, not {n_coarse} coarse ones")
     scale2 = np.ones((stored.shape[0], stored.shape[2]), np.float32) if scale is None else scale[:, 0]
-    coarse, fine = (np.ascontiguousarray(a) for a in (stored[:, :n_coarse], stored[:, n_coarse:]))
-    return SplitBlock(speed_index, speed_kmh, coarse, fine, scale2, entry)
+    by_row = stored.transpose(1, 0, 2)
+    coarse, fine = (np.ascontiguousarray(a) for a in (by_row[:n_coarse], by_row[n_coarse:]))
+    return SplitBlock(speed_index, speed_kmh, coarse, fine, scale2, entry.copy())
 
 
 def set_header(rs: ResponseSet) -> dict[str, Any]:
@@ -259,8 +261,8 @@ def check_block_fits(rs: ResponseSet, block: AnyBlock) -> None:
     expected = float(g.speed_nodes_kmh()[block.speed_index])
     if not abs(block.speed_kmh - expected) <= 1e-9 * expected:  # also refuses NaN
         raise ResponseFormatError(f"block speed {block.speed_kmh} km/h is not the set's node {expected} km/h")
-    if isinstance(block, SplitBlock) and block.coarse.shape[1] != lay.n_coarse:
-        raise ResponseFormatError(f"block has {block.coarse.shape[1]} coarse rows, the set {lay.n_coarse}")
+    if isinstance(block, SplitBlock) and block.coarse.shape[0] != lay.n_coarse:
+        raise ResponseFormatError(f"block has {block.coarse.shape[0]} coarse rows, the set {lay.n_coarse}")
     if block.moment_shape != (g.n_dampings, lay.n_rows, lay.n_columns) or block.entry.shape != (
         g.n_dampings,
         lay.n_ramps,

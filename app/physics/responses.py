@@ -316,12 +316,20 @@ class ResponseBlock:
     ``moment`` (P, rows, columns) float32: deck-phase moment / M0 per column (see `ResponseLayout`);
     ``entry`` (P, ramps, 2nv) float32: each ramp's vehicle state at entry (rigid part removed for
     far ramps, zero for ramps not reached), in m and m/s (radians for pitch DOFs) per unit ramp.
+    The rows are held row-major (``by_row``, (rows, P, columns), what a query reads:
+    `app.physics.rowdot`); ``moment`` is a view of them.
     """
 
     speed_index: int
     speed_kmh: float
     moment: np.ndarray
     entry: np.ndarray
+    by_row: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        by_row = np.ascontiguousarray(np.asarray(self.moment).transpose(1, 0, 2))
+        object.__setattr__(self, "by_row", by_row)
+        object.__setattr__(self, "moment", by_row.transpose(1, 0, 2))
 
     @property
     def moment_shape(self) -> tuple[int, int, int]:
@@ -338,9 +346,15 @@ class ResponseBlock:
         offset: int = 0,
     ) -> None:
         """``out[:, offset:] += weight * moment[:, rows] @ z`` per damping node, rows the ranges
-        ``starts[i]:stops[i]`` in order, z (P, columns) float32, out (P, n) float64: the sum of
-        (18) over the columns at these rows (`app.physics.rowdot`)."""
-        add_rows(self.moment, z, weight, starts, stops, out, offset)
+        ``starts[i]:stops[i]`` in order, z (P, columns) float32 from `query_vector`, out (P, n)
+        float64: the sum of (18) over the columns at these rows (`app.physics.rowdot`)."""
+        add_rows(self.by_row, z, weight, starts, stops, out, offset)
+
+    def query_vector(self, s: np.ndarray, n_far: int, n_reached: int) -> np.ndarray:
+        """(P, columns) float32: ``[1, E^T s, s_direct]`` of (18) for ramp scale factors ``s``
+        (float32), the first ``n_far`` ramps far, those from ``n_reached`` on not reached at
+        entry (`query_vector`)."""
+        return query_vector(self.entry, s, n_far, n_reached, None)
 
     def rows_dot(self, rows: slice, z: np.ndarray) -> np.ndarray:
         """(P, n) float32: ``moment[:, rows] @ z`` per damping node, rows a contiguous slice."""
@@ -349,12 +363,13 @@ class ResponseBlock:
 
 @dataclass(frozen=True, eq=False)
 class SplitBlock:
-    """A block as a host's cache file holds it (app.blockstore): the ``coarse`` rows (P, n_coarse,
-    columns), which every query reads whole, and the ``fine`` rows (P, rows - n_coarse, columns),
-    of which a query reads ~65 of ~700, both as the database stores them: int16 with a float32
-    ``scale`` (P, columns) per damping node and column (float32 rows and ones for a float32
-    set).  The scale goes into the query's vector, ``(q s) z = q (s z)``, so the rows are never
-    decoded: the file is the stored block's size and the values are the database's own.
+    """A block as a host's cache file holds it (app.blockstore): the ``coarse`` rows (n_coarse, P,
+    columns), which every query reads whole, and the ``fine`` rows (rows - n_coarse, P, columns),
+    of which a query reads ~80 of ~700, both row-major (as `ResponseBlock.by_row`) with the
+    database's values: int16 with a float32 ``scale`` (P, columns) per damping node and column
+    (float32 rows and ones for a float32 set).  The scale goes into the query's vector,
+    ``(q s) z = q (s z)``, so the rows are never decoded: the file is the stored block's size and
+    the values are the database's own.
     ``entry`` as in `ResponseBlock`."""
 
     speed_index: int
@@ -366,8 +381,8 @@ class SplitBlock:
 
     @property
     def moment_shape(self) -> tuple[int, int, int]:
-        p, nc, c = self.coarse.shape
-        return p, nc + self.fine.shape[1], c
+        nc, p, c = self.coarse.shape
+        return p, nc + self.fine.shape[0], c
 
     def add_rows(
         self,
@@ -378,10 +393,9 @@ class SplitBlock:
         out: np.ndarray,
         offset: int = 0,
     ) -> None:
-        """As `ResponseBlock.add_rows`, the ranges in row order, none straddling the coarse and
-        the fine rows."""
-        n_coarse = self.coarse.shape[1]
-        zs = np.multiply(self.scale, z, dtype=np.float32)
+        """As `ResponseBlock.add_rows` (z from `query_vector`: the scale folded in), the ranges in
+        row order, none straddling the coarse and the fine rows."""
+        n_coarse, zs = self.coarse.shape[0], z
         k = int(np.searchsorted(starts, n_coarse))  # the ranges of coarse rows
         if k and stops[k - 1] > n_coarse:
             raise ValueError("a row range straddles the coarse and fine rows")
@@ -391,18 +405,40 @@ class SplitBlock:
             done = offset + int((stops[:k] - starts[:k]).sum())
             add_rows(self.fine, zs, weight, starts[k:] - n_coarse, stops[k:] - n_coarse, out, done)
 
+    def query_vector(self, s: np.ndarray, n_far: int, n_reached: int) -> np.ndarray:
+        """As `ResponseBlock.query_vector`, times the rows' scale: ``(q s) z = q (s z)``."""
+        return query_vector(self.entry, s, n_far, n_reached, self.scale)
+
     def rows_dot(self, rows: slice, z: np.ndarray) -> np.ndarray:
         """As `ResponseBlock.rows_dot`."""
-        return _rows_dot(self, rows, z)
+        return _rows_dot(self, rows, np.multiply(self.scale, z, dtype=np.float32))
+
+
+def query_vector(
+    entry: np.ndarray, s: np.ndarray, n_far: int, n_reached: int, scale: np.ndarray | None
+) -> np.ndarray:
+    """(P, columns) float32: the vector ``[1, E^T s, s_direct]`` of (18) for one block (``entry``
+    (P, ramps, 2nv) float32, ``s`` (ramps,) float32), times the rows' ``scale`` (P, columns) when
+    they are stored as int16: what `add_rows` multiplies the stored rows by.  Ramps from
+    ``n_reached`` on have zero entry states (no axle has reached them at entry): not read."""
+    n_p, _, n_state = entry.shape
+    out = np.empty((n_p, 1 + n_state + s.shape[0] - n_far), dtype=np.float32)
+    out[:, 0] = 1.0
+    out[:, 1 : 1 + n_state] = s[:n_reached] @ entry[:, :n_reached]
+    out[:, 1 + n_state :] = s[n_far:]
+    if scale is not None:
+        out *= scale
+    return out
 
 
 def _rows_dot(block: ResponseBlock | SplitBlock, rows: slice, z: np.ndarray) -> np.ndarray:
+    """``rows_dot`` with z for the rows as stored."""
     p, n_rows, _ = block.moment_shape
     start, stop, step = rows.indices(n_rows)
     if step != 1:
         raise ValueError("rows must be a contiguous slice")
     stop = max(start, stop)
-    n_coarse = block.coarse.shape[1] if isinstance(block, SplitBlock) else stop
+    n_coarse = block.coarse.shape[0] if isinstance(block, SplitBlock) else stop
     # a split block's coarse and fine rows are two arrays: one range each side of n_coarse
     cuts = sorted({start, min(max(n_coarse, start), stop), stop})
     starts, stops = np.array(cuts[:-1], dtype=np.int64), np.array(cuts[1:], dtype=np.int64)
@@ -465,10 +501,7 @@ def compute_block(
     }
     run_deck(system, tg, road, base, start_state, sink, moment_form=grid.moment_form)
     moment = sink["moment"][layout.row_steps].transpose(1, 0, 2) / m0
-    # C order: the query's compiled loop runs along a row's columns (app.physics.rowdot)
-    return ResponseBlock(
-        speed_index, speed, np.ascontiguousarray(moment, dtype=np.float32), entry.astype(np.float32)
-    )
+    return ResponseBlock(speed_index, speed, moment.astype(np.float32), entry.astype(np.float32))
 
 
 def block_nbytes(layout: ResponseLayout, grid: ResponseGrid) -> int:

@@ -1,0 +1,212 @@
+"""A sent profile's in-process query, this checkout against another, in one run (issue 14, items 1
+and 4): `.venv/bin/python benchmarks/dae_query_ab.py --against /tmp/old [SET]`.
+
+``/tmp/old`` is a work tree of the other revision (``git worktree add /tmp/old 0166933``); its code
+runs in a child process under this checkout's Python (``PYTHONPATH=/tmp/old``), and the two take
+turns, round by round, on the same machine.  The set (default benchmarks/.cache/default-set.bfdrs,
+written by dae_engine.py) is stored with the int16 codec, the product's, and each side holds it
+as its own code's service did: the other revision decoded whole (`decode_set`), this one as the
+block store maps it (`SplitBlock`: the rows as stored), and, for comparison, decoded whole too.
+
+Each round: `dae_curve` on 300 profiles (ISO A-D, 60 m) at random speeds between speed nodes, then
+at speed nodes; every query gets a new profile object, so the ramp scale factors are computed in
+every query, as a sent profile's are.  Printed: each round's median, the median over rounds and
+the ratio.  Then the answers of both revisions on those queries, the 60 very rough cases of
+dae_rows.py and the 54 of dae_accuracy.py: the largest differences of the curve, DAE(c_hat) and
+c_hat, and where c_hat differs, how much the DAE at the two dampings differs (this checkout's
+curve): a flat curve's minimiser moves with float32 rounding.
+"""
+
+# first: one BLAS thread, for this process and those it starts, before numpy loads
+from _common import CACHE
+
+# isort: split
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+# run in the other checkout (and in this one's decoded-whole series): queries in rounds on
+# stdin's "go", answers on "answers"; the cases are rebuilt from the same seeds on both sides
+SIDE = r"""
+import json, sys, time, statistics
+sys.path.insert(0, sys.argv[2])  # this checkout's benchmarks folder: the cases
+import numpy as np
+from pathlib import Path
+from app.physics.response_codec import decode_set, encode_set
+from app.physics.dae import dae_curve
+from dae_query_ab import timed_cases, answer_cases, fresh
+rs = decode_set(encode_set(decode_set(Path(sys.argv[1]).read_bytes()), "int16"))
+timed = timed_cases(rs.grid)
+for line in sys.stdin:
+    if line.strip() == "answers":
+        out = []
+        for p, v in answer_cases(rs.grid):
+            r = dae_curve(rs, p, v)
+            out.append([list(map(float, r.dae)), r.optimal_damping_kns_m, r.dae_optimal, r.dae_passive])
+        print(json.dumps(out), flush=True)
+        continue
+    medians = []
+    for cases in timed:
+        times = []
+        for p, v in cases:
+            q = fresh(p)
+            t = time.perf_counter()
+            dae_curve(rs, q, v)
+            times.append(time.perf_counter() - t)
+        medians.append(statistics.median(times))
+    print(json.dumps(medians), flush=True)
+"""
+
+
+def timed_cases(grid) -> list[list[tuple]]:
+    """(between nodes, at nodes): 300 (profile, speed) each, as dae_engine.py's."""
+    from app.physics.synthesis import synthesize_profile
+
+    rng = np.random.default_rng(7)
+    profiles = [
+        synthesize_profile(60.0, roughness="ABCD"[k % 4], seed=9000 + k, x0_m=-grid.approach_m)
+        for k in range(300)
+    ]
+    nodes = grid.speed_nodes_kmh()
+    between = rng.uniform(grid.speed_min_kmh, grid.speed_max_kmh, len(profiles))
+    at = nodes[rng.integers(len(nodes), size=len(profiles))]
+    return [
+        list(zip(profiles, map(float, between), strict=True)),
+        list(zip(profiles, map(float, at), strict=True)),
+    ]
+
+
+def answer_cases(grid) -> list[tuple]:
+    from dae_accuracy import profiles
+    from dae_rows import rough_cases
+
+    rng = np.random.default_rng(11)
+    cases = [(p, v) for p, v in timed_cases(grid)[0][:100]]
+    cases += rough_cases()
+    cases += [(p, float(rng.uniform(60.5, 119.5))) for _, p in profiles(54)]
+    return cases
+
+
+def fresh(profile):
+    """A new profile object with the same samples: no per-profile cache can answer for it."""
+    from app.physics.profile import RoadProfile
+
+    return RoadProfile(profile.x0_m, profile.dx_m, profile.elevation_m)
+
+
+def _side(checkout: Path, set_path: Path) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(checkout)}
+    return subprocess.Popen(
+        [sys.executable, "-c", SIDE, str(set_path), str(Path(__file__).parent)],
+        cwd=checkout,
+        env=env,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _ask(side: subprocess.Popen, what: str):
+    assert side.stdin is not None and side.stdout is not None
+    side.stdin.write(what + "\n")
+    side.stdin.flush()
+    return json.loads(side.stdout.readline())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("set", nargs="?", type=Path, default=CACHE)
+    parser.add_argument("--against", type=Path, required=True, help="the other revision's work tree")
+    parser.add_argument("--rounds", type=int, default=5)
+    args = parser.parse_args()
+    from app.blockstore import map_block_file, write_block_file
+    from app.physics.dae import dae_curve
+    from app.physics.response_codec import decode_set, decode_split_block, encode_block, encode_set
+
+    here = Path(__file__).resolve().parent.parent
+    whole = decode_set(encode_set(decode_set(args.set.read_bytes()), "int16"))
+    n_coarse = whole.layout.n_coarse
+    # as the service reads them: block files of the block store, mapped (in memory when it can)
+    folder = Path(tempfile.mkdtemp(dir="/dev/shm" if Path("/dev/shm").is_dir() else None))
+    split_blocks = []
+    for b in whole.blocks:
+        path = folder / f"{b.speed_index}.blk"
+        write_block_file(path, "ab", "cd", decode_split_block(encode_block(b, "int16"), n_coarse))
+        split_blocks.append(map_block_file(path, "ab", b.speed_index, "cd")[0])
+    mapped = type(whole)(
+        *(whole.grid, whole.layout, whole.m0_nm, whole.vehicle_name, whole.model_fingerprint),
+        tuple(split_blocks),
+    )
+    timed = timed_cases(whole.grid)
+    sides = {"other": _side(args.against, args.set), "this, decoded whole": _side(here, args.set)}
+    series: dict[str, list[list[float]]] = {name: [] for name in [*sides, "this, as the block store maps it"]}
+    for p, v in timed[0][:10]:  # warm-up (and the compiled loop's first call)
+        dae_curve(mapped, fresh(p), v)
+    for _ in range(args.rounds):
+        for name, side in sides.items():
+            series[name].append(_ask(side, "go"))
+        medians = []
+        for cases in timed:
+            times = []
+            for p, v in cases:
+                q = fresh(p)
+                t = time.perf_counter()
+                dae_curve(mapped, q, v)
+                times.append(time.perf_counter() - t)
+            medians.append(statistics.median(times))
+        series["this, as the block store maps it"].append(medians)
+    print(f"sent-profile query, {args.rounds} alternating rounds of 300 queries, median per round (ms):")
+    summary = {}
+    for name, rounds in series.items():
+        label = str(args.against) if name == "other" else name
+        for k, where in enumerate(("between speed nodes", "at a speed node")):
+            values = [r[k] * 1e3 for r in rounds]
+            summary[(name, k)] = statistics.median(values)
+            rounds_ms = ", ".join(f"{x:.3f}" for x in values)
+            print(f"  {label}, {where}: {rounds_ms}; median {summary[(name, k)]:.3f}")
+    for k, where in enumerate(("between speed nodes", "at a speed node")):
+        base = summary[("other", k)]
+        print(
+            f"  ratio {where}: as mapped {summary[('this, as the block store maps it', k)] / base:.2f}x, "
+            f"decoded whole {summary[('this, decoded whole', k)] / base:.2f}x"
+        )
+
+    theirs = _ask(sides["other"], "answers")
+    for side in sides.values():
+        assert side.stdin is not None
+        side.stdin.close()
+        side.wait()
+    d_curve = d_dae = d_c = d_flat = 0.0
+    moved = 0
+    cases = answer_cases(whole.grid)
+    for (p, v), (curve, c_hat, dae_hat, passive) in zip(cases, theirs, strict=True):
+        r = dae_curve(mapped, p, v)
+        d_curve = max(d_curve, float(np.abs(r.dae - np.asarray(curve)).max()), abs(r.dae_passive - passive))
+        d_dae = max(d_dae, abs(r.dae_optimal - dae_hat))
+        if abs(r.optimal_damping_kns_m - c_hat) > 1e-12:
+            moved += 1
+            d_c = max(d_c, abs(r.optimal_damping_kns_m - c_hat))
+            from app.physics.dae import dae_at_dampings
+
+            at = dae_at_dampings(mapped, p, v, [c_hat, r.optimal_damping_kns_m])
+            d_flat = max(d_flat, float(abs(at[0] - at[1])))
+    shutil.rmtree(folder, ignore_errors=True)
+    print(
+        f"answers on {len(cases)} cases against {args.against}: curve and passive DAE within {d_curve:.1e}, "
+        f"DAE(c_hat) within {d_dae:.1e}; c_hat the same in {len(cases) - moved}, moved in {moved} "
+        f"(at most {d_c:.3f} kNs/m; the DAE at the two within {d_flat:.1e})"
+    )
+
+
+if __name__ == "__main__":
+    main()
