@@ -10,8 +10,8 @@ the OS page cache (or the tmpfs) holds one copy for all of them and a query deco
 Files.  ``<dir>/<set id>/<speed index>-<first 16 hex of the block's SHA-256>.blk``: a header (magic,
 length, JSON: set, node, speed, each array's dtype and shape, the CRC-32 of the payload) and the
 payload, the arrays of `app.physics.responses.SplitBlock` (coarse and fine rows row-major, int16
-as stored, their scales, the entry states), each 64-byte aligned: 3.0 MiB for a block that decodes to
-5.7 MiB.
+as stored, their scales, the entry states ramp-major), each 64-byte aligned: 3.0 MiB for a
+block that decodes to 5.7 MiB.
 A file is written to a temporary name and renamed into place, so a reader sees a whole file or
 none.  Its name carries the stored block's digest, so a file made from other bytes (a block
 recomputed by a resumed job) is never taken for this one; each process checks a file's header and
@@ -103,7 +103,7 @@ def _align(n: int) -> int:
     return -(-n // ALIGN) * ALIGN
 
 
-_ARRAYS = ("coarse", "fine", "scale", "entry")
+_ARRAYS = ("coarse", "fine", "scale", "entry_by_ramp")
 
 
 def block_file_bytes(block: SplitBlock) -> int:
@@ -161,7 +161,7 @@ def write_block_file(path: Path, set_id: str, sha256: str, block: SplitBlock) ->
 
 
 # what a file's arrays may be: anything else is not a file this build wrote
-_DTYPES = {"coarse": {"<i2", "<f4"}, "fine": {"<i2", "<f4"}, "scale": {"<f4"}, "entry": {"<f4"}}
+_DTYPES = {"coarse": {"<i2", "<f4"}, "fine": {"<i2", "<f4"}, "scale": {"<f4"}, "entry_by_ramp": {"<f4"}}
 
 
 def map_block_file(

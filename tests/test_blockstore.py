@@ -78,7 +78,7 @@ def test_a_block_file_round_trips_and_refuses_what_it_is_not(tmp_path):
     assert size == path.stat().st_size and not [p for p in path.parent.iterdir() if p != path]
     back, identity = map_block_file(path, "s", 2, "ab" * 32)
     assert identity[2] == size
-    for name in ("coarse", "fine", "scale", "entry"):
+    for name in ("coarse", "fine", "scale", "entry_by_ramp"):
         np.testing.assert_array_equal(getattr(back, name), getattr(block, name))
         assert getattr(back, name).dtype == getattr(block, name).dtype
     assert (back.speed_index, back.speed_kmh) == (2, 81.5) and not back.fine.flags.writeable

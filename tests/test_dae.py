@@ -503,3 +503,19 @@ def test_dae_curve_from_histories_is_dae_curve_from_blocks(small_set):
             assert (b.at_bound, b.peak_in_window) == (a.at_bound, a.peak_in_window)
     with pytest.raises(ResponseError, match="speed node 3"):
         dae_curve(small_set, p, 81.3, histories={0: Hn[0], 1: Hn[1], 2: Hn[2]})
+
+
+def test_a_profile_on_the_sets_knots_is_read_at_them_as_the_road_kernel_reads_it(small_set):
+    from app.physics.dae import _knot_elevations
+    from app.physics.profile import RoadProfile
+    from app.physics.road import elevation_at
+
+    lay = small_set.layout
+    knots = np.append(lay.ramp_x_m, lay.profile_end_m)
+    rng = np.random.default_rng(2)
+    for before, after, shift in ((0, 0, 0.0), (7, 3, 0.0), (7, 3, 0.05), (7, 3, 1e-12), (0, 0, -1e-12)):
+        x0 = float(knots[0]) - 0.1 * before + shift
+        n = len(knots) + before + after + (1 if shift else 0)
+        profile = RoadProfile(x0, 0.1, rng.normal(scale=0.01, size=n))
+        expected = elevation_at(knots, profile.x0_m, profile.dx_m, profile.elevation_m)
+        np.testing.assert_array_equal(_knot_elevations(small_set, profile), expected)

@@ -32,10 +32,11 @@ import numpy as np
 
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, CrossingResult, ProfileRoad, simulate_crossing
+from app.physics.peaks import hot_ranges, rows_that_count, window_maxima
 from app.physics.profile import RoadProfile
 from app.physics.ramps import unit_ramp_coefficients
 from app.physics.responses import AnyBlock, QueryError, ResponseError, ResponseGrid, ResponseSet, fingerprint
-from app.physics.road import KNOT_SPACING_M, elevation_at
+from app.physics.road import KNOT_SPACING_M, KNOT_TOL, elevation_at
 from app.physics.vehicle import VehicleModel
 
 CURVE_POINTS = 81
@@ -119,7 +120,15 @@ def _knot_elevations(rs: ResponseSet, profile: RoadProfile) -> np.ndarray:
     lay = rs.layout
     if "knots" not in rs._cache:
         rs._cache["knots"] = np.append(lay.ramp_x_m, lay.profile_end_m)
-    return elevation_at(rs._cache["knots"], profile.x0_m, profile.dx_m, profile.elevation_m)
+    knots = rs._cache["knots"]
+    if profile.dx_m == KNOT_SPACING_M:
+        # samples on the set's knots (a stored or resampled profile): every knot is a sample, whose
+        # value the road kernel returns exactly, so they are read without locating each knot
+        u = (knots[0] - profile.x0_m) / KNOT_SPACING_M
+        first = round(u)
+        if abs(u - first) <= KNOT_TOL and 0 <= first and first + len(knots) <= len(profile.elevation_m):
+            return profile.elevation_m[first : first + len(knots)]
+    return elevation_at(knots, profile.x0_m, profile.dx_m, profile.elevation_m)
 
 
 def _band_stencils(
@@ -199,15 +208,18 @@ def _barycentric(grid: ResponseGrid) -> tuple[np.ndarray, np.ndarray]:
 
 
 @functools.lru_cache(maxsize=4096)
-def _zoom_weights(grid: ResponseGrid, lo: float, hi: float, points: int, extra_c: float | None) -> np.ndarray:
-    """`damping_weights` of ``points`` dampings from ``lo`` to ``hi`` (and ``extra_c`` last): the
+def _zoom_weights(
+    grid: ResponseGrid, lo: float, hi: float, points: int, extra_c: float | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``points`` dampings from ``lo`` to ``hi`` and their `damping_weights` (and ``extra_c``'s
+    last): the
     zoom of `_refine` asks for the same few thousand intervals of a grid again and again (each
     grid point's neighbours, then those of the first round's best), so they are kept, read-only,
     shared by the sets of one grid (measured: computing them was half of the zoom's cost)."""
     cs = np.linspace(lo, hi, points)
     L = _weights(grid, cs if extra_c is None else np.append(cs, extra_c))
-    L.flags.writeable = False
-    return L
+    cs.flags.writeable = L.flags.writeable = False
+    return cs, L
 
 
 def dae_at_dampings(
@@ -328,36 +340,14 @@ def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndar
         g = rs.grid
         theta = np.linspace(g.theta(g.damping_min_kns_m), g.theta(g.damping_max_kns_m), DETECT_POINTS)
         rs._cache["detect"] = damping_weights(rs, g.damping_scale_kns_m * theta / (1.0 - theta))
-    m = rs._cache["detect"] @ coarse  # (dampings, coarse rows)
-    # a row that peaks between two detection dampings is within twice the histories' change there
-    # of the peak at both
-    change = np.abs(m[1:] - m[:-1]).max(axis=1)
-    near = np.zeros(len(m))  # the larger change next to each detection damping
-    near[:-1] = change
-    np.maximum(near[1:], change, out=near[1:])
-    hot = (m >= (m.max(axis=1) - COARSE_MARGIN - 2.0 * near)[:, None]).any(axis=0)
-    # interval i + 1 (of n_coarse + 1, with the two open ends) lies between coarse rows i and i + 1
-    hot_interval = np.zeros(lay.n_coarse + 1, dtype=bool)
-    hot_interval[:-1] |= hot
-    hot_interval[1:] |= hot
     if "fine_bounds" not in rs._cache:
         # the fine rows of interval k are the contiguous rows bounds[k]:bounds[k + 1] after the coarse
         counts = np.bincount(lay.fine_intervals() + 1, minlength=lay.n_coarse + 1)
         rs._cache["fine_bounds"] = lay.n_coarse + np.concatenate([[0], np.cumsum(counts)])
-    bounds = rs._cache["fine_bounds"]
-    # runs of hot intervals are contiguous ranges of rows
-    flags = np.zeros(len(hot_interval) + 2, dtype=np.int8)
-    flags[1:-1] = hot_interval
-    edges = np.flatnonzero(flags[1:] != flags[:-1])
-    starts, stops = bounds[edges[::2]], bounds[edges[1::2]]
-    some = stops > starts
-    starts, stops = starts[some], stops[some]
+    starts, stops, rows = hot_ranges(coarse, rs._cache["detect"], COARSE_MARGIN, rs._cache["fine_bounds"])
     if not len(starts):
-        return coarse, np.arange(lay.n_coarse)
-    fine = _rows_at(blocks, w, z, starts, stops)
-    fine_rows = (np.arange(a, b) for a, b in zip(starts, stops, strict=True))
-    rows = np.concatenate([np.arange(lay.n_coarse), *fine_rows])
-    return np.concatenate([coarse, fine], axis=1), rows
+        return coarse, rows
+    return np.concatenate([coarse, _rows_at(blocks, w, z, starts, stops)], axis=1), rows
 
 
 def _negative_weight(rs: ResponseSet) -> float:
@@ -381,13 +371,8 @@ def _rows_that_count(rs: ResponseSet, H: np.ndarray, window: np.ndarray) -> tupl
     lower end over its rows; a window row whose upper end is below that never holds it, and a row
     outside never matters when its upper end is below that less `WINDOW_MARGIN`.  (On the rough
     roads of benchmarks/dae_rows.py this leaves about a fifth of the rows.)"""
-    n = _negative_weight(rs)
-    hi, lo = H.max(axis=1), H.min(axis=1)  # (speeds, rows)
-    upper = (hi + n * (hi - lo)).max(axis=0)
-    floor = float((lo - n * (hi - lo))[:, window].max()) - 1e-9 if window.any() else -np.inf
-    inside = np.flatnonzero(window & (upper >= floor))
-    outside = np.flatnonzero(~window & (upper >= floor - WINDOW_MARGIN))
-    return inside, outside
+    H64 = np.ascontiguousarray(H, dtype=np.float64)
+    return rows_that_count(H64, np.asarray(window, dtype=bool), _negative_weight(rs), WINDOW_MARGIN)
 
 
 def _history(histories: Mapping[int, np.ndarray], speed_index: int) -> np.ndarray:
@@ -415,8 +400,8 @@ def _refine(
     best_c, best = float(c_grid[j]), float(curve[j])
     extra = float("nan")
     for n in range(rounds):
-        cs = np.linspace(lo, hi, points)
-        values = f(_zoom_weights(grid, lo, hi, points, float(extra_c) if n == 0 else None))
+        cs, L = _zoom_weights(grid, lo, hi, points, float(extra_c) if n == 0 else None)
+        values = f(L)
         if n == 0:
             extra, values = float(values[-1]), values[:-1]
         k = int(np.argmin(values))
@@ -493,14 +478,12 @@ def dae_curve(
 
     inside_rows, outside_rows = _rows_that_count(rs, H, window)
     n_in = len(inside_rows)
-    H = H[:, :, np.concatenate([inside_rows, outside_rows])]  # window rows first
+    # window rows first; C order for window_maxima's loops
+    H = np.ascontiguousarray(H[:, :, np.concatenate([inside_rows, outside_rows])], dtype=np.float64)
 
     def worst(L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # (c, P) weights -> DAE over the window and over the coarse rows outside, worst over speeds
-        m = np.matmul(L, H)  # (speeds, c, rows)
-        inside = m[:, :, :n_in].max(axis=2).max(axis=0)
-        outside = m[:, :, n_in:].max(axis=2).max(axis=0) if m.shape[2] > n_in else np.full(len(L), -np.inf)
-        return inside, outside
+        return window_maxima(L, H, n_in)
 
     def dae_at(L: np.ndarray) -> np.ndarray:
         return np.maximum(*worst(L))

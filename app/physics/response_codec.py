@@ -163,7 +163,8 @@ def decode_split_block(data: bytes, n_coarse: int, *, check_payload: bool = True
     scale2 = np.ones((stored.shape[0], stored.shape[2]), np.float32) if scale is None else scale[:, 0]
     by_row = stored.transpose(1, 0, 2)
     coarse, fine = (np.ascontiguousarray(a) for a in (by_row[:n_coarse], by_row[n_coarse:]))
-    return SplitBlock(speed_index, speed_kmh, coarse, fine, scale2, entry.copy())
+    entry_by_ramp = np.ascontiguousarray(entry.transpose(1, 0, 2))
+    return SplitBlock(speed_index, speed_kmh, coarse, fine, scale2, entry_by_ramp)
 
 
 def set_header(rs: ResponseSet) -> dict[str, Any]:

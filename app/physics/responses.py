@@ -316,8 +316,9 @@ class ResponseBlock:
     ``moment`` (P, rows, columns) float32: deck-phase moment / M0 per column (see `ResponseLayout`);
     ``entry`` (P, ramps, 2nv) float32: each ramp's vehicle state at entry (rigid part removed for
     far ramps, zero for ramps not reached), in m and m/s (radians for pitch DOFs) per unit ramp.
-    The rows are held row-major (``by_row``, (rows, P, columns), what a query reads:
-    `app.physics.rowdot`); ``moment`` is a view of them.
+    Both are held as a query reads them, ``by_row`` (rows, P, columns) and ``entry_by_ramp``
+    (ramps, P, 2nv), C-contiguous (`app.physics.rowdot`, `query_vector`); ``moment`` and ``entry``
+    are views of them.
     """
 
     speed_index: int
@@ -325,11 +326,13 @@ class ResponseBlock:
     moment: np.ndarray
     entry: np.ndarray
     by_row: np.ndarray = field(init=False, repr=False)
+    entry_by_ramp: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        by_row = np.ascontiguousarray(np.asarray(self.moment).transpose(1, 0, 2))
-        object.__setattr__(self, "by_row", by_row)
-        object.__setattr__(self, "moment", by_row.transpose(1, 0, 2))
+        for name, held in (("moment", "by_row"), ("entry", "entry_by_ramp")):
+            first = np.ascontiguousarray(np.asarray(getattr(self, name)).transpose(1, 0, 2))
+            object.__setattr__(self, held, first)
+            object.__setattr__(self, name, first.transpose(1, 0, 2))
 
     @property
     def moment_shape(self) -> tuple[int, int, int]:
@@ -354,7 +357,7 @@ class ResponseBlock:
         """(P, columns) float32: ``[1, E^T s, s_direct]`` of (18) for ramp scale factors ``s``
         (float32), the first ``n_far`` ramps far, those from ``n_reached`` on not reached at
         entry (`query_vector`)."""
-        return query_vector(self.entry, s, n_far, n_reached, None)
+        return query_vector(self.entry_by_ramp, s, n_far, n_reached, None)
 
     def rows_dot(self, rows: slice, z: np.ndarray) -> np.ndarray:
         """(P, n) float32: ``moment[:, rows] @ z`` per damping node, rows a contiguous slice."""
@@ -367,17 +370,22 @@ class SplitBlock:
     columns), which every query reads whole, and the ``fine`` rows (rows - n_coarse, P, columns),
     of which a query reads ~80 of ~700, both row-major (as `ResponseBlock.by_row`) with the
     database's values: int16 with a float32 ``scale`` (P, columns) per damping node and column
-    (float32 rows and ones for a float32 set).  The scale goes into the query's vector,
+    (float32 rows and ones for a float32 set); ``entry_by_ramp`` (ramps, P, 2nv) as in
+    `ResponseBlock`.  The scale goes into the query's vector,
     ``(q s) z = q (s z)``, so the rows are never decoded: the file is the stored block's size and
-    the values are the database's own.
-    ``entry`` as in `ResponseBlock`."""
+    the values are the database's own."""
 
     speed_index: int
     speed_kmh: float
     coarse: np.ndarray
     fine: np.ndarray
     scale: np.ndarray
-    entry: np.ndarray
+    entry_by_ramp: np.ndarray
+
+    @property
+    def entry(self) -> np.ndarray:
+        """(P, ramps, 2nv): as `ResponseBlock.entry` (a view)."""
+        return self.entry_by_ramp.transpose(1, 0, 2)
 
     @property
     def moment_shape(self) -> tuple[int, int, int]:
@@ -407,7 +415,7 @@ class SplitBlock:
 
     def query_vector(self, s: np.ndarray, n_far: int, n_reached: int) -> np.ndarray:
         """As `ResponseBlock.query_vector`, times the rows' scale: ``(q s) z = q (s z)``."""
-        return query_vector(self.entry, s, n_far, n_reached, self.scale)
+        return query_vector(self.entry_by_ramp, s, n_far, n_reached, self.scale)
 
     def rows_dot(self, rows: slice, z: np.ndarray) -> np.ndarray:
         """As `ResponseBlock.rows_dot`."""
@@ -415,16 +423,19 @@ class SplitBlock:
 
 
 def query_vector(
-    entry: np.ndarray, s: np.ndarray, n_far: int, n_reached: int, scale: np.ndarray | None
+    entry_by_ramp: np.ndarray, s: np.ndarray, n_far: int, n_reached: int, scale: np.ndarray | None
 ) -> np.ndarray:
-    """(P, columns) float32: the vector ``[1, E^T s, s_direct]`` of (18) for one block (``entry``
-    (P, ramps, 2nv) float32, ``s`` (ramps,) float32), times the rows' ``scale`` (P, columns) when
-    they are stored as int16: what `add_rows` multiplies the stored rows by.  Ramps from
-    ``n_reached`` on have zero entry states (no axle has reached them at entry): not read."""
-    n_p, _, n_state = entry.shape
+    """(P, columns) float32: the vector ``[1, E^T s, s_direct]`` of (18) for one block
+    (``entry_by_ramp`` (ramps, P, 2nv) float32 C-contiguous, ``s`` (ramps,) float32), times the
+    rows' ``scale`` (P, columns) when they are stored as int16: what `add_rows` multiplies the
+    stored rows by.  Ramps from ``n_reached`` on have zero entry states (no axle has reached them
+    at entry): not read.  Ramp-major, ``E^T s`` is one matrix-vector product over one stretch of
+    memory (measured 1.5x faster than damping by damping)."""
+    _, n_p, n_state = entry_by_ramp.shape
     out = np.empty((n_p, 1 + n_state + s.shape[0] - n_far), dtype=np.float32)
     out[:, 0] = 1.0
-    out[:, 1 : 1 + n_state] = s[:n_reached] @ entry[:, :n_reached]
+    reached = entry_by_ramp[:n_reached].reshape(n_reached, n_p * n_state)
+    out[:, 1 : 1 + n_state] = (s[:n_reached] @ reached).reshape(n_p, n_state)
     out[:, 1 + n_state :] = s[n_far:]
     if scale is not None:
         out *= scale

@@ -1,0 +1,149 @@
+"""The small-array steps of a query (app.physics.dae), compiled: which fine rows to read, which rows
+can hold the DAE, and the DAE at a set of damping weights.
+
+Each is a handful of numpy operations on arrays of a few hundred numbers, where numpy's cost is
+its calls (a few microseconds each), not the arithmetic: together they were about half of a
+sent profile's query after its reads (benchmarks/README.md, issue 14).  The rules are stated in
+`app.physics.dae` (`peak_rows`, `_rows_that_count`, `dae_curve`); these functions are their only
+implementation.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+# reassociation and no NaN: the sums and maxima vectorise.  The histories are finite (a block's
+# bytes are checked against their SHA-256, a profile's samples must be finite), so no NaN is lost.
+_FLAGS = {"reassoc", "contract", "nnan", "nsz"}
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, fastmath=_FLAGS)
+def hot_ranges(
+    coarse: np.ndarray, detect: np.ndarray, margin: float, bounds: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled; tests call it through dae
+    """The fine-row ranges ``starts[i]:stops[i]`` next to a hot coarse row (`dae.peak_rows`), and
+    the indices of the coarse rows and of those fine rows, in that order.
+
+    ``coarse`` (P, n_coarse) histories at the damping nodes, ``detect`` (D, P) the weights of the
+    detection dampings, ``bounds`` (n_coarse + 2,) the first fine row of each coarse interval.
+    A coarse row is hot when at some detection damping it is within ``margin`` plus twice the
+    largest change of the histories to a neighbouring detection damping of that damping's max."""
+    n_d, n_p = detect.shape
+    n_c = coarse.shape[1]
+    m = np.zeros((n_d, n_c))
+    for d in range(n_d):
+        for p in range(n_p):
+            w = detect[d, p]
+            for r in range(n_c):
+                m[d, r] += w * coarse[p, r]
+    change = np.zeros(max(n_d - 1, 0))
+    for d in range(n_d - 1):
+        for r in range(n_c):
+            change[d] = max(change[d], abs(m[d + 1, r] - m[d, r]))
+    hot = np.zeros(n_c, dtype=np.bool_)
+    for d in range(n_d):
+        near = 0.0
+        if d > 0:
+            near = change[d - 1]
+        if d < n_d - 1:
+            near = max(near, change[d])
+        top = m[d, 0]
+        for r in range(1, n_c):
+            top = max(top, m[d, r])
+        floor = top - margin - 2.0 * near
+        for r in range(n_c):
+            if m[d, r] >= floor:
+                hot[r] = True
+    # interval i (of n_coarse + 1, the two open ends included) lies between coarse rows i - 1 and i
+    starts = np.empty(n_c + 1, dtype=np.int64)
+    stops = np.empty(n_c + 1, dtype=np.int64)
+    n = 0
+    first = -1
+    for i in range(n_c + 2):
+        on = i <= n_c and ((i < n_c and hot[i]) or (i > 0 and hot[i - 1]))
+        if on and first < 0:
+            first = i
+        elif not on and first >= 0:
+            a, b = bounds[first], bounds[i]
+            if b > a:
+                starts[n] = a
+                stops[n] = b
+                n += 1
+            first = -1
+    n_rows = n_c
+    for i in range(n):
+        n_rows += stops[i] - starts[i]
+    rows = np.empty(n_rows, dtype=np.int64)
+    for r in range(n_c):
+        rows[r] = r
+    k = n_c
+    for i in range(n):
+        for r in range(starts[i], stops[i]):
+            rows[k] = r
+            k += 1
+    return starts[:n], stops[:n], rows
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def rows_that_count(
+    H: np.ndarray, window: np.ndarray, negative_weight: float, window_margin: float
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled; tests call it through dae
+    """Window rows and rows outside it that can change the DAE or the window flag at some damping
+    (`dae._rows_that_count` states the bound); H (speeds, P, rows) at the damping nodes."""
+    n_s, n_p, n_r = H.shape
+    upper = np.full(n_r, -np.inf)
+    floor = -np.inf
+    for s in range(n_s):
+        for r in range(n_r):
+            hi = H[s, 0, r]
+            lo = hi
+            for p in range(1, n_p):
+                hi = max(hi, H[s, p, r])
+                lo = min(lo, H[s, p, r])
+            reach = negative_weight * (hi - lo)
+            upper[r] = max(upper[r], hi + reach)
+            if window[r]:
+                floor = max(floor, lo - reach)
+    floor -= 1e-9
+    inside = np.empty(n_r, dtype=np.int64)
+    outside = np.empty(n_r, dtype=np.int64)
+    n_in = n_out = 0
+    for r in range(n_r):
+        if window[r]:
+            if upper[r] >= floor:
+                inside[n_in] = r
+                n_in += 1
+        elif upper[r] >= floor - window_margin:
+            outside[n_out] = r
+            n_out += 1
+    return inside[:n_in], outside[:n_out]
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, fastmath=_FLAGS)
+def window_maxima(
+    L: np.ndarray, H: np.ndarray, n_in: int
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled; tests call it through dae
+    """(c,) and (c,): the max over speeds and the first ``n_in`` rows, and over the other rows
+    (-inf if none), of ``L @ H`` (L (c, P) damping weights, H (speeds, P, rows) C-contiguous)."""
+    n_c, n_p = L.shape
+    n_s, _, n_r = H.shape
+    inside = np.full(n_c, -np.inf)
+    outside = np.full(n_c, -np.inf)
+    v = np.empty(n_r)
+    for i in range(n_c):
+        for s in range(n_s):
+            v[:] = 0.0
+            for p in range(n_p):
+                w = L[i, p]
+                for r in range(n_r):
+                    v[r] += w * H[s, p, r]
+            top = inside[i]
+            for r in range(n_in):
+                top = max(top, v[r])
+            inside[i] = top
+            top = outside[i]
+            for r in range(n_in, n_r):
+                top = max(top, v[r])
+            outside[i] = top
+    return inside, outside
