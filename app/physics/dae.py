@@ -35,7 +35,16 @@ from app.physics.crossing import Crossing, CrossingResult, ProfileRoad, simulate
 from app.physics.peaks import hot_ranges, rows_that_count, window_maxima
 from app.physics.profile import RoadProfile
 from app.physics.ramps import unit_ramp_coefficients
-from app.physics.responses import AnyBlock, QueryError, ResponseError, ResponseGrid, ResponseSet, fingerprint
+from app.physics.responses import (
+    AnyBlock,
+    QueryError,
+    ResponseError,
+    ResponseGrid,
+    ResponseSet,
+    fingerprint,
+    stencil_add_rows,
+    stencil_vectors,
+)
 from app.physics.road import KNOT_SPACING_M, KNOT_TOL, elevation_at
 from app.physics.vehicle import VehicleModel
 
@@ -266,24 +275,22 @@ def _blocks(rs: ResponseSet, speed_indices: np.ndarray) -> list[AnyBlock]:
     return out
 
 
-def _node_vectors(rs: ResponseSet, s: np.ndarray, blocks: list[AnyBlock]) -> list[np.ndarray]:
-    """Per speed node the (P, columns) vectors ``[1, E^T s, s_direct]`` of (18), for the rows as
-    the block stores them (`ResponseBlock.query_vector`)."""
+def _node_vectors(rs: ResponseSet, s: np.ndarray, blocks: list[AnyBlock]) -> np.ndarray:
+    """(speed nodes, P, columns) float32: per speed node the vectors ``[1, E^T s, s_direct]`` of
+    (18), for the rows as the block stores them (`app.physics.responses.stencil_vectors`)."""
     lay = rs.layout
     if "reached" not in rs._cache:
         rs._cache["reached"] = int((lay.entry_lags() >= 0).sum())  # entry states of the rest are 0
-    s32 = np.asarray(s, dtype=np.float32)
-    return [block.query_vector(s32, lay.n_far, rs._cache["reached"]) for block in blocks]
+    return stencil_vectors(blocks, np.asarray(s, dtype=np.float32), lay.n_far, rs._cache["reached"])
 
 
 def _rows_at(
-    blocks: list[AnyBlock], weights: np.ndarray, z: list[np.ndarray], starts: np.ndarray, stops: np.ndarray
+    blocks: list[AnyBlock], weights: np.ndarray, z: np.ndarray, starts: np.ndarray, stops: np.ndarray
 ) -> np.ndarray:
     """(P, rows) float64: the sum over the speed nodes of weight x (the block's rows @ z), the rows
     of the ranges ``starts[i]:stops[i]`` in order."""
-    out = np.zeros((len(z[0]), int((stops - starts).sum())))
-    for block, w, zi in zip(blocks, weights, z, strict=True):
-        block.add_rows(starts, stops, zi, float(w), out)
+    out = np.zeros((z.shape[1], int((stops - starts).sum())))
+    stencil_add_rows(blocks, weights, z, starts, stops, out)
     return out
 
 
@@ -293,8 +300,8 @@ def node_histories(rs: ResponseSet, s: np.ndarray, speed_indices: np.ndarray) ->
     blocks = _blocks(rs, speed_indices)
     starts, stops = _all_rows(rs)
     out = np.zeros((len(blocks), rs.grid.n_dampings, rs.layout.n_rows))
-    for k, (block, z) in enumerate(zip(blocks, _node_vectors(rs, s, blocks), strict=True)):
-        block.add_rows(starts, stops, z, 1.0, out[k])
+    for k, block in enumerate(blocks):  # any number of nodes: one at a time
+        block.add_rows(starts, stops, _node_vectors(rs, s, [block])[0], 1.0, out[k])
     return out.astype(np.float32)
 
 

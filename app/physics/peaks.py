@@ -29,14 +29,9 @@ def hot_ranges(
     detection dampings, ``bounds`` (n_coarse + 2,) the first fine row of each coarse interval.
     A coarse row is hot when at some detection damping it is within ``margin`` plus twice the
     largest change of the histories to a neighbouring detection damping of that damping's max."""
-    n_d, n_p = detect.shape
+    n_d = detect.shape[0]
     n_c = coarse.shape[1]
-    m = np.zeros((n_d, n_c))
-    for d in range(n_d):
-        for p in range(n_p):
-            w = detect[d, p]
-            for r in range(n_c):
-                m[d, r] += w * coarse[p, r]
+    m = detect @ coarse  # BLAS (numba calls scipy's)
     change = np.zeros(max(n_d - 1, 0))
     for d in range(n_d - 1):
         for r in range(n_c):
@@ -126,24 +121,19 @@ def window_maxima(
 ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled; tests call it through dae
     """(c,) and (c,): the max over speeds and the first ``n_in`` rows, and over the other rows
     (-inf if none), of ``L @ H`` (L (c, P) damping weights, H (speeds, P, rows) C-contiguous)."""
-    n_c, n_p = L.shape
+    n_c = L.shape[0]
     n_s, _, n_r = H.shape
     inside = np.full(n_c, -np.inf)
     outside = np.full(n_c, -np.inf)
-    v = np.empty(n_r)
-    for i in range(n_c):
-        for s in range(n_s):
-            v[:] = 0.0
-            for p in range(n_p):
-                w = L[i, p]
-                for r in range(n_r):
-                    v[r] += w * H[s, p, r]
+    for s in range(n_s):
+        m = L @ H[s]  # BLAS (numba calls scipy's): (c, rows)
+        for i in range(n_c):
             top = inside[i]
             for r in range(n_in):
-                top = max(top, v[r])
+                top = max(top, m[i, r])
             inside[i] = top
             top = outside[i]
             for r in range(n_in, n_r):
-                top = max(top, v[r])
+                top = max(top, m[i, r])
             outside[i] = top
     return inside, outside

@@ -66,7 +66,7 @@ from app.physics.crossing import (
 )
 from app.physics.ramps import H_UNIT_M, UnitRampRoad
 from app.physics.road import KNOT_SPACING_M
-from app.physics.rowdot import add_rows
+from app.physics.rowdot import add_rows, add_stencil_rows, entry_products
 from app.physics.vehicle import VehicleModel
 
 # Speeds and dampings a response set may span: the physics is valid outside, but a set is a product
@@ -440,6 +440,70 @@ def query_vector(
     if scale is not None:
         out *= scale
     return out
+
+
+def _padded(blocks: Sequence[ResponseBlock | SplitBlock]) -> list[ResponseBlock | SplitBlock]:
+    if not 2 <= len(blocks) <= 4:
+        raise ValueError(f"a stencil has 2 to 4 blocks, got {len(blocks)}")
+    return [*blocks, *[blocks[-1]] * (4 - len(blocks))]
+
+
+def stencil_vectors(
+    blocks: Sequence[ResponseBlock | SplitBlock], s: np.ndarray, n_far: int, n_reached: int
+) -> np.ndarray:
+    """(len(blocks), P, columns) float32: each block's `query_vector`, the entry products of a
+    stencil of 2-4 blocks in one loop (`app.physics.rowdot.entry_products`)."""
+    if len(blocks) == 1:
+        return blocks[0].query_vector(s, n_far, n_reached)[None]
+    padded = _padded(blocks)
+    _, n_p, n_state = padded[0].entry_by_ramp.shape
+    z = np.empty((4, n_p, 1 + n_state + s.shape[0] - n_far), dtype=np.float32)
+    z[:, :, 0] = 1.0
+    z[:, :, 1 : 1 + n_state] = entry_products(
+        (padded[0].entry_by_ramp, padded[1].entry_by_ramp, padded[2].entry_by_ramp, padded[3].entry_by_ramp),
+        s,
+        n_reached,
+    ).reshape(4, n_p, n_state)
+    z[:, :, 1 + n_state :] = s[n_far:]
+    for k, block in enumerate(padded):
+        if isinstance(block, SplitBlock):
+            z[k] *= block.scale
+    return z[: len(blocks)]
+
+
+def stencil_add_rows(
+    blocks: Sequence[ResponseBlock | SplitBlock],
+    weights: np.ndarray,
+    z: np.ndarray,
+    starts: np.ndarray,
+    stops: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """``out += sum over the blocks of weight x add_rows``, z from `stencil_vectors`, the ranges
+    in row order; a stencil of 2-4 blocks read side by side (`app.physics.rowdot`)."""
+    if len(blocks) == 1:
+        blocks[0].add_rows(starts, stops, z[0], float(weights[0]), out)
+        return
+    padded = _padded(blocks)
+    w = np.zeros(4)
+    w[: len(blocks)] = weights
+    zs = np.concatenate([z, np.repeat(z[-1:], 4 - len(blocks), axis=0)]) if len(blocks) < 4 else z
+    parts: list[tuple[list[np.ndarray], np.ndarray, np.ndarray, int]]
+    if isinstance(padded[0], SplitBlock):
+        n_coarse = padded[0].coarse.shape[0]
+        k = int(np.searchsorted(starts, n_coarse))
+        if k and stops[k - 1] > n_coarse:
+            raise ValueError("a row range straddles the coarse and fine rows")
+        done = int((stops[:k] - starts[:k]).sum())
+        parts = [
+            ([b.coarse for b in padded], starts[:k], stops[:k], 0),  # type: ignore[union-attr]
+            ([b.fine for b in padded], starts[k:] - n_coarse, stops[k:] - n_coarse, done),  # type: ignore[union-attr]
+        ]
+    else:
+        parts = [([b.by_row for b in padded], starts, stops, 0)]  # type: ignore[union-attr]
+    for rows, a, b, offset in parts:
+        if len(a):
+            add_stencil_rows((rows[0], rows[1], rows[2], rows[3]), zs, w, a, b, out, offset)
 
 
 def _rows_dot(block: ResponseBlock | SplitBlock, rows: slice, z: np.ndarray) -> np.ndarray:

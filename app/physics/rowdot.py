@@ -42,6 +42,16 @@ def add_rows(
     _add_rows(rows, z, weight, starts, stops, out, offset)
 
 
+@numba.njit(cache=True, nogil=True, fastmath=_FLAGS, boundscheck=False, inline="always")
+def _dot(rows: np.ndarray, r: int, p: int, z: np.ndarray, n_c: int) -> np.float32:  # pragma: no cover
+    # the one float32 sum of every path (a node alone, a stencil, the histories): the same rows
+    # and vector give the same bits whichever loop reads them
+    acc = np.float32(0.0)
+    for c in range(n_c):
+        acc += np.float32(rows[r, p, c]) * z[p, c]
+    return acc
+
+
 @numba.njit(cache=True, nogil=True, fastmath=_FLAGS, boundscheck=False)
 def _add_rows(
     rows: np.ndarray,
@@ -56,24 +66,85 @@ def _add_rows(
     k = offset
     for i in range(starts.shape[0]):
         for r in range(starts[i], stops[i]):
-            # four damping nodes at a time: four sums in flight over one stretch of memory
-            p = 0
-            while p + 4 <= n_p:
-                a0 = a1 = a2 = a3 = np.float32(0.0)
-                for c in range(n_c):
-                    a0 += np.float32(rows[r, p, c]) * z[p, c]
-                    a1 += np.float32(rows[r, p + 1, c]) * z[p + 1, c]
-                    a2 += np.float32(rows[r, p + 2, c]) * z[p + 2, c]
-                    a3 += np.float32(rows[r, p + 3, c]) * z[p + 3, c]
-                out[p, k] += weight * np.float64(a0)
-                out[p + 1, k] += weight * np.float64(a1)
-                out[p + 2, k] += weight * np.float64(a2)
-                out[p + 3, k] += weight * np.float64(a3)
-                p += 4
-            while p < n_p:
-                acc = np.float32(0.0)
-                for c in range(n_c):
-                    acc += np.float32(rows[r, p, c]) * z[p, c]
-                out[p, k] += weight * np.float64(acc)
-                p += 1
+            for p in range(n_p):
+                out[p, k] += weight * np.float64(_dot(rows, r, p, z, n_c))
             k += 1
+
+
+def add_stencil_rows(
+    rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    z: np.ndarray,
+    weights: np.ndarray,
+    starts: np.ndarray,
+    stops: np.ndarray,
+    out: np.ndarray,
+    offset: int,
+) -> None:
+    """`add_rows` for the four blocks of a speed stencil at once: ``out[p, k] += sum over n of
+    weights[n] * (rows[n][r_k, p] @ z[n, p])``, z (4, P, columns) float32.  One loop reads the
+    four blocks row by row in turn: four streams of memory in flight instead of one, measured
+    1.3x faster than four `add_rows` on rows no cache holds (benchmarks/README.md, issue 14),
+    with the same sums (`_dot`).  Pad a shorter stencil with a repeated block of weight 0."""
+    if not all(r.flags.c_contiguous and r.shape == rows[0].shape for r in rows):
+        raise ValueError("a stencil's rows must be C-contiguous and of one shape")
+    _add_stencil_rows(rows[0], rows[1], rows[2], rows[3], z, weights, starts, stops, out, offset)
+
+
+@numba.njit(cache=True, nogil=True, fastmath=_FLAGS, boundscheck=False)
+def _add_stencil_rows(
+    r0: np.ndarray,
+    r1: np.ndarray,
+    r2: np.ndarray,
+    r3: np.ndarray,
+    z: np.ndarray,
+    weights: np.ndarray,
+    starts: np.ndarray,
+    stops: np.ndarray,
+    out: np.ndarray,
+    offset: int,
+) -> None:  # pragma: no cover - compiled; tests call it through the query
+    n_p, n_c = r0.shape[1], r0.shape[2]
+    w0, w1, w2, w3 = weights[0], weights[1], weights[2], weights[3]
+    k = offset
+    for i in range(starts.shape[0]):
+        for r in range(starts[i], stops[i]):
+            for p in range(n_p):
+                a0 = _dot(r0, r, p, z[0], n_c)
+                a1 = _dot(r1, r, p, z[1], n_c)
+                a2 = _dot(r2, r, p, z[2], n_c)
+                a3 = _dot(r3, r, p, z[3], n_c)
+                out[p, k] += (
+                    w0 * np.float64(a0) + w1 * np.float64(a1) + w2 * np.float64(a2) + w3 * np.float64(a3)
+                )
+            k += 1
+
+
+def entry_products(
+    entries: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], s: np.ndarray, n_reached: int
+) -> np.ndarray:
+    """(4, P x 2nv) float32: ``E^T s`` of (18) for the four blocks of a stencil (``entries`` their
+    ``entry_by_ramp``, (ramps, P, 2nv) C-contiguous; s (ramps,) float32), the first ``n_reached``
+    ramps (the others' entry states are zero).  One loop over the four, as `add_stencil_rows`:
+    measured 2x faster than four matrix-vector products on states no cache holds."""
+    if not all(e.flags.c_contiguous and e.shape == entries[0].shape for e in entries):
+        raise ValueError("a stencil's entry states must be C-contiguous and of one shape")
+    n_ramps, n_p, n_s = entries[0].shape
+    out = np.empty((4, n_p * n_s), dtype=np.float32)
+    flat = [e.reshape(n_ramps, n_p * n_s) for e in entries]
+    _entry_products(flat[0], flat[1], flat[2], flat[3], s, n_reached, out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True, fastmath=_FLAGS, boundscheck=False)
+def _entry_products(
+    e0: np.ndarray, e1: np.ndarray, e2: np.ndarray, e3: np.ndarray, s: np.ndarray, n: int, out: np.ndarray
+) -> None:  # pragma: no cover - compiled; tests call it through the query
+    m = e0.shape[1]
+    out[:] = 0.0
+    for k in range(n):
+        sk = s[k]
+        for j in range(m):
+            out[0, j] += sk * e0[k, j]
+            out[1, j] += sk * e1[k, j]
+            out[2, j] += sk * e2[k, j]
+            out[3, j] += sk * e3[k, j]
