@@ -2,7 +2,7 @@
 reads instead of the set's blocks.
 
 For one profile, (18) summed over a block's columns gives the moment at every row and damping
-node: (P, rows) float32, 25.7 KB per speed node of the default grid against a 3.7 MiB block
+node: (P, rows) float32, 25.7 KB per speed node of the default grid against a 3.0 MiB block
 (`app.physics.dae.node_histories`).  That is all a query needs (`dae_curve`'s ``histories``), and
 it depends on the set and the profile row only: rows never change (an upload is a new row), so
 the histories of a node are made once, from its block read through the block store, and then:

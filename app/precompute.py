@@ -31,6 +31,7 @@ from app.physics.response_codec import (
     ResponseFormatError,
     check_block_fits,
     decode_block,
+    decode_split_block,
     response_set_from_header,
     set_header,
 )
@@ -491,8 +492,9 @@ class SetTooLarge(ServiceError):
 
 
 def load_response_set(*, session: Session, set_id: str) -> ResponseSet:
-    """Decode a whole set from its blocks, each checked against its SHA-256 (queries read blocks
-    one at a time instead: app.blockstore)."""
+    """A whole set from its blocks, each checked against its SHA-256, its rows as stored (int16 with
+    their scale: the form the block store's files hold, so both answer alike); queries read
+    blocks one at a time instead: app.blockstore."""
     record = session.get(ResponseSetRecord, set_id)
     if record is None:
         raise NotFound(f"response set {set_id!r} not found")
@@ -505,7 +507,7 @@ def load_response_set(*, session: Session, set_id: str) -> ResponseSet:
         try:
             if not intact(block_record.data, block_record.sha256):
                 raise ResponseFormatError("its bytes do not match the SHA-256 stored with them")
-            block = decode_block(block_record.data)
+            block = decode_split_block(block_record.data, rs.layout.n_coarse)
             check_block_fits(rs, block)
         except ResponseFormatError as exc:
             raise CorruptedSet(

@@ -35,8 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
-# run in the other checkout (and in this one's decoded-whole series): queries in rounds on
-# stdin's "go", answers on "answers"; the cases are rebuilt from the same seeds on both sides
+# run in the other checkout (and in this one's decoded-whole series): "go a b" times the cases
+# a:b of both kinds and prints their times, "answers" prints the answers; the cases are rebuilt
+# from the same seeds on both sides
 SIDE = r"""
 import json, sys, time, statistics
 sys.path.insert(0, sys.argv[2])  # this checkout's benchmarks folder: the cases
@@ -44,7 +45,7 @@ import numpy as np
 from pathlib import Path
 from app.physics.response_codec import decode_set, encode_set
 from app.physics.dae import dae_curve
-from dae_query_ab import timed_cases, answer_cases, fresh
+from dae_query_ab import timed_cases, answer_cases, fresh, run_batch
 rs = decode_set(encode_set(decode_set(Path(sys.argv[1]).read_bytes()), "int16"))
 timed = timed_cases(rs.grid)
 for line in sys.stdin:
@@ -55,16 +56,8 @@ for line in sys.stdin:
             out.append([list(map(float, r.dae)), r.optimal_damping_kns_m, r.dae_optimal, r.dae_passive])
         print(json.dumps(out), flush=True)
         continue
-    medians = []
-    for cases in timed:
-        times = []
-        for p, v in cases:
-            q = fresh(p)
-            t = time.perf_counter()
-            dae_curve(rs, q, v)
-            times.append(time.perf_counter() - t)
-        medians.append(statistics.median(times))
-    print(json.dumps(medians), flush=True)
+    a, b = (int(x) for x in line.split()[1:])
+    print(json.dumps(run_batch(dae_curve, rs, timed, a, b)), flush=True)
 """
 
 
@@ -97,6 +90,20 @@ def answer_cases(grid) -> list[tuple]:
     return cases
 
 
+def run_batch(dae_curve, rs, timed: list[list[tuple]], a: int, b: int) -> list[list[float]]:
+    """The times of the queries ``a:b`` of each kind, each on a new profile object."""
+    out = []
+    for cases in timed:
+        times = []
+        for p, v in cases[a:b]:
+            q = fresh(p)
+            t = time.perf_counter()
+            dae_curve(rs, q, v)
+            times.append(time.perf_counter() - t)
+        out.append(times)
+    return out
+
+
 def fresh(profile):
     """A new profile object with the same samples: no per-profile cache can answer for it."""
     from app.physics.profile import RoadProfile
@@ -121,6 +128,9 @@ def _ask(side: subprocess.Popen, what: str):
     side.stdin.write(what + "\n")
     side.stdin.flush()
     return json.loads(side.stdout.readline())
+
+
+BATCH = 25
 
 
 def main() -> None:
@@ -149,37 +159,44 @@ def main() -> None:
     )
     timed = timed_cases(whole.grid)
     sides = {"other": _side(args.against, args.set), "this, decoded whole": _side(here, args.set)}
-    series: dict[str, list[list[float]]] = {name: [] for name in [*sides, "this, as the block store maps it"]}
-    for p, v in timed[0][:10]:  # warm-up (and the compiled loop's first call)
+    names = [*sides, "this, as the block store maps it"]
+    for p, v in timed[0][:10]:  # warm-up (and the compiled loops' first calls)
         dae_curve(mapped, fresh(p), v)
+    # the machine's speed drifts by tens of percent within seconds: the sides take turns every
+    # BATCH queries, so that each meets the same drift; each round is all 300 cases of each kind
+    times: dict[str, list[list[list[float]]]] = {name: [] for name in names}  # [round][kind][query]
     for _ in range(args.rounds):
-        for name, side in sides.items():
-            series[name].append(_ask(side, "go"))
-        medians = []
-        for cases in timed:
-            times = []
-            for p, v in cases:
-                q = fresh(p)
-                t = time.perf_counter()
-                dae_curve(mapped, q, v)
-                times.append(time.perf_counter() - t)
-            medians.append(statistics.median(times))
-        series["this, as the block store maps it"].append(medians)
-    print(f"sent-profile query, {args.rounds} alternating rounds of 300 queries, median per round (ms):")
-    summary = {}
-    for name, rounds in series.items():
-        label = str(args.against) if name == "other" else name
+        for name in names:
+            times[name].append([[], []])
+        for a in range(0, len(timed[0]), BATCH):
+            for name in names:
+                got = (
+                    run_batch(dae_curve, mapped, timed, a, a + BATCH)
+                    if name not in sides
+                    else _ask(sides[name], f"go {a} {a + BATCH}")
+                )
+                for k in range(2):
+                    times[name][-1][k].extend(got[k])
+    print(
+        f"sent-profile query, {args.rounds} rounds of 300 queries of each kind, the three taking turns "
+        f"every {BATCH} queries; median per round (ms):"
+    )
+    label = {"other": str(args.against)}
+    for name in names:
         for k, where in enumerate(("between speed nodes", "at a speed node")):
-            values = [r[k] * 1e3 for r in rounds]
-            summary[(name, k)] = statistics.median(values)
+            values = [statistics.median(r[k]) * 1e3 for r in times[name]]
+            every = statistics.median([t for r in times[name] for t in r[k]]) * 1e3
             rounds_ms = ", ".join(f"{x:.3f}" for x in values)
-            print(f"  {label}, {where}: {rounds_ms}; median {summary[(name, k)]:.3f}")
+            print(f"  {label.get(name, name)}, {where}: {rounds_ms}; median of all {every:.3f}")
     for k, where in enumerate(("between speed nodes", "at a speed node")):
-        base = summary[("other", k)]
-        print(
-            f"  ratio {where}: as mapped {summary[('this, as the block store maps it', k)] / base:.2f}x, "
-            f"decoded whole {summary[('this, decoded whole', k)] / base:.2f}x"
-        )
+        parts = []
+        base = [statistics.median(r[k]) for r in times["other"]]
+        for name in names[1:]:
+            ratios = [statistics.median(r[k]) / b for r, b in zip(times[name], base, strict=True)]
+            parts.append(
+                f"{name} {statistics.median(ratios):.2f}x (rounds {min(ratios):.2f}-{max(ratios):.2f})"
+            )
+        print(f"  ratio {where}, per round: {'; '.join(parts)}")
 
     theirs = _ask(sides["other"], "answers")
     for side in sides.values():

@@ -65,3 +65,29 @@ def test_the_query_vector_is_one_entry_states_and_the_direct_ramps_times_the_row
         rtol=1e-5,
         atol=1e-6 * split.scale.max(),
     )
+
+
+def test_a_node_gives_the_same_bits_alone_and_in_a_stencil():
+    from app.physics.responses import stencil_add_rows, stencil_vectors
+
+    rng = np.random.default_rng(9)
+    n_p, n_ramps, n_state, n_far = 3, 30, 4, 18
+    blocks = []
+    for k in range(4):
+        moment = (rng.normal(size=(n_p, 25, 1 + n_state + n_ramps - n_far)) * (k + 1)).astype(np.float32)
+        entry = rng.normal(size=(n_p, n_ramps, n_state)).astype(np.float32)
+        stored = encode_block(ResponseBlock(k, 70.0 + k, moment, entry), "int16")
+        blocks.append(decode_split_block(stored, 10))
+    s = rng.normal(size=n_ramps).astype(np.float32)
+    together = stencil_vectors(blocks, s, n_far, 26)
+    starts, stops = np.array([0, 4, 12, 20]), np.array([3, 10, 16, 25])  # coarse, then fine rows
+    n = int((stops - starts).sum())
+    for k, block in enumerate(blocks):
+        alone = stencil_vectors([block], s, n_far, 26)
+        assert np.array_equal(alone[0], together[k])
+        one_hot = np.zeros(4)
+        one_hot[k] = 1.0
+        in_stencil, by_itself = np.zeros((n_p, n)), np.zeros((n_p, n))
+        stencil_add_rows(blocks, one_hot, together, starts, stops, in_stencil)
+        block.add_rows(starts, stops, alone[0], 1.0, by_itself)
+        assert np.array_equal(in_stencil, by_itself)

@@ -356,8 +356,8 @@ class ResponseBlock:
     def query_vector(self, s: np.ndarray, n_far: int, n_reached: int) -> np.ndarray:
         """(P, columns) float32: ``[1, E^T s, s_direct]`` of (18) for ramp scale factors ``s``
         (float32), the first ``n_far`` ramps far, those from ``n_reached`` on not reached at
-        entry (`query_vector`)."""
-        return query_vector(self.entry_by_ramp, s, n_far, n_reached, None)
+        entry (`stencil_vectors` of this block alone)."""
+        return stencil_vectors([self], s, n_far, n_reached)[0]
 
     def rows_dot(self, rows: slice, z: np.ndarray) -> np.ndarray:
         """(P, n) float32: ``moment[:, rows] @ z`` per damping node, rows a contiguous slice."""
@@ -415,46 +415,29 @@ class SplitBlock:
 
     def query_vector(self, s: np.ndarray, n_far: int, n_reached: int) -> np.ndarray:
         """As `ResponseBlock.query_vector`, times the rows' scale: ``(q s) z = q (s z)``."""
-        return query_vector(self.entry_by_ramp, s, n_far, n_reached, self.scale)
+        return stencil_vectors([self], s, n_far, n_reached)[0]
 
     def rows_dot(self, rows: slice, z: np.ndarray) -> np.ndarray:
         """As `ResponseBlock.rows_dot`."""
         return _rows_dot(self, rows, np.multiply(self.scale, z, dtype=np.float32))
 
 
-def query_vector(
-    entry_by_ramp: np.ndarray, s: np.ndarray, n_far: int, n_reached: int, scale: np.ndarray | None
-) -> np.ndarray:
-    """(P, columns) float32: the vector ``[1, E^T s, s_direct]`` of (18) for one block
-    (``entry_by_ramp`` (ramps, P, 2nv) float32 C-contiguous, ``s`` (ramps,) float32), times the
-    rows' ``scale`` (P, columns) when they are stored as int16: what `add_rows` multiplies the
-    stored rows by.  Ramps from ``n_reached`` on have zero entry states (no axle has reached them
-    at entry): not read.  Ramp-major, ``E^T s`` is one matrix-vector product over one stretch of
-    memory (measured 1.5x faster than damping by damping)."""
-    _, n_p, n_state = entry_by_ramp.shape
-    out = np.empty((n_p, 1 + n_state + s.shape[0] - n_far), dtype=np.float32)
-    out[:, 0] = 1.0
-    reached = entry_by_ramp[:n_reached].reshape(n_reached, n_p * n_state)
-    out[:, 1 : 1 + n_state] = (s[:n_reached] @ reached).reshape(n_p, n_state)
-    out[:, 1 + n_state :] = s[n_far:]
-    if scale is not None:
-        out *= scale
-    return out
-
-
 def _padded(blocks: Sequence[ResponseBlock | SplitBlock]) -> list[ResponseBlock | SplitBlock]:
-    if not 2 <= len(blocks) <= 4:
-        raise ValueError(f"a stencil has 2 to 4 blocks, got {len(blocks)}")
+    if not 1 <= len(blocks) <= 4:
+        raise ValueError(f"a stencil has 1 to 4 blocks, got {len(blocks)}")
     return [*blocks, *[blocks[-1]] * (4 - len(blocks))]
 
 
 def stencil_vectors(
     blocks: Sequence[ResponseBlock | SplitBlock], s: np.ndarray, n_far: int, n_reached: int
 ) -> np.ndarray:
-    """(len(blocks), P, columns) float32: each block's `query_vector`, the entry products of a
-    stencil of 2-4 blocks in one loop (`app.physics.rowdot.entry_products`)."""
-    if len(blocks) == 1:
-        return blocks[0].query_vector(s, n_far, n_reached)[None]
+    """(len(blocks), P, columns) float32: per block of a stencil of 1-4 the vector
+    ``[1, E^T s, s_direct]`` of (18) for ramp scale factors ``s`` (ramps,) float32, times the
+    rows' scale when they are stored as int16 (a split block's): what `add_rows` multiplies the
+    stored rows by.  Ramps from ``n_reached`` on have zero entry states (no axle has reached them
+    at entry) and are not read.  The entry products of all the blocks in one loop
+    (`app.physics.rowdot.entry_products`, a block alone padded with itself), so a node's vector
+    has the same bits in a stencil and alone."""
     padded = _padded(blocks)
     _, n_p, n_state = padded[0].entry_by_ramp.shape
     z = np.empty((4, n_p, 1 + n_state + s.shape[0] - n_far), dtype=np.float32)
@@ -523,6 +506,13 @@ def _rows_dot(block: ResponseBlock | SplitBlock, rows: slice, z: np.ndarray) -> 
 
 
 AnyBlock = ResponseBlock | SplitBlock
+
+
+def block_nbytes_held(block: AnyBlock) -> int:
+    """Bytes of a block's arrays as held (a split block's rows as stored)."""
+    if isinstance(block, SplitBlock):
+        return block.coarse.nbytes + block.fine.nbytes + block.scale.nbytes + block.entry_by_ramp.nbytes
+    return block.by_row.nbytes + block.entry_by_ramp.nbytes
 
 
 class _DeckColumns:
@@ -689,7 +679,7 @@ class ResponseSet:
     m0_nm: float
     vehicle_name: str
     model_fingerprint: str
-    blocks: tuple[ResponseBlock | None, ...] | BlockSource
+    blocks: tuple[AnyBlock | None, ...] | BlockSource
     # query helpers derived from the grid and layout (app.physics.dae), computed once per set
     _cache: dict[str, Any] = field(default_factory=dict, repr=False)
 
@@ -708,7 +698,7 @@ class ResponseSet:
             self.grid, self.layout, self.m0_nm, self.vehicle_name, self.model_fingerprint, blocks, self._cache
         )
 
-    def with_block(self, block: ResponseBlock) -> ResponseSet:
+    def with_block(self, block: AnyBlock) -> ResponseSet:
         if isinstance(self.blocks, BlockSource):
             raise TypeError("a set read from a block source is complete: nothing to add")
         blocks = list(self.blocks)
@@ -722,7 +712,7 @@ class ResponseSet:
         """Bytes of the blocks held (0 for a block source: its store counts its own)."""
         if isinstance(self.blocks, BlockSource):
             return 0
-        return sum(b.moment.nbytes + b.entry.nbytes for b in self.blocks if b is not None)
+        return sum(block_nbytes_held(b) for b in self.blocks if b is not None)
 
 
 def empty_response_set(vehicle: VehicleModel, bridge: Bridge, grid: ResponseGrid) -> ResponseSet:
