@@ -519,3 +519,51 @@ def test_a_profile_on_the_sets_knots_is_read_at_them_as_the_road_kernel_reads_it
         profile = RoadProfile(x0, 0.1, rng.normal(scale=0.01, size=n))
         expected = elevation_at(knots, profile.x0_m, profile.dx_m, profile.elevation_m)
         np.testing.assert_array_equal(_knot_elevations(small_set, profile), expected)
+
+
+def test_warm_up_compiles_every_loop_a_query_meets(small_set, tmp_path):
+    """In a fresh process: after `warm_up`, queries of mapped block files (int16, read-only), of a
+    set decoded whole (float32, writable), between and at speed nodes, over a band and from
+    histories compile nothing more, so a restarted API does not make its first queries wait for
+    the compiler."""
+    import subprocess
+    import sys
+
+    from app.physics.response_codec import encode_set
+
+    (tmp_path / "set.bfdrs").write_bytes(encode_set(small_set, "float32"))
+    child = f"""
+import numpy as np
+from pathlib import Path
+from app.blockstore import map_block_file, write_block_file
+from app.physics import peaks, rowdot
+from app.physics.dae import dae_curve, node_histories, ramp_scale_factors, warm_up
+from app.physics.response_codec import decode_set, decode_split_block, encode_block
+from app.physics.synthesis import synthesize_profile
+
+warm_up()
+loops = [rowdot._add_rows, rowdot._add_stencil_rows, rowdot._entry_products,
+         peaks.hot_ranges, peaks.rows_that_count, peaks.window_maxima]
+before = [len(f.signatures) for f in loops]
+whole = decode_set(Path({str(tmp_path / "set.bfdrs")!r}).read_bytes())
+mapped = []
+for b in whole.blocks:
+    path = Path({str(tmp_path)!r}) / f"{{b.speed_index}}.blk"
+    write_block_file(path, "s", "d", decode_split_block(encode_block(b, "int16"), whole.layout.n_coarse))
+    mapped.append(map_block_file(path, "s", b.speed_index, "d")[0])
+as_mapped = type(whole)(whole.grid, whole.layout, whole.m0_nm, whole.vehicle_name,
+                        whole.model_fingerprint, tuple(mapped))
+profile = synthesize_profile(33.0, roughness="C", seed=3, x0_m=-21.0)  # as _road(3, "C")
+node = float(whole.grid.speed_nodes_kmh()[1])
+for rs in (as_mapped, whole):
+    dae_curve(rs, profile, 81.3)
+    dae_curve(rs, profile, node)
+    dae_curve(rs, profile, 81.3, speed_uncertainty_kmh=1.0)
+    kept = dict(enumerate(node_histories(rs, ramp_scale_factors(rs, profile), np.arange(rs.grid.n_speeds))))
+    dae_curve(rs, profile, 81.3, histories=kept)
+after = [len(f.signatures) for f in loops]
+assert after == before, (before, after, [f.signatures for f in loops])
+print("same", before)
+"""
+    done = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0 and "same" in done.stdout, done.stderr[-3000:]

@@ -29,6 +29,7 @@ from app.api.limits import RateLimiter
 from app.api.pool import offload_pool
 from app.api.schemas import HealthOut
 from app.db import get_engine
+from app.physics.dae import warm_up
 from app.queries import Caches
 from app.settings import Settings, get_settings
 
@@ -73,6 +74,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
         pool.warm()  # its processes import numpy and the physics while the server starts
+        warm_up()  # the query's compiled loops, before the first query waits for them
         # everything imported so far lives as long as the process: out of the collector's sight,
         # so parsing a request's JSON no longer makes it walk them (a 1 MiB body of nested lists
         # took 0.74 s, nearly all of it garbage collection; 28 ms after the freeze).  Once per

@@ -558,3 +558,32 @@ def full_simulation(
     crossing, road = simulation_inputs(vehicle, bridge, rs, profile, speed_kmh, moment_form=moment_form)
     dampings = np.asarray(damping_kns_m, dtype=float) * 1e3
     return simulate_crossing(vehicle, bridge, crossing, road, dampings, detail=detail)
+
+
+def warm_up() -> None:
+    """Compile every compiled loop of a query (`app.physics.rowdot`, `app.physics.peaks`) for the
+    array types queries meet (rows int16 or float32, read-only as a mapped block file's or not),
+    or load them from numba's cache: a process that did this before it serves does not make its
+    first queries wait for the compiler (measured: a restarted API on a loaded machine answered
+    its first query after more than 10 s)."""
+    from app.physics import peaks, rowdot
+
+    starts, stops = np.zeros(1, dtype=np.int64), np.ones(1, dtype=np.int64)
+    out = np.zeros((1, 1))
+    z = np.zeros((1, 1, 1), dtype=np.float32)
+    for dtype in (np.int16, np.float32):
+        for writeable in (True, False):
+            rows = np.zeros((1, 1, 1), dtype=dtype)
+            entry = np.zeros((1, 1), dtype=np.float32)
+            rows.flags.writeable = entry.flags.writeable = writeable
+            rowdot.add_rows(rows, z[0], 1.0, starts, stops, out, 0)
+            rowdot.add_stencil_rows((rows,) * 4, np.repeat(z, 4, axis=0), np.ones(4), starts, stops, out, 0)
+            if dtype is np.float32:
+                rowdot.entry_products((entry.reshape(1, 1, 1),) * 4, np.zeros(1, dtype=np.float32), 1)
+    peaks.hot_ranges(out, out, 0.0, np.zeros(3, dtype=np.int64))
+    H = np.zeros((1, 1, 1))
+    peaks.rows_that_count(H, np.ones(1, dtype=bool), 0.0, 0.0)
+    for writeable in (True, False):
+        L = np.zeros((1, 1))
+        L.flags.writeable = writeable
+        peaks.window_maxima(L, H, 1)
