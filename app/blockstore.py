@@ -119,7 +119,7 @@ def planned_file_bytes(layout: ResponseLayout, grid: ResponseGrid) -> int:
         _align(2 * p * layout.n_coarse * c)
         + _align(2 * p * fine_rows * c)
         + _align(4 * p * c)
-        + 4 * p * layout.n_ramps * layout.n_state
+        + _align(4 * p * layout.n_ramps * layout.n_state)
     )
 
 

@@ -454,6 +454,7 @@ def test_ramp_scale_factors_are_kept_per_profile_object_while_it_lives(small_set
     other = RoadProfile(profile.x0_m, profile.dx_m, profile.elevation_m + 0.01)
     assert not np.array_equal(ramp_scale_factors(small_set, other), first)  # never another's factors
     scales = small_set._cache["scales"]
+    gc.collect()  # profiles of earlier tests may be awaiting collection: not counted below
     n = len(scales)
     del twin, other, again
     gc.collect()
@@ -567,3 +568,199 @@ print("same", before)
 """
     done = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0 and "same" in done.stdout, done.stderr[-3000:]
+
+
+# decode_block and the dae imports at its top) ----
+
+
+def test_a_set_of_split_blocks_answers_as_its_decoded_blocks(small_set, low_set):
+    """Blocks as a host's files hold them (`SplitBlock`: int16 rows, the scale in the vector)
+    against the same stored bytes decoded, on a 4-node stencil (small_set) and a 2-node one padded
+    to four (low_set): the speed interpolation is the node histories' weighted sum, and the peak
+    rows, their histories and the DAE curve are the decoded blocks' own; every coarse row is read."""
+    from app.physics.dae import peak_rows
+    from app.physics.response_codec import decode_split_block
+
+    for rs, v in ((small_set, 81.3), (low_set, 60.4)):
+        stored = [encode_block(b, "int16") for b in rs.blocks]
+        whole = dataclasses.replace(rs, blocks=tuple(decode_block(d) for d in stored), _cache={})
+        split = dataclasses.replace(
+            rs, blocks=tuple(decode_split_block(d, rs.layout.n_coarse) for d in stored), _cache={}
+        )
+        idx, w = speed_weights(rs, v)
+        assert len(idx) == min(4, rs.grid.n_speeds)
+        for profile in (_road(60, "D"), with_pothole(_road(61, "B"), 3.0, 0.5, 0.04)):
+            s = ramp_scale_factors(rs, profile)
+            ref = np.tensordot(w, node_histories(whole, s, idx).astype(np.float64), axes=1)
+            tol = 1e-5 * np.abs(ref).max()
+            for each in (whole, split):
+                np.testing.assert_allclose(
+                    node_histories(each, s, idx), node_histories(whole, s, idx), atol=tol
+                )
+                np.testing.assert_allclose(histories_at_speed(each, s, v), ref, rtol=0, atol=tol)
+            part_w, rows_w = peak_rows(whole, s, v)
+            part_s, rows_s = peak_rows(split, s, v)
+            np.testing.assert_array_equal(rows_s, rows_w)
+            # every coarse row is evaluated, the last (the deck's end) too, then fine rows only
+            n_coarse = rs.layout.n_coarse
+            np.testing.assert_array_equal(rows_w[:n_coarse], np.arange(n_coarse))
+            assert (rows_w[n_coarse:] >= n_coarse).all()
+            np.testing.assert_allclose(part_s, part_w, rtol=0, atol=tol)
+            np.testing.assert_allclose(
+                dae_curve(split, profile, v).dae, dae_curve(whole, profile, v).dae, atol=tol
+            )
+
+
+def test_the_window_flag_and_the_curve_are_the_maxima_over_the_window_and_outside(small_set):
+    """`dae_curve` from histories in which one row is made to lead: the curve is the max over
+    every row and ``peak_in_window`` is False exactly when a row outside the window comes within
+    `WINDOW_MARGIN` of the window's DAE at some curve damping (the first row outside, row 0, and
+    the last row of the window are the edges of the window-first order the maxima are read in)."""
+    from app.physics.dae import WINDOW_MARGIN, _curve_dampings
+
+    g, window = small_set.grid, small_set.layout.in_window
+    assert not window[0] and window[-1]
+    _, L = _curve_dampings(small_set)
+    p = _road(77, "C")
+    Hn = node_histories(small_set, ramp_scale_factors(small_set, p), np.arange(g.n_speeds)).astype(np.float64)
+    v = 81.3
+    idx, w = speed_weights(small_set, v)
+    m = L @ np.tensordot(w, Hn[idx], axes=1)
+    top = m[:, window].max(axis=1)
+    flags = []
+    for row, value in ((None, 0.0), (0, top.min() - 0.02), (0, top.max() + 0.3), (-1, top.max() + 0.3)):
+        H = Hn.copy()
+        if row is not None:
+            H[:, :, row] = value  # the same at every node: that value at every damping and speed
+        result = dae_curve(small_set, p, v, histories={i: H[i] for i in range(g.n_speeds)})
+        m = L @ np.tensordot(w, H[idx], axes=1)
+        inside, outside = m[:, window].max(axis=1), m[:, ~window].max(axis=1)
+        np.testing.assert_allclose(result.dae, np.maximum(inside, outside), rtol=0, atol=1e-9)
+        assert result.peak_in_window == bool(np.all(outside < inside - WINDOW_MARGIN))
+        flags.append(result.peak_in_window)
+    assert flags == [True, False, False, True]
+
+
+def _hot_ranges_as_stated(coarse, detect, margin, bounds):
+    """`peak_rows`'s rule in numpy: a coarse row is hot when at some detection damping it is
+    within margin + 2 x (the largest change of the histories to a neighbouring detection damping)
+    of that damping's max; the fine rows of every interval next to a hot row, runs merged."""
+    m = detect @ coarse
+    n_d, n_c = m.shape
+    change = np.abs(np.diff(m, axis=0)).max(axis=1)
+    near = np.zeros(n_d)
+    near[1:] = change
+    near[:-1] = np.maximum(near[:-1], change)
+    hot = (m >= m.max(axis=1, keepdims=True) - margin - 2.0 * near[:, None]).any(axis=0)
+    on = [(i < n_c and hot[i]) or (i > 0 and hot[i - 1]) for i in range(n_c + 1)]
+    starts, stops, i = [], [], 0
+    while i <= n_c:
+        if not on[i]:
+            i += 1
+            continue
+        j = i
+        while j <= n_c and on[j]:
+            j += 1
+        if bounds[j] > bounds[i]:
+            starts.append(bounds[i])
+            stops.append(bounds[j])
+        i = j
+    rows = np.concatenate([np.arange(n_c)] + [np.arange(a, b) for a, b in zip(starts, stops, strict=True)])
+    return np.array(starts, dtype=np.int64), np.array(stops, dtype=np.int64), rows
+
+
+def test_hot_ranges_follow_the_stated_rule():
+    """`app.physics.peaks.hot_ranges` against the rule of `peak_rows` written in numpy, on random
+    histories whose change between detection dampings is as large as the margin (so the 2 x change
+    term decides), with empty coarse intervals and margins from 0 to 0.2."""
+    from app.physics.peaks import hot_ranges
+
+    rng = np.random.default_rng(3)
+    n_p, n_c, n_d = 5, 40, 9
+    for trial in range(200):
+        coarse = rng.normal(scale=0.3, size=(n_p, n_c)) + np.linspace(0, 1, n_c) * rng.normal()
+        coarse[:, rng.integers(n_c)] += rng.uniform(0, 0.5)
+        theta = np.linspace(0, 1, n_d)[:, None]
+        detect = np.abs(1 - np.abs(theta * (n_p - 1) - np.arange(n_p)[None, :]))
+        detect = np.where(np.abs(theta * (n_p - 1) - np.arange(n_p)[None, :]) < 1, detect, 0.0)
+        detect /= detect.sum(axis=1, keepdims=True)  # hat weights: rows sum to 1
+        margin = [0.0, 0.02, 0.05, 0.2][trial % 4]
+        counts = rng.integers(0, 4, size=n_c + 1)  # some intervals have no fine rows
+        bounds = n_c + np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        got = hot_ranges(coarse, detect, margin, bounds)
+        want = _hot_ranges_as_stated(coarse, detect, margin, bounds)
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=f"trial {trial}")
+
+
+def test_the_planned_block_file_is_the_written_ones_size(small_set):
+    """`planned_file_bytes` (a set's cache budget, before any block is read) against the payload
+    of a block file written from one of its int16 blocks."""
+    from app.blockstore import block_file_bytes, planned_file_bytes
+    from app.physics.response_codec import decode_split_block
+
+    lay = small_set.layout
+    split = decode_split_block(encode_block(small_set.blocks[0], "int16"), lay.n_coarse)
+    assert planned_file_bytes(lay, small_set.grid) == block_file_bytes(split)
+
+
+def test_the_row_bound_is_the_stated_one_and_holds_where_negative_weights_matter(small_set):
+    """`_rows_that_count` against its bound written in numpy (hi, lo over the damping nodes; the
+    reach N (hi - lo); the window's floor; `WINDOW_MARGIN` below it outside), on random histories
+    whose node values spread widely (where the damping weights' negative parts lift a row above all
+    its node values), and the bound's promise checked at 4001 dampings."""
+    from app.physics.dae import WINDOW_MARGIN, _negative_weight, _rows_that_count
+
+    g = small_set.grid
+    L = damping_weights(small_set, np.linspace(g.damping_min_kns_m, g.damping_max_kns_m, 4001))
+    N = _negative_weight(small_set)
+    rng = np.random.default_rng(17)
+    n_rows = 300
+    window = rng.random(n_rows) < 0.6
+    dropped_total = 0
+    for trial in range(20):
+        n_s = 1 + trial % 3
+        base = rng.normal(scale=0.2, size=(n_s, 1, n_rows)) + 1.0
+        spread = rng.uniform(0, 0.4, size=(n_s, 1, n_rows)) * rng.normal(size=(n_s, g.n_dampings, n_rows))
+        H = base + spread
+        inside, outside = _rows_that_count(small_set, H, window)
+        hi, lo = H.max(axis=1), H.min(axis=1)  # (speeds, rows)
+        reach = N * (hi - lo)
+        upper = (hi + reach).max(axis=0)
+        floor = (lo - reach)[:, window].max() - 1e-9
+        np.testing.assert_array_equal(inside, np.flatnonzero(window & (upper >= floor)))
+        np.testing.assert_array_equal(outside, np.flatnonzero(~window & (upper >= floor - WINDOW_MARGIN)))
+        m = L @ H  # (speeds, c, rows)
+        dae_window = m[:, :, window].max(axis=2).max(axis=0)
+        np.testing.assert_array_equal(m[:, :, inside].max(axis=2).max(axis=0), dae_window)
+        dropped = np.setdiff1d(np.flatnonzero(~window), outside)
+        if dropped.size:
+            assert (m[:, :, dropped].max(axis=2).max(axis=0) < dae_window - WINDOW_MARGIN).all()
+        dropped_total += n_rows - len(inside) - len(outside)
+    assert dropped_total > 0  # the bound does drop rows here
+
+
+def test_the_zoom_finds_the_curves_minimum_on_either_side_of_the_best_grid_point(small_set):
+    """On several roads and speeds (minima left and right of the best of the 81 curve points,
+    inside the range and at its bounds) the zoomed ``c_hat`` is no worse than the best of 4001
+    dampings, and ``dae_optimal`` is the DAE at ``c_hat``."""
+    g = small_set.grid
+    dense = np.linspace(g.damping_min_kns_m, g.damping_max_kns_m, 4001)
+    L = damping_weights(small_set, dense)
+    sides = set()
+    for k in range(12):
+        profile = _road(90 + k, "BCD"[k % 3])
+        v = 80.2 + 0.31 * k
+        result = dae_curve(small_set, profile, v)
+        H = histories_at_speed(small_set, ramp_scale_factors(small_set, profile), v)
+        brute = (L @ H).max(axis=1)
+        assert result.dae_optimal <= brute.min() + 1e-7, (
+            k,
+            result.optimal_damping_kns_m,
+            dense[brute.argmin()],
+        )
+        at_c_hat = (damping_weights(small_set, [result.optimal_damping_kns_m]) @ H).max()
+        assert result.dae_optimal == pytest.approx(at_c_hat, abs=1e-12)
+        j = int(np.argmin(result.dae))
+        sides.add(np.sign(round(result.optimal_damping_kns_m - result.damping_kns_m[j], 9)))
+    assert {-1.0, 1.0} <= sides  # minima on both sides of the best grid point were zoomed into

@@ -91,3 +91,106 @@ def test_a_node_gives_the_same_bits_alone_and_in_a_stencil():
         stencil_add_rows(blocks, one_hot, together, starts, stops, in_stencil)
         block.add_rows(starts, stops, alone[0], 1.0, by_itself)
         assert np.array_equal(in_stencil, by_itself)
+
+
+# encode_block, ResponseBlock -- all imported there already) ----
+
+
+@pytest.mark.parametrize("codec", ["int16", "float32"])
+@pytest.mark.parametrize("n_blocks", [2, 3, 4])
+def test_a_stencil_reads_each_block_as_the_block_alone_would(codec, n_blocks):
+    """`stencil_vectors` and `stencil_add_rows` (2-4 blocks, padded to four; whole and split
+    blocks) against numpy per block: each node's vector is its own `query_vector` (the last reached
+    ramp's entry states included, a split block's scale folded in), the rows are summed with the
+    node's own weight (the pads' weights 0), coarse and fine ranges in their places, and a range
+    across the coarse/fine cut is refused."""
+    from app.physics.responses import stencil_add_rows, stencil_vectors
+
+    rng = np.random.default_rng(31)
+    n_p, n_ramps, n_state, n_far, n_reached, n_rows, n_coarse = 3, 20, 4, 12, 16, 30, 10
+    n_cols = 1 + n_state + n_ramps - n_far
+    stored, moments, entries = [], [], []
+    for i in range(n_blocks):
+        entry = rng.normal(size=(n_p, n_ramps, n_state)).astype(np.float32)
+        entry[:, n_reached:] = 0.0  # ramps no axle has reached at entry
+        moment = (rng.normal(size=(n_p, n_rows, n_cols)) * rng.uniform(0.1, 10, size=(1, 1, n_cols))).astype(
+            np.float32
+        )
+        stored.append(encode_block(ResponseBlock(i, 70.0 + i, moment, entry), codec))
+        entries.append(entry.astype(np.float64))
+    moments = [decode_block(d).moment.astype(np.float64) for d in stored]  # the values as stored
+    s = rng.normal(size=n_ramps).astype(np.float32)
+    weights = rng.uniform(0.2, 1.0, size=n_blocks) * rng.choice([-1.0, 1.0], size=n_blocks)
+    starts, stops = np.array([0, 4, 10, 22]), np.array([3, 10, 15, 30])  # coarse, then fine ranges
+    rows = np.concatenate([np.arange(a, b) for a, b in zip(starts, stops, strict=True)])
+    vectors = [  # [1, E^T s, s_direct] per node, float64
+        np.concatenate(
+            [
+                np.ones((n_p, 1)),
+                np.einsum("k,pkj->pj", s.astype(np.float64), e),
+                np.tile(s[n_far:], (n_p, 1)),
+            ],
+            axis=1,
+        )
+        for e in entries
+    ]
+    expected = sum(
+        w * np.einsum("prc,pc->pr", m[:, rows], v) for w, m, v in zip(weights, moments, vectors, strict=True)
+    )
+    for kind in ("whole", "split"):
+        blocks = [decode_block(d) if kind == "whole" else decode_split_block(d, n_coarse) for d in stored]
+        z = stencil_vectors(blocks, s, n_far, n_reached)
+        assert z.shape == (n_blocks, n_p, n_cols) and z.dtype == np.float32
+        for k, block in enumerate(blocks):
+            scale = block.scale if kind == "split" else 1.0
+            np.testing.assert_allclose(
+                z[k], vectors[k] * scale, rtol=1e-5, atol=1e-6 * np.abs(vectors[k] * scale).max()
+            )
+        out = np.zeros((n_p, len(rows)))
+        stencil_add_rows(blocks, weights, z, starts, stops, out)
+        np.testing.assert_allclose(out, expected, rtol=1e-5, atol=1e-5 * np.abs(expected).max(), err_msg=kind)
+        if kind == "split":
+            with pytest.raises(ValueError, match="straddles"):
+                stencil_add_rows(blocks, weights, z, np.array([n_coarse - 2]), np.array([n_coarse + 2]), out)
+
+
+@pytest.mark.parametrize("codec", ["int16", "float32"])
+def test_a_block_file_of_either_codec_maps_back_as_written(tmp_path, codec):
+    """A split block of either codec (a float32 set's blocks are cached as files too) written and
+    mapped back: the same arrays, of the same dtypes."""
+    from app.blockstore import map_block_file, write_block_file
+
+    rng = np.random.default_rng(12)
+    moment = rng.normal(size=(3, 37, 14)).astype(np.float32)
+    entry = rng.normal(size=(3, 21, 4)).astype(np.float32)
+    split = decode_split_block(encode_block(ResponseBlock(2, 81.5, moment, entry), codec), 11)
+    path = tmp_path / "s" / "00002.blk"
+    write_block_file(path, "s", "ab" * 32, split)
+    back, _ = map_block_file(path, "s", 2, "ab" * 32)
+    for name in ("coarse", "fine", "scale", "entry_by_ramp"):
+        assert getattr(back, name).dtype == getattr(split, name).dtype
+        np.testing.assert_array_equal(getattr(back, name), getattr(split, name))
+
+
+@pytest.mark.parametrize("preset", ["harris2007-5axle", "quarter-car"])
+def test_the_planned_block_file_is_the_written_ones_size_for_any_vehicle(tmp_path, preset):
+    """Every array of a block file is padded to 64 bytes, the entry states too: a quarter car's
+    (4 states) were 16 bytes short in the plan."""
+    from app.blockstore import block_file_bytes, planned_file_bytes, write_block_file
+    from app.physics.beam import Bridge
+    from app.physics.presets import build_vehicle
+    from app.physics.responses import ResponseGrid, SplitBlock, response_layout
+
+    grid = ResponseGrid(n_speeds=3, n_dampings=3, approach_m=50.3)  # 603 ramps: entry bytes not 64-aligned
+    lay = response_layout(build_vehicle(preset), Bridge(), grid)
+    p, c = grid.n_dampings, lay.n_columns
+    block = SplitBlock(
+        0,
+        float(grid.speed_nodes_kmh()[0]),
+        np.zeros((lay.n_coarse, p, c), np.int16),
+        np.zeros((lay.n_rows - lay.n_coarse, p, c), np.int16),
+        np.ones((p, c), np.float32),
+        np.zeros((lay.n_ramps, p, lay.n_state), np.float32),
+    )
+    size = write_block_file(tmp_path / "b.blk", "s", "d", block)
+    assert planned_file_bytes(lay, grid) == block_file_bytes(block) < size
