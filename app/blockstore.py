@@ -3,9 +3,9 @@ host.
 
 A query reads the 1-4 blocks of its speed stencil (more for a speed band), never a whole set.  A
 block comes from the database once per host: its stored bytes are checked against their SHA-256
-(a mismatch is a `CorruptedSet`: the set is withdrawn) and
-written, as stored, to a file of the host's cache directory; every process then maps that file read-only, so
-the OS page cache (or the tmpfs) holds one copy for all of them and a query decodes nothing.
+(a mismatch is a `CorruptedSet`: the set is withdrawn) and written, as stored, to a file of the
+host's cache directory; every process then maps that file read-only, so the OS page cache (or the
+tmpfs) holds one copy for all of them and a query decodes nothing.
 
 Files.  ``<dir>/<set id>/<speed index>-<first 16 hex of the block's SHA-256>.blk``: a header (magic,
 length, JSON: set, node, speed, each array's dtype and shape, the CRC-32 of the payload) and the
@@ -127,12 +127,10 @@ def write_block_file(path: Path, set_id: str, sha256: str, block: SplitBlock) ->
     """Write ``block`` to ``path`` atomically (temporary file, then rename); its size in bytes."""
     arrays = [getattr(block, name) for name in _ARRAYS]
     pads = [b"\0" * (_align(a.nbytes) - a.nbytes) for a in arrays]
-    pieces = [[np.ascontiguousarray(a).data] for a in arrays]
+    pieces = [np.ascontiguousarray(a).data for a in arrays]
     crc = 0
-    for parts, pad in zip(pieces, pads, strict=True):
-        for part in parts:
-            crc = zlib.crc32(part, crc)
-        crc = zlib.crc32(pad, crc)
+    for piece, pad in zip(pieces, pads, strict=True):
+        crc = zlib.crc32(pad, zlib.crc32(piece, crc))
     header = json.dumps(
         {
             "set_id": set_id,
@@ -150,9 +148,8 @@ def write_block_file(path: Path, set_id: str, sha256: str, block: SplitBlock) ->
     try:
         with open(temporary, "wb") as out:
             out.write(head)
-            for parts, pad in zip(pieces, pads, strict=True):
-                for part in parts:
-                    out.write(part)
+            for piece, pad in zip(pieces, pads, strict=True):
+                out.write(piece)
                 out.write(pad)
         os.replace(temporary, path)
     finally:

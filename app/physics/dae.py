@@ -221,10 +221,10 @@ def _zoom_weights(
     grid: ResponseGrid, lo: float, hi: float, points: int, extra_c: float | None
 ) -> tuple[np.ndarray, np.ndarray]:
     """``points`` dampings from ``lo`` to ``hi`` and their `damping_weights` (and ``extra_c``'s
-    last): the
-    zoom of `_refine` asks for the same few thousand intervals of a grid again and again (each
-    grid point's neighbours, then those of the first round's best), so they are kept, read-only,
-    shared by the sets of one grid (measured: computing them was half of the zoom's cost)."""
+    last): the zoom of `_refine` asks for the same few thousand intervals of a grid again and
+    again (each grid point's neighbours, then those of the first round's best), so they are kept,
+    read-only, shared by the sets of one grid (a throwaway timing: computing them was half of the
+    zoom's cost)."""
     cs = np.linspace(lo, hi, points)
     L = _weights(grid, cs if extra_c is None else np.append(cs, extra_c))
     cs.flags.writeable = L.flags.writeable = False
@@ -300,8 +300,10 @@ def node_histories(rs: ResponseSet, s: np.ndarray, speed_indices: np.ndarray) ->
     blocks = _blocks(rs, speed_indices)
     starts, stops = _all_rows(rs)
     out = np.zeros((len(blocks), rs.grid.n_dampings, rs.layout.n_rows))
-    for k, block in enumerate(blocks):  # any number of nodes: one at a time
-        block.add_rows(starts, stops, _node_vectors(rs, s, [block])[0], 1.0, out[k])
+    for first in range(0, len(blocks), 4):  # any number of nodes: stencils of up to four
+        group = blocks[first : first + 4]
+        for k, (block, z) in enumerate(zip(group, _node_vectors(rs, s, group), strict=True)):
+            block.add_rows(starts, stops, z, 1.0, out[first + k])
     return out.astype(np.float32)
 
 
@@ -564,8 +566,8 @@ def warm_up() -> None:
     """Compile every compiled loop of a query (`app.physics.rowdot`, `app.physics.peaks`) for the
     array types queries meet (rows int16 or float32, read-only as a mapped block file's or not),
     or load them from numba's cache: a process that did this before it serves does not make its
-    first queries wait for the compiler (measured: a restarted API on a loaded machine answered
-    its first query after more than 10 s)."""
+    first queries wait for the compiler (seen: on a loaded machine, a restarted API's first query
+    outlived tests/test_faults.py's 10 s client timeout)."""
     from app.physics import peaks, rowdot
 
     starts, stops = np.zeros(1, dtype=np.int64), np.ones(1, dtype=np.int64)

@@ -351,7 +351,13 @@ class ResponseBlock:
         """``out[:, offset:] += weight * moment[:, rows] @ z`` per damping node, rows the ranges
         ``starts[i]:stops[i]`` in order, z (P, columns) float32 from `query_vector`, out (P, n)
         float64: the sum of (18) over the columns at these rows (`app.physics.rowdot`)."""
-        add_rows(self.by_row, z, weight, starts, stops, out, offset)
+        _add_block_rows(self, starts, stops, z, weight, out, offset)
+
+    def row_parts(
+        self, starts: np.ndarray, stops: np.ndarray
+    ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
+        """The arrays that hold the ranges' rows: (rows, starts, stops, offset into the result)."""
+        return [(self.by_row, starts, stops, 0)]
 
     def query_vector(self, s: np.ndarray, n_far: int, n_reached: int) -> np.ndarray:
         """(P, columns) float32: ``[1, E^T s, s_direct]`` of (18) for ramp scale factors ``s``
@@ -403,15 +409,22 @@ class SplitBlock:
     ) -> None:
         """As `ResponseBlock.add_rows` (z from `query_vector`: the scale folded in), the ranges in
         row order, none straddling the coarse and the fine rows."""
-        n_coarse, zs = self.coarse.shape[0], z
+        _add_block_rows(self, starts, stops, z, weight, out, offset)
+
+    def row_parts(
+        self, starts: np.ndarray, stops: np.ndarray
+    ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
+        """As `ResponseBlock.row_parts`: the coarse ranges in the coarse array, the others (in
+        row order after them) in the fine one."""
+        n_coarse = self.coarse.shape[0]
         k = int(np.searchsorted(starts, n_coarse))  # the ranges of coarse rows
         if k and stops[k - 1] > n_coarse:
             raise ValueError("a row range straddles the coarse and fine rows")
-        if k:
-            add_rows(self.coarse, zs, weight, starts[:k], stops[:k], out, offset)
-        if k < len(starts):
-            done = offset + int((stops[:k] - starts[:k]).sum())
-            add_rows(self.fine, zs, weight, starts[k:] - n_coarse, stops[k:] - n_coarse, out, done)
+        done = int((stops[:k] - starts[:k]).sum())
+        return [
+            (self.coarse, starts[:k], stops[:k], 0),
+            (self.fine, starts[k:] - n_coarse, stops[k:] - n_coarse, done),
+        ]
 
     def query_vector(self, s: np.ndarray, n_far: int, n_reached: int) -> np.ndarray:
         """As `ResponseBlock.query_vector`, times the rows' scale: ``(q s) z = q (s z)``."""
@@ -471,22 +484,26 @@ def stencil_add_rows(
     w = np.zeros(4)
     w[: len(blocks)] = weights
     zs = np.concatenate([z, np.repeat(z[-1:], 4 - len(blocks), axis=0)]) if len(blocks) < 4 else z
-    parts: list[tuple[list[np.ndarray], np.ndarray, np.ndarray, int]]
-    if isinstance(padded[0], SplitBlock):
-        n_coarse = padded[0].coarse.shape[0]
-        k = int(np.searchsorted(starts, n_coarse))
-        if k and stops[k - 1] > n_coarse:
-            raise ValueError("a row range straddles the coarse and fine rows")
-        done = int((stops[:k] - starts[:k]).sum())
-        parts = [
-            ([b.coarse for b in padded], starts[:k], stops[:k], 0),  # type: ignore[union-attr]
-            ([b.fine for b in padded], starts[k:] - n_coarse, stops[k:] - n_coarse, done),  # type: ignore[union-attr]
-        ]
-    else:
-        parts = [([b.by_row for b in padded], starts, stops, 0)]  # type: ignore[union-attr]
-    for rows, a, b, offset in parts:
+    # the blocks of a set are of one kind: their parts line up
+    for parts in zip(*(block.row_parts(starts, stops) for block in padded), strict=True):
+        rows, a, b, offset = parts[0]
         if len(a):
-            add_stencil_rows((rows[0], rows[1], rows[2], rows[3]), zs, w, a, b, out, offset)
+            four = (rows, parts[1][0], parts[2][0], parts[3][0])
+            add_stencil_rows(four, zs, w, a, b, out, offset)
+
+
+def _add_block_rows(
+    block: ResponseBlock | SplitBlock,
+    starts: np.ndarray,
+    stops: np.ndarray,
+    z: np.ndarray,
+    weight: float,
+    out: np.ndarray,
+    offset: int,
+) -> None:
+    for rows, a, b, at in block.row_parts(starts, stops):
+        if len(a):
+            add_rows(rows, z, weight, a, b, out, offset + at)
 
 
 def _rows_dot(block: ResponseBlock | SplitBlock, rows: slice, z: np.ndarray) -> np.ndarray:

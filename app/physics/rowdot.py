@@ -3,7 +3,7 @@ the response set's bytes.
 
 ``out[p, offset + k] += weight * (rows[r_k, p] @ z[p])`` for the rows ``r_k`` of the ranges
 ``starts[i]:stops[i]``, in order, with ``rows`` (rows, P, columns) int16 or float32, row-major
-(a row's P damping nodes side by side, so a run of rows is one stretch of memory: measured 2x
+(a row's P damping nodes side by side, so a run of rows is one stretch of memory: 1.6x
 faster on a query's ~16 short runs of fine rows than damping-major), and ``z`` (P, columns)
 float32 (for int16 rows the codec's scale is folded into ``z``: ``(q s) z = q (s z)``).
 Each row's sum runs in float32, as the BLAS products it replaces did; the weighted sum over speed
@@ -12,7 +12,8 @@ nodes in float64, as before.
 Why compiled: numpy has no product of int16 by float32; ``np.matmul(q, z, dtype=float32)``
 converts the rows in a buffer first, and on the 2-core machine of issue 14 it read int16 rows at
 about the speed it read float32 ones, so storing the rows as int16 halved the bytes but not the
-time.  This loop converts in registers; `benchmarks/dae_engine.py` prints both.
+time.  This loop converts in registers; `benchmarks/rowdot_kernels.py` prints each against what
+it replaced.
 """
 
 from __future__ import annotations
@@ -125,7 +126,7 @@ def entry_products(
     """(4, P x 2nv) float32: ``E^T s`` of (18) for the four blocks of a stencil (``entries`` their
     ``entry_by_ramp``, (ramps, P, 2nv) C-contiguous; s (ramps,) float32), the first ``n_reached``
     ramps (the others' entry states are zero).  One loop over the four, as `add_stencil_rows`:
-    measured 2x faster than four matrix-vector products on states no cache holds."""
+    1.8x faster than four matrix-vector products on states no cache holds."""
     if not all(e.flags.c_contiguous and e.shape == entries[0].shape for e in entries):
         raise ValueError("a stencil's entry states must be C-contiguous and of one shape")
     n_ramps, n_p, n_s = entries[0].shape
