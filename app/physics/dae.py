@@ -582,6 +582,11 @@ def warm_up() -> None:
             rowdot.add_stencil_rows((rows,) * 4, np.repeat(z, 4, axis=0), np.ones(4), starts, stops, out, 0)
             if dtype is np.float32:
                 rowdot.entry_products((entry.reshape(1, 1, 1),) * 4, np.zeros(1, dtype=np.float32), 1)
+                for scale_writeable in (True, False):  # a decoded split block's scale, or a file's
+                    scale = np.ones((1, 3), dtype=np.float32)  # [1, E^T s, s] of one ramp and state
+                    scale.flags.writeable = scale_writeable
+                    one = np.zeros(1, np.float32)
+                    rowdot.query_vectors((entry.reshape(1, 1, 1),) * 4, (scale,) * 4, one, 0, 1)
     peaks.hot_ranges(out, out, 0.0, np.zeros(3, dtype=np.int64))
     H = np.zeros((1, 1, 1))
     peaks.rows_that_count(H, np.ones(1, dtype=bool), 0.0, 0.0)

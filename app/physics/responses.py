@@ -44,6 +44,7 @@ speed node (a "block") is computed independently, so blocks can be computed by d
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 from abc import ABC, abstractmethod
@@ -66,7 +67,7 @@ from app.physics.crossing import (
 )
 from app.physics.ramps import H_UNIT_M, UnitRampRoad
 from app.physics.road import KNOT_SPACING_M
-from app.physics.rowdot import add_rows, add_stencil_rows, entry_products
+from app.physics.rowdot import add_rows, add_stencil_rows, query_vectors
 from app.physics.vehicle import VehicleModel
 
 # Speeds and dampings a response set may span: the physics is valid outside, but a set is a product
@@ -353,11 +354,17 @@ class ResponseBlock:
         float64: the sum of (18) over the columns at these rows (`app.physics.rowdot`)."""
         _add_block_rows(self, starts, stops, z, weight, out, offset)
 
-    def row_parts(
+    @property
+    def row_arrays(self) -> tuple[np.ndarray, ...]:
+        """The arrays that hold the rows, in row order (`row_ranges` indexes them)."""
+        return (self.by_row,)
+
+    def row_ranges(
         self, starts: np.ndarray, stops: np.ndarray
-    ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
-        """The arrays that hold the ranges' rows: (rows, starts, stops, offset into the result)."""
-        return [(self.by_row, starts, stops, 0)]
+    ) -> list[tuple[int, np.ndarray, np.ndarray, int]]:
+        """Where the ranges' rows are: (index into `row_arrays`, starts, stops, offset into the
+        result).  The same for every block of a set's kind and layout, so a stencil asks once."""
+        return [(0, starts, stops, 0)]
 
     def query_vector(self, s: np.ndarray, n_far: int, n_reached: int) -> np.ndarray:
         """(P, columns) float32: ``[1, E^T s, s_direct]`` of (18) for ramp scale factors ``s``
@@ -411,20 +418,29 @@ class SplitBlock:
         row order, none straddling the coarse and the fine rows."""
         _add_block_rows(self, starts, stops, z, weight, out, offset)
 
-    def row_parts(
+    @property
+    def row_arrays(self) -> tuple[np.ndarray, ...]:
+        """As `ResponseBlock.row_arrays`: the coarse rows, then the fine ones."""
+        return (self.coarse, self.fine)
+
+    def row_ranges(
         self, starts: np.ndarray, stops: np.ndarray
-    ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, int]]:
-        """As `ResponseBlock.row_parts`: the coarse ranges in the coarse array, the others (in
+    ) -> list[tuple[int, np.ndarray, np.ndarray, int]]:
+        """As `ResponseBlock.row_ranges`: the coarse ranges in the coarse array, the others (in
         row order after them) in the fine one."""
         n_coarse = self.coarse.shape[0]
+        if not len(starts):
+            return []
+        # a query reads its coarse rows, then its fine rows: no split to look for
+        if stops[-1] <= n_coarse:
+            return [(0, starts, stops, 0)]
+        if starts[0] >= n_coarse:
+            return [(1, starts - n_coarse, stops - n_coarse, 0)]
         k = int(np.searchsorted(starts, n_coarse))  # the ranges of coarse rows
-        if k and stops[k - 1] > n_coarse:
+        if stops[k - 1] > n_coarse:
             raise ValueError("a row range straddles the coarse and fine rows")
         done = int((stops[:k] - starts[:k]).sum())
-        return [
-            (self.coarse, starts[:k], stops[:k], 0),
-            (self.fine, starts[k:] - n_coarse, stops[k:] - n_coarse, done),
-        ]
+        return [(0, starts[:k], stops[:k], 0), (1, starts[k:] - n_coarse, stops[k:] - n_coarse, done)]
 
     def query_vector(self, s: np.ndarray, n_far: int, n_reached: int) -> np.ndarray:
         """As `ResponseBlock.query_vector`, times the rows' scale: ``(q s) z = q (s z)``."""
@@ -452,19 +468,22 @@ def stencil_vectors(
     (`app.physics.rowdot.entry_products`, a block alone padded with itself), so a node's vector
     has the same bits in a stencil and alone."""
     padded = _padded(blocks)
-    _, n_p, n_state = padded[0].entry_by_ramp.shape
-    z = np.empty((4, n_p, 1 + n_state + s.shape[0] - n_far), dtype=np.float32)
-    z[:, :, 0] = 1.0
-    z[:, :, 1 : 1 + n_state] = entry_products(
-        (padded[0].entry_by_ramp, padded[1].entry_by_ramp, padded[2].entry_by_ramp, padded[3].entry_by_ramp),
+    z = query_vectors(
+        [block.entry_by_ramp for block in padded],
+        [block.scale if isinstance(block, SplitBlock) else _ones(block.by_row.shape[1:]) for block in padded],
         s,
+        n_far,
         n_reached,
-    ).reshape(4, n_p, n_state)
-    z[:, :, 1 + n_state :] = s[n_far:]
-    for k, block in enumerate(padded):
-        if isinstance(block, SplitBlock):
-            z[k] *= block.scale
+    )
     return z[: len(blocks)]
+
+
+@functools.lru_cache(maxsize=16)
+def _ones(shape: tuple[int, int]) -> np.ndarray:
+    """The scale of rows stored as computed (float32), read-only."""
+    ones = np.ones(shape, dtype=np.float32)
+    ones.flags.writeable = False
+    return ones
 
 
 def stencil_add_rows(
@@ -484,11 +503,10 @@ def stencil_add_rows(
     w = np.zeros(4)
     w[: len(blocks)] = weights
     zs = np.concatenate([z, np.repeat(z[-1:], 4 - len(blocks), axis=0)]) if len(blocks) < 4 else z
-    # the blocks of a set are of one kind: their parts line up
-    for parts in zip(*(block.row_parts(starts, stops) for block in padded), strict=True):
-        rows, a, b, offset = parts[0]
+    # the blocks of a set are of one kind and layout: the first one's ranges serve all four
+    for part, a, b, offset in padded[0].row_ranges(starts, stops):
         if len(a):
-            four = (rows, parts[1][0], parts[2][0], parts[3][0])
+            four = tuple(block.row_arrays[part] for block in padded)
             add_stencil_rows(four, zs, w, a, b, out, offset)
 
 
@@ -501,9 +519,10 @@ def _add_block_rows(
     out: np.ndarray,
     offset: int,
 ) -> None:
-    for rows, a, b, at in block.row_parts(starts, stops):
+    arrays = block.row_arrays
+    for part, a, b, at in block.row_ranges(starts, stops):
         if len(a):
-            add_rows(rows, z, weight, a, b, out, offset + at)
+            add_rows(arrays[part], z, weight, a, b, out, offset + at)
 
 
 def _rows_dot(block: ResponseBlock | SplitBlock, rows: slice, z: np.ndarray) -> np.ndarray:

@@ -18,6 +18,8 @@ it replaced.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numba
 import numpy as np
 
@@ -73,7 +75,7 @@ def _add_rows(
 
 
 def add_stencil_rows(
-    rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    rows: Sequence[np.ndarray],
     z: np.ndarray,
     weights: np.ndarray,
     starts: np.ndarray,
@@ -86,8 +88,8 @@ def add_stencil_rows(
     four blocks row by row in turn: four streams of memory in flight instead of one, measured
     1.3x faster than four `add_rows` on rows no cache holds (benchmarks/README.md, issue 14),
     with the same sums (`_dot`).  Pad a shorter stencil with a repeated block of weight 0."""
-    if not all(r.flags.c_contiguous and r.shape == rows[0].shape for r in rows):
-        raise ValueError("a stencil's rows must be C-contiguous and of one shape")
+    if len(rows) != 4 or not all(r.flags.c_contiguous and r.shape == rows[0].shape for r in rows):
+        raise ValueError("a stencil's rows must be four C-contiguous arrays of one shape")
     _add_stencil_rows(rows[0], rows[1], rows[2], rows[3], z, weights, starts, stops, out, offset)
 
 
@@ -149,3 +151,63 @@ def _entry_products(
             out[1, j] += sk * e1[k, j]
             out[2, j] += sk * e2[k, j]
             out[3, j] += sk * e3[k, j]
+
+
+def query_vectors(
+    entries: Sequence[np.ndarray], scales: Sequence[np.ndarray], s: np.ndarray, n_far: int, n_reached: int
+) -> np.ndarray:
+    """(4, P, columns) float32: per block of a stencil ``scale * [1, E^T s, s_direct]`` of (18),
+    what `add_stencil_rows` multiplies the rows by (`app.physics.responses.stencil_vectors`):
+    ``entries`` the four blocks' ``entry_by_ramp`` (ramps, P, 2nv), ``scales`` their rows' scales
+    (P, columns) float32, s (ramps,) float32, the first ``n_far`` ramps far (no direct column),
+    those from ``n_reached`` on not reached at entry.  One compiled call: assembling the vectors
+    with numpy cost about as much as the entry products themselves (a throwaway stage timing).
+    `entry_products`' loop, so the same bits."""
+    if len(entries) != 4 or not all(e.flags.c_contiguous and e.shape == entries[0].shape for e in entries):
+        raise ValueError("a stencil's entry states must be four C-contiguous arrays of one shape")
+    n_ramps, n_p, n_s = entries[0].shape
+    n_c = 1 + n_s + s.shape[0] - n_far
+    if not all(q.shape == (n_p, n_c) for q in scales) or len(scales) != 4:
+        raise ValueError(f"a stencil's scales must be four ({n_p}, {n_c}) arrays")
+    e = [entry.reshape(n_ramps, n_p * n_s) for entry in entries]
+    q = scales
+    out = np.empty((4, n_p, n_c), dtype=np.float32)
+    _query_vectors(e[0], e[1], e[2], e[3], q[0], q[1], q[2], q[3], s, n_far, n_reached, out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True, fastmath=_FLAGS, boundscheck=False)
+def _query_vectors(
+    e0: np.ndarray,
+    e1: np.ndarray,
+    e2: np.ndarray,
+    e3: np.ndarray,
+    q0: np.ndarray,
+    q1: np.ndarray,
+    q2: np.ndarray,
+    q3: np.ndarray,
+    s: np.ndarray,
+    n_far: int,
+    n_reached: int,
+    out: np.ndarray,
+) -> None:  # pragma: no cover - compiled; tests call it through the query
+    products = np.empty((4, e0.shape[1]), dtype=np.float32)
+    _entry_products(e0, e1, e2, e3, s, n_reached, products)
+    _scaled_vector(q0, products[0], s, n_far, out[0])
+    _scaled_vector(q1, products[1], s, n_far, out[1])
+    _scaled_vector(q2, products[2], s, n_far, out[2])
+    _scaled_vector(q3, products[3], s, n_far, out[3])
+
+
+@numba.njit(cache=True, nogil=True, fastmath=_FLAGS, boundscheck=False, inline="always")
+def _scaled_vector(
+    q: np.ndarray, products: np.ndarray, s: np.ndarray, n_far: int, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    n_p, n_c = out.shape
+    n_s = products.shape[0] // n_p
+    for p in range(n_p):
+        out[p, 0] = q[p, 0]
+        for j in range(n_s):
+            out[p, 1 + j] = q[p, 1 + j] * products[p * n_s + j]
+        for c in range(1 + n_s, n_c):
+            out[p, c] = q[p, c] * s[n_far + c - 1 - n_s]
