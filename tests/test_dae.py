@@ -544,7 +544,8 @@ from app.physics.synthesis import synthesize_profile
 
 warm_up()
 loops = [rowdot._add_rows, rowdot._add_stencil_rows, rowdot._entry_products, rowdot._query_vectors,
-         peaks.hot_ranges, peaks.rows_that_count, peaks.window_maxima]
+         peaks.hot_ranges, peaks.rows_that_count, peaks.window_maxima, peaks.zoom,
+         peaks.damping_weights_at]
 before = [len(f.signatures) for f in loops]
 whole = decode_set(Path({str(tmp_path / "set.bfdrs")!r}).read_bytes())
 mapped = []
@@ -764,3 +765,19 @@ def test_the_zoom_finds_the_curves_minimum_on_either_side_of_the_best_grid_point
         j = int(np.argmin(result.dae))
         sides.add(np.sign(round(result.optimal_damping_kns_m - result.damping_kns_m[j], 9)))
     assert {-1.0, 1.0} <= sides  # minima on both sides of the best grid point were zoomed into
+
+
+def test_the_zooms_compiled_weights_are_the_damping_weights(small_set):
+    """`peaks.damping_weights_at` (the zoom's) against `damping_weights` (numpy): dampings between
+    the nodes, at the nodes (one-hot) and at the range's ends, to rounding."""
+    from app.physics.dae import _barycentric
+    from app.physics.peaks import damping_weights_at
+
+    g = small_set.grid
+    nodes, barycentric = _barycentric(g)
+    at_nodes = g.damping_scale_kns_m * nodes / (1.0 - nodes)
+    c = np.concatenate([np.linspace(g.damping_min_kns_m, g.damping_max_kns_m, 997), at_nodes])
+    got = damping_weights_at(c, nodes, barycentric, g.damping_scale_kns_m)
+    np.testing.assert_allclose(got, damping_weights(small_set, c), rtol=0, atol=1e-13)
+    np.testing.assert_array_equal(got[-len(nodes) :], np.eye(len(nodes)))
+    assert np.abs(got.sum(axis=1) - 1.0).max() < 1e-13

@@ -32,7 +32,7 @@ import numpy as np
 
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, CrossingResult, ProfileRoad, simulate_crossing
-from app.physics.peaks import hot_ranges, rows_that_count, window_maxima
+from app.physics.peaks import hot_ranges, rows_that_count, window_maxima, zoom
 from app.physics.profile import RoadProfile
 from app.physics.ramps import unit_ramp_coefficients
 from app.physics.responses import (
@@ -62,6 +62,10 @@ COARSE_MARGIN = 0.05
 # Dampings at which the coarse stage looks for peaks: uniform in theta, so dense where the
 # responses change fastest (0.27 kNs/m apart at 5 kNs/m, 3.7 kNs/m at 45 kNs/m).
 DETECT_POINTS = 41
+# c_hat: the curve's best point, then ZOOM_ROUNDS rounds of ZOOM_POINTS dampings between the best
+# point's neighbours (`app.physics.peaks.zoom`): 5e-3 kNs/m on the default grid
+ZOOM_ROUNDS = 2
+ZOOM_POINTS = 21
 
 
 @dataclass(frozen=True, eq=False)
@@ -214,21 +218,6 @@ def _barycentric(grid: ResponseGrid) -> tuple[np.ndarray, np.ndarray]:
     w[0] *= 0.5
     w[-1] *= 0.5
     return grid.theta_nodes(), w
-
-
-@functools.lru_cache(maxsize=4096)
-def _zoom_weights(
-    grid: ResponseGrid, lo: float, hi: float, points: int, extra_c: float | None
-) -> tuple[np.ndarray, np.ndarray]:
-    """``points`` dampings from ``lo`` to ``hi`` and their `damping_weights` (and ``extra_c``'s
-    last): the zoom of `_refine` asks for the same few thousand intervals of a grid again and
-    again (each grid point's neighbours, then those of the first round's best), so they are kept,
-    read-only, shared by the sets of one grid (a throwaway timing: computing them was half of the
-    zoom's cost)."""
-    cs = np.linspace(lo, hi, points)
-    L = _weights(grid, cs if extra_c is None else np.append(cs, extra_c))
-    cs.flags.writeable = L.flags.writeable = False
-    return cs, L
 
 
 def dae_at_dampings(
@@ -391,36 +380,6 @@ def _history(histories: Mapping[int, np.ndarray], speed_index: int) -> np.ndarra
     return found
 
 
-def _refine(
-    f,
-    grid: ResponseGrid,
-    c_grid: np.ndarray,
-    curve: np.ndarray,
-    extra_c: float,
-    rounds: int = 2,
-    points: int = 21,
-) -> tuple[float, float, float]:
-    """Zoom on the grid minimum: ``points`` evaluations between its neighbours, ``rounds`` times
-    (resolution step / (points - 1)^rounds); f maps the damping weights of an array of dampings
-    to DAE values.  Returns the minimiser, the minimum and f at extra_c, which rides along with
-    the first round."""
-    j = int(np.argmin(curve))
-    lo, hi = float(c_grid[max(j - 1, 0)]), float(c_grid[min(j + 1, len(c_grid) - 1)])
-    best_c, best = float(c_grid[j]), float(curve[j])
-    extra = float("nan")
-    for n in range(rounds):
-        cs, L = _zoom_weights(grid, lo, hi, points, float(extra_c) if n == 0 else None)
-        values = f(L)
-        if n == 0:
-            extra, values = float(values[-1]), values[:-1]
-        k = int(np.argmin(values))
-        if values[k] < best:
-            best_c, best = float(cs[k]), float(values[k])
-        step = float(cs[1] - cs[0])
-        lo, hi = max(lo, best_c - step), min(hi, best_c + step)
-    return best_c, best, extra
-
-
 def dae_curve(
     rs: ResponseSet,
     profile: RoadProfile,
@@ -490,17 +449,25 @@ def dae_curve(
     # window rows first; C order for window_maxima's loops
     H = np.ascontiguousarray(H[:, :, np.concatenate([inside_rows, outside_rows])], dtype=np.float64)
 
-    def worst(L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        # (c, P) weights -> DAE over the window and over the coarse rows outside, worst over speeds
-        return window_maxima(L, H, n_in)
-
-    def dae_at(L: np.ndarray) -> np.ndarray:
-        return np.maximum(*worst(L))
-
     c_grid, L_grid = _curve_dampings(rs)
-    inside, outside = worst(L_grid)
+    # DAE over the window and over the coarse rows outside, worst over speeds
+    inside, outside = window_maxima(L_grid, H, n_in)
     curve = np.maximum(inside, outside)
-    c_hat, dae_hat, dae_passive = _refine(dae_at, g, c_grid, curve, passive_damping_kns_m)
+    # zoom on the grid minimum: ZOOM_POINTS dampings between its neighbours, ZOOM_ROUNDS times
+    # (resolution step / (ZOOM_POINTS - 1)^ZOOM_ROUNDS); the passive damping rides along
+    nodes, barycentric = _barycentric(g)
+    c_hat, dae_hat, dae_passive = zoom(
+        H,
+        n_in,
+        nodes,
+        barycentric,
+        g.damping_scale_kns_m,
+        c_grid,
+        curve,
+        float(passive_damping_kns_m),
+        ZOOM_ROUNDS,
+        ZOOM_POINTS,
+    )
     # the zoom includes the range's end points, so a minimum there is returned exactly
     at_bound: Literal["lower", "upper"] | None = None
     if c_hat <= g.damping_min_kns_m + 1e-9:
@@ -594,3 +561,5 @@ def warm_up() -> None:
         L = np.zeros((1, 1))
         L.flags.writeable = writeable
         peaks.window_maxima(L, H, 1)
+    c = np.array([5.0, 6.0])
+    peaks.zoom(H, 1, np.array([0.5]), np.ones(1), 10.0, c, np.zeros(2), 5.5, 1, 2)

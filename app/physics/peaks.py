@@ -137,3 +137,74 @@ def window_maxima(
                 top = max(top, m[i, r])
             outside[i] = top
     return inside, outside
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def damping_weights_at(
+    c: np.ndarray, nodes: np.ndarray, barycentric: np.ndarray, scale_kns_m: float
+) -> np.ndarray:  # pragma: no cover - compiled; tests call it through dae
+    """(len(c), P): the barycentric interpolation weights of the damping nodes (``nodes`` in
+    ``theta = c/(c + scale)``, their ``barycentric`` weights) at the dampings ``c``, each row
+    summing to 1 (a node's own row exactly one-hot): `dae.damping_weights`' rule, compiled for
+    the zoom."""
+    n_p = nodes.shape[0]
+    L = np.empty((c.shape[0], n_p))
+    for i in range(c.shape[0]):
+        theta = c[i] / (c[i] + scale_kns_m)
+        hit = -1
+        for p in range(n_p):
+            if abs(theta - nodes[p]) < 1e-14:
+                hit = p
+                break
+        if hit >= 0:
+            for p in range(n_p):
+                L[i, p] = 1.0 if p == hit else 0.0
+            continue
+        total = 0.0
+        for p in range(n_p):
+            L[i, p] = barycentric[p] / (theta - nodes[p])
+            total += L[i, p]
+        for p in range(n_p):
+            L[i, p] /= total
+    return L
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def zoom(
+    H: np.ndarray,
+    n_in: int,
+    nodes: np.ndarray,
+    barycentric: np.ndarray,
+    scale_kns_m: float,
+    c_grid: np.ndarray,
+    curve: np.ndarray,
+    extra_c: float,
+    rounds: int,
+    points: int,
+) -> tuple[float, float, float]:  # pragma: no cover - compiled; tests call it through dae
+    """`dae._refine` on the DAE ``max(window_maxima(L, H, n_in))``: ``points`` dampings between
+    the grid minimum's neighbours, ``rounds`` times; the minimiser, the minimum and the DAE at
+    ``extra_c`` (evaluated with the first round)."""
+    j = 0
+    for i in range(1, curve.shape[0]):
+        if curve[i] < curve[j]:
+            j = i
+    lo, hi = c_grid[max(j - 1, 0)], c_grid[min(j + 1, c_grid.shape[0] - 1)]
+    best_c, best = c_grid[j], curve[j]
+    extra = np.nan
+    for n in range(rounds):
+        cs = np.linspace(lo, hi, points)
+        at = np.append(cs, extra_c) if n == 0 else cs
+        inside, outside = window_maxima(damping_weights_at(at, nodes, barycentric, scale_kns_m), H, n_in)
+        values = np.maximum(inside, outside)
+        if n == 0:
+            extra = values[-1]
+        k = 0
+        for i in range(1, points):
+            if values[i] < values[k]:
+                k = i
+        if values[k] < best:
+            best_c, best = cs[k], values[k]
+        step = cs[1] - cs[0]
+        lo, hi = max(lo, best_c - step), min(hi, best_c + step)
+    return best_c, best, extra
