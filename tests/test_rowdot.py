@@ -5,6 +5,7 @@ import pytest
 
 from app.physics.response_codec import decode_block, decode_split_block, encode_block
 from app.physics.responses import ResponseBlock
+from app.physics.rowdot import vector_width
 
 
 @pytest.mark.parametrize("codec", ["int16", "float32"])
@@ -140,11 +141,13 @@ def test_a_stencil_reads_each_block_as_the_block_alone_would(codec, n_blocks):
     for kind in ("whole", "split"):
         blocks = [decode_block(d) if kind == "whole" else decode_split_block(d, n_coarse) for d in stored]
         z = stencil_vectors(blocks, s, n_far, n_reached)
-        assert z.shape == (n_blocks, n_p, n_cols) and z.dtype == np.float32
+        # zeros after the columns, up to whole turns of the compiled column sum
+        assert z.shape == (n_blocks, n_p, vector_width(n_cols)) and z.dtype == np.float32
+        assert n_cols < vector_width(n_cols) and not z[:, :, n_cols:].any()
         for k, block in enumerate(blocks):
             scale = block.scale if kind == "split" else 1.0
             np.testing.assert_allclose(
-                z[k], vectors[k] * scale, rtol=1e-5, atol=1e-6 * np.abs(vectors[k] * scale).max()
+                z[k, :, :n_cols], vectors[k] * scale, rtol=1e-5, atol=1e-6 * np.abs(vectors[k] * scale).max()
             )
         out = np.zeros((n_p, len(rows)))
         stencil_add_rows(blocks, weights, z, starts, stops, out)
@@ -194,3 +197,47 @@ def test_the_planned_block_file_is_the_written_ones_size_for_any_vehicle(tmp_pat
     )
     size = write_block_file(tmp_path / "b.blk", "s", "d", block)
     assert planned_file_bytes(lay, grid) == block_file_bytes(block) < size
+
+
+@pytest.mark.parametrize("n_cols", [45, 64, 70])
+def test_a_vector_with_zeros_after_the_columns_gives_the_rows_sums(n_cols):
+    """A query vector `vector_width` wide (zeros after the columns): the sum of each damping node
+    but a row's last reads on into the next node's columns, times those zeros; the sums are the
+    rows' own (numpy, float64) in `add_rows` and `add_stencil_rows`, the next node's columns
+    (extreme values here) add nothing, and a vector whose extra columns are not zero, or one
+    narrower than the rows, is refused."""
+    from app.physics.rowdot import add_rows, add_stencil_rows
+
+    rng = np.random.default_rng(n_cols)
+    n_rows, n_p = 9, 4
+    blocks = [rng.integers(-32767, 32768, size=(n_rows, n_p, n_cols)).astype(np.int16) for _ in range(4)]
+    for b in blocks:
+        b[:, 1:, :8] = 32767  # the columns a node's sum reads past its own
+    z = rng.standard_normal((4, n_p, n_cols)).astype(np.float32)
+    wide = np.zeros((4, n_p, vector_width(n_cols)), dtype=np.float32)
+    wide[:, :, :n_cols] = z
+    starts, stops = np.array([0, 5]), np.array([3, 9])
+    rows = np.r_[0:3, 5:9]
+    exact = [
+        np.einsum("rpc,pc->pr", b[rows].astype(np.float64), zk.astype(np.float64))
+        for b, zk in zip(blocks, z, strict=True)
+    ]
+    tol = 2e-6 * np.abs(exact[0]).max()
+    out = np.zeros((n_p, len(rows)))
+    add_rows(blocks[0], wide[0], 1.0, starts, stops, out, 0)
+    np.testing.assert_allclose(out, exact[0], rtol=0, atol=tol)
+    weights = np.array([0.25, -0.5, 1.0, 0.75])
+    out = np.zeros((n_p, len(rows)))
+    add_stencil_rows(blocks, wide, weights, starts, stops, out, 0)
+    np.testing.assert_allclose(
+        out, sum(w * e for w, e in zip(weights, exact, strict=True)), rtol=0, atol=4 * tol
+    )
+    if vector_width(n_cols) > n_cols:
+        bad = wide.copy()
+        bad[:, :, -1] = 1.0
+        with pytest.raises(ValueError, match="not all of the rest zero"):
+            add_rows(blocks[0], bad[0], 1.0, starts, stops, np.zeros((n_p, len(rows))), 0)
+        with pytest.raises(ValueError, match="not all of the rest zero"):
+            add_stencil_rows(blocks, bad, weights, starts, stops, np.zeros((n_p, len(rows))), 0)
+    with pytest.raises(ValueError, match="columns"):
+        add_rows(blocks[0], z[0, :, :-1], 1.0, starts, stops, np.zeros((n_p, len(rows))), 0)

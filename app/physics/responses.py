@@ -369,8 +369,8 @@ class ResponseBlock:
     def query_vector(self, s: np.ndarray, n_far: int, n_reached: int) -> np.ndarray:
         """(P, columns) float32: ``[1, E^T s, s_direct]`` of (18) for ramp scale factors ``s``
         (float32), the first ``n_far`` ramps far, those from ``n_reached`` on not reached at
-        entry (`stencil_vectors` of this block alone)."""
-        return stencil_vectors([self], s, n_far, n_reached)[0]
+        entry (`stencil_vectors` of this block alone, without its zeros)."""
+        return stencil_vectors([self], s, n_far, n_reached)[0, :, : self.by_row.shape[2]]
 
     def rows_dot(self, rows: slice, z: np.ndarray) -> np.ndarray:
         """(P, n) float32: ``moment[:, rows] @ z`` per damping node, rows a contiguous slice."""
@@ -444,7 +444,7 @@ class SplitBlock:
 
     def query_vector(self, s: np.ndarray, n_far: int, n_reached: int) -> np.ndarray:
         """As `ResponseBlock.query_vector`, times the rows' scale: ``(q s) z = q (s z)``."""
-        return stencil_vectors([self], s, n_far, n_reached)[0]
+        return stencil_vectors([self], s, n_far, n_reached)[0, :, : self.coarse.shape[2]]
 
     def rows_dot(self, rows: slice, z: np.ndarray) -> np.ndarray:
         """As `ResponseBlock.rows_dot`."""
@@ -460,11 +460,11 @@ def _padded(blocks: Sequence[ResponseBlock | SplitBlock]) -> list[ResponseBlock 
 def stencil_vectors(
     blocks: Sequence[ResponseBlock | SplitBlock], s: np.ndarray, n_far: int, n_reached: int
 ) -> np.ndarray:
-    """(len(blocks), P, columns) float32: per block of a stencil of 1-4 the vector
-    ``[1, E^T s, s_direct]`` of (18) for ramp scale factors ``s`` (ramps,) float32, times the
-    rows' scale when they are stored as int16 (a split block's): what `add_rows` multiplies the
-    stored rows by.  Ramps from ``n_reached`` on have zero entry states (no axle has reached them
-    at entry) and are not read.  The entry products of all the blocks in one loop
+    """(len(blocks), P, `app.physics.rowdot.vector_width`) float32: per block of a stencil of 1-4
+    the vector ``[1, E^T s, s_direct]`` of (18), zeros after it, for ramp scale factors ``s``
+    (ramps,) float32, times the rows' scale when they are stored as int16 (a split block's): what
+    `add_rows` multiplies the stored rows by.  Ramps from ``n_reached`` on have zero entry states
+    (no axle has reached them at entry) and are not read.  The entry products of all the blocks in one loop
     (`app.physics.rowdot.entry_products`, a block alone padded with itself), so a node's vector
     has the same bits in a stencil and alone."""
     padded = _padded(blocks)

@@ -5,7 +5,11 @@ the response set's bytes.
 ``starts[i]:stops[i]``, in order, with ``rows`` (rows, P, columns) int16 or float32, row-major
 (a row's P damping nodes side by side, so a run of rows is one stretch of memory: 1.6x
 faster on a query's ~16 short runs of fine rows than damping-major), and ``z`` (P, columns)
-float32 (for int16 rows the codec's scale is folded into ``z``: ``(q s) z = q (s z)``).
+float32 (for int16 rows the codec's scale is folded into ``z``: ``(q s) z = q (s z)``), or
+(P, `vector_width`) with zeros after the columns, as `query_vectors` makes it: then the sum of
+each damping node but a row's last reads on into the next node's first columns, times zero,
+and runs whole turns of the vectorised loop (the rows are finite: int16, or float32 whose bytes
+were checked, so the zeros add exact zeros).
 Each row's sum runs in float32, as the BLAS products it replaces did; the weighted sum over speed
 nodes in float64, as before.
 
@@ -26,6 +30,10 @@ import numpy as np
 # reassociation lets the column sum vectorise (the order of a float32 sum changes, as BLAS's does
 # between machines); no other fast-math licence: NaN and inf propagate as in numpy
 _FLAGS = {"reassoc", "contract"}
+# the compiled column sum runs 32 columns a turn (4 x 8 lanes) and the rest one at a time: the
+# default grid's 221 columns spent about a third of the sum's time on the last 29
+# (benchmarks/rowdot_kernels.py prints both)
+LANES = 32
 
 
 def add_rows(
@@ -42,7 +50,32 @@ def add_rows(
     same block read from a file and from the database would answer differently)."""
     if not rows.flags.c_contiguous:
         raise ValueError("a block's rows must be C-contiguous")
+    _check_vector(z, rows.shape[2])
     _add_rows(rows, z, weight, starts, stops, out, offset)
+
+
+def vector_width(n_columns: int) -> int:
+    """The width of a query vector for rows of ``n_columns`` columns (`query_vectors`): zeros
+    appended up to the next multiple of `LANES`, so that the column sum of every damping node but
+    a row's last runs whole turns of the compiled loop (`_run`)."""
+    return -(-n_columns // LANES) * LANES
+
+
+def _check_vector(z: np.ndarray, n_columns: int) -> None:
+    if z.shape[-1] < n_columns or z[..., n_columns:].any():
+        raise ValueError(
+            f"a vector for rows of {n_columns} columns has {z.shape[-1]}, not all of the rest zero"
+        )
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _run(n_p: int, n_c: int, width: int, p: int) -> int:  # pragma: no cover - compiled
+    # how many columns the sum of damping node p reads: the vector's width, the next node's first
+    # columns times the vector's zeros, for all but the row's last node (whose next columns may be
+    # another row's or past the array), when the width stays within the next node's columns
+    if p < n_p - 1 and width <= 2 * n_c:
+        return width
+    return n_c
 
 
 @numba.njit(cache=True, nogil=True, fastmath=_FLAGS, boundscheck=False, inline="always")
@@ -70,7 +103,7 @@ def _add_rows(
     for i in range(starts.shape[0]):
         for r in range(starts[i], stops[i]):
             for p in range(n_p):
-                out[p, k] += weight * np.float64(_dot(rows, r, p, z, n_c))
+                out[p, k] += weight * np.float64(_dot(rows, r, p, z, _run(n_p, n_c, z.shape[1], p)))
             k += 1
 
 
@@ -90,6 +123,7 @@ def add_stencil_rows(
     with the same sums (`_dot`).  Pad a shorter stencil with a repeated block of weight 0."""
     if len(rows) != 4 or not all(r.flags.c_contiguous and r.shape == rows[0].shape for r in rows):
         raise ValueError("a stencil's rows must be four C-contiguous arrays of one shape")
+    _check_vector(z, rows[0].shape[2])
     _add_stencil_rows(rows[0], rows[1], rows[2], rows[3], z, weights, starts, stops, out, offset)
 
 
@@ -112,10 +146,11 @@ def _add_stencil_rows(
     for i in range(starts.shape[0]):
         for r in range(starts[i], stops[i]):
             for p in range(n_p):
-                a0 = _dot(r0, r, p, z[0], n_c)
-                a1 = _dot(r1, r, p, z[1], n_c)
-                a2 = _dot(r2, r, p, z[2], n_c)
-                a3 = _dot(r3, r, p, z[3], n_c)
+                n = _run(n_p, n_c, z.shape[2], p)
+                a0 = _dot(r0, r, p, z[0], n)
+                a1 = _dot(r1, r, p, z[1], n)
+                a2 = _dot(r2, r, p, z[2], n)
+                a3 = _dot(r3, r, p, z[3], n)
                 out[p, k] += (
                     w0 * np.float64(a0) + w1 * np.float64(a1) + w2 * np.float64(a2) + w3 * np.float64(a3)
                 )
@@ -156,7 +191,8 @@ def _entry_products(
 def query_vectors(
     entries: Sequence[np.ndarray], scales: Sequence[np.ndarray], s: np.ndarray, n_far: int, n_reached: int
 ) -> np.ndarray:
-    """(4, P, columns) float32: per block of a stencil ``scale * [1, E^T s, s_direct]`` of (18),
+    """(4, P, `vector_width` (columns)) float32: per block of a stencil
+    ``scale * [1, E^T s, s_direct]`` of (18), zeros after it,
     what `add_stencil_rows` multiplies the rows by (`app.physics.responses.stencil_vectors`):
     ``entries`` the four blocks' ``entry_by_ramp`` (ramps, P, 2nv), ``scales`` their rows' scales
     (P, columns) float32, s (ramps,) float32, the first ``n_far`` ramps far (no direct column),
@@ -171,7 +207,7 @@ def query_vectors(
         raise ValueError(f"a stencil's scales must be four ({n_p}, {n_c}) arrays")
     e = [entry.reshape(n_ramps, n_p * n_s) for entry in entries]
     q = scales
-    out = np.empty((4, n_p, n_c), dtype=np.float32)
+    out = np.zeros((4, n_p, vector_width(n_c)), dtype=np.float32)
     _query_vectors(e[0], e[1], e[2], e[3], q[0], q[1], q[2], q[3], s, n_far, n_reached, out)
     return out
 
@@ -203,7 +239,7 @@ def _query_vectors(
 def _scaled_vector(
     q: np.ndarray, products: np.ndarray, s: np.ndarray, n_far: int, out: np.ndarray
 ) -> None:  # pragma: no cover - compiled
-    n_p, n_c = out.shape
+    n_p, n_c = q.shape
     n_s = products.shape[0] // n_p
     for p in range(n_p):
         out[p, 0] = q[p, 0]
