@@ -235,9 +235,9 @@ def test_a_vector_with_zeros_after_the_columns_gives_the_rows_sums(n_cols):
     if vector_width(n_cols) > n_cols:
         bad = wide.copy()
         bad[:, :, -1] = 1.0
-        with pytest.raises(ValueError, match="not all of the rest zero"):
+        with pytest.raises(ValueError, match="must be zero"):
             add_rows(blocks[0], bad[0], 1.0, starts, stops, np.zeros((n_p, len(rows))), 0)
-        with pytest.raises(ValueError, match="not all of the rest zero"):
+        with pytest.raises(ValueError, match="must be zero"):
             add_stencil_rows(blocks, bad, weights, starts, stops, np.zeros((n_p, len(rows))), 0)
     with pytest.raises(ValueError, match="columns"):
         add_rows(blocks[0], z[0, :, :-1], 1.0, starts, stops, np.zeros((n_p, len(rows))), 0)

@@ -726,7 +726,15 @@ class ResponseSet:
     def missing_speed_indices(self) -> list[int]:
         if isinstance(self.blocks, BlockSource):
             return []  # complete by construction: read on demand, not looked through
-        return [i for i, b in enumerate(self.blocks) if b is None]
+        # every query asks; the blocks are a tuple, so the answer is kept with the tuple it is for
+        # (a set made by dataclasses.replace may share this one's cache)
+        if not isinstance(self.blocks, tuple):
+            return [i for i, b in enumerate(self.blocks) if b is None]
+        kept = self._cache.get("missing")
+        if kept is None or kept[0] is not self.blocks:
+            missing = [i for i, b in enumerate(self.blocks) if b is None]
+            kept = self._cache["missing"] = (self.blocks, missing)
+        return list(kept[1])
 
     def with_blocks(self, blocks: BlockSource) -> ResponseSet:
         """This set (its query helpers shared) reading its blocks from ``blocks``."""

@@ -62,10 +62,17 @@ def vector_width(n_columns: int) -> int:
 
 
 def _check_vector(z: np.ndarray, n_columns: int) -> None:
-    if z.shape[-1] < n_columns or z[..., n_columns:].any():
-        raise ValueError(
-            f"a vector for rows of {n_columns} columns has {z.shape[-1]}, not all of the rest zero"
-        )
+    # the extra columns' zeros are checked in the compiled loops (a numpy check cost microseconds)
+    if z.shape[-1] < n_columns:
+        raise ValueError(f"a vector for rows of {n_columns} columns has {z.shape[-1]}")
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _check_zeros(z: np.ndarray, n_c: int) -> None:  # pragma: no cover - compiled
+    for p in range(z.shape[0]):
+        for c in range(n_c, z.shape[1]):
+            if z[p, c] != 0.0:
+                raise ValueError("a query vector's columns after the rows' must be zero")
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -99,6 +106,7 @@ def _add_rows(
     offset: int,
 ) -> None:  # pragma: no cover - compiled; tests call it through the blocks
     n_p, n_c = rows.shape[1], rows.shape[2]
+    _check_zeros(z, n_c)
     k = offset
     for i in range(starts.shape[0]):
         for r in range(starts[i], stops[i]):
@@ -121,10 +129,22 @@ def add_stencil_rows(
     four blocks row by row in turn: four streams of memory in flight instead of one, measured
     1.3x faster than four `add_rows` on rows no cache holds (benchmarks/README.md, issue 14),
     with the same sums (`_dot`).  Pad a shorter stencil with a repeated block of weight 0."""
-    if len(rows) != 4 or not all(r.flags.c_contiguous and r.shape == rows[0].shape for r in rows):
+    if len(rows) != 4:
+        raise ValueError(f"a stencil has four blocks' rows, got {len(rows)}")
+    r0, r1, r2, r3 = rows
+    shape = r0.shape
+    if not (
+        r0.flags.c_contiguous
+        and r1.flags.c_contiguous
+        and r2.flags.c_contiguous
+        and r3.flags.c_contiguous
+        and r1.shape == shape
+        and r2.shape == shape
+        and r3.shape == shape
+    ):
         raise ValueError("a stencil's rows must be four C-contiguous arrays of one shape")
-    _check_vector(z, rows[0].shape[2])
-    _add_stencil_rows(rows[0], rows[1], rows[2], rows[3], z, weights, starts, stops, out, offset)
+    _check_vector(z, shape[2])
+    _add_stencil_rows(r0, r1, r2, r3, z, weights, starts, stops, out, offset)
 
 
 @numba.njit(cache=True, nogil=True, fastmath=_FLAGS, boundscheck=False)
@@ -141,6 +161,8 @@ def _add_stencil_rows(
     offset: int,
 ) -> None:  # pragma: no cover - compiled; tests call it through the query
     n_p, n_c = r0.shape[1], r0.shape[2]
+    for j in range(4):
+        _check_zeros(z[j], n_c)
     w0, w1, w2, w3 = weights[0], weights[1], weights[2], weights[3]
     k = offset
     for i in range(starts.shape[0]):
