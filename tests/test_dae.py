@@ -442,25 +442,6 @@ def test_peak_rows_hold_the_max_of_every_curve_damping(small_set):
     assert max(selected) < 0.9  # otherwise the two stages save nothing
 
 
-def test_ramp_scale_factors_are_kept_per_profile_object_while_it_lives(small_set):
-    import gc
-
-    profile = synthesize_profile(70.0, roughness="B", seed=9, x0_m=-55.0)
-    first = ramp_scale_factors(small_set, profile)
-    assert ramp_scale_factors(small_set, profile) is first and not first.flags.writeable
-    twin = RoadProfile(profile.x0_m, profile.dx_m, profile.elevation_m)  # equal values, another object
-    again = ramp_scale_factors(small_set, twin)
-    assert again is not first and np.array_equal(again, first)
-    other = RoadProfile(profile.x0_m, profile.dx_m, profile.elevation_m + 0.01)
-    assert not np.array_equal(ramp_scale_factors(small_set, other), first)  # never another's factors
-    scales = small_set._cache["scales"]
-    gc.collect()  # profiles of earlier tests may be awaiting collection: not counted below
-    n = len(scales)
-    del twin, other, again
-    gc.collect()
-    assert len(scales) == n - 2  # gone with their profiles
-
-
 def test_the_row_bound_never_drops_a_row_that_holds_a_maximum(small_set):
     """`_rows_that_count` against every row at 2001 dampings, on rough roads and potholes."""
     from app.physics.dae import _rows_that_count
@@ -545,7 +526,7 @@ from app.physics.synthesis import synthesize_profile
 warm_up()
 loops = [rowdot._add_rows, rowdot._add_stencil_rows, rowdot._entry_products, rowdot._query_vectors,
          peaks.hot_ranges, peaks.rows_that_count, peaks.window_maxima, peaks.zoom,
-         peaks.damping_weights_at]
+         peaks.damping_weights_at, peaks.gather_rows]
 before = [len(f.signatures) for f in loops]
 whole = decode_set(Path({str(tmp_path / "set.bfdrs")!r}).read_bytes())
 mapped = []

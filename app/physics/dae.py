@@ -23,7 +23,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal
@@ -32,7 +31,7 @@ import numpy as np
 
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, CrossingResult, ProfileRoad, simulate_crossing
-from app.physics.peaks import hot_ranges, rows_that_count, window_maxima, zoom
+from app.physics.peaks import gather_rows, hot_ranges, rows_that_count, window_maxima, zoom
 from app.physics.profile import RoadProfile
 from app.physics.ramps import unit_ramp_coefficients
 from app.physics.responses import (
@@ -93,22 +92,10 @@ def ramp_scale_factors(rs: ResponseSet, profile: RoadProfile) -> np.ndarray:
     """``s_k`` on the set's knots (K,), from a profile that covers its approach and deck.
 
     The profile is interpolated linearly at the knots (no filtering here: see
-    `app.physics.resample.prepare_profile`).  Kept per set and profile object while the profile
-    lives (profiles are immutable): every query of a bridge's stored profile reads the same
-    factors (measured: 3.9 % of an API process's samples at capacity went to computing them).
+    `app.physics.resample.prepare_profile`).  Computed in every call (microseconds): a sent
+    profile is new in every query, and a stored one's queries read its histories instead
+    (app.histories), so a cache per profile object cost a sent profile's query more than it saved.
     """
-    scales = rs._cache.get("scales")
-    if scales is None:
-        scales = rs._cache.setdefault("scales", weakref.WeakKeyDictionary())
-    found = scales.get(profile)
-    if found is None:
-        found = _ramp_scale_factors(rs, profile)
-        found.flags.writeable = False
-        scales[profile] = found
-    return found
-
-
-def _ramp_scale_factors(rs: ResponseSet, profile: RoadProfile) -> np.ndarray:
     lay = rs.layout
     start, end = float(lay.ramp_x_m[0]), lay.profile_end_m
     tol = 1e-6
@@ -447,7 +434,7 @@ def dae_curve(
     inside_rows, outside_rows = _rows_that_count(rs, H, window)
     n_in = len(inside_rows)
     # window rows first; C order for window_maxima's loops
-    H = np.ascontiguousarray(H[:, :, np.concatenate([inside_rows, outside_rows])], dtype=np.float64)
+    H = gather_rows(np.asarray(H, dtype=np.float64), inside_rows, outside_rows)
 
     c_grid, L_grid = _curve_dampings(rs)
     # DAE over the window and over the coarse rows outside, worst over speeds
@@ -455,7 +442,9 @@ def dae_curve(
     curve = np.maximum(inside, outside)
     # zoom on the grid minimum: ZOOM_POINTS dampings between its neighbours, ZOOM_ROUNDS times
     # (resolution step / (ZOOM_POINTS - 1)^ZOOM_ROUNDS); the passive damping rides along
-    nodes, barycentric = _barycentric(g)
+    if "barycentric" not in rs._cache:
+        rs._cache["barycentric"] = _barycentric(g)
+    nodes, barycentric = rs._cache["barycentric"]
     c_hat, dae_hat, dae_passive = zoom(
         H,
         n_in,
@@ -563,3 +552,5 @@ def warm_up() -> None:
         peaks.window_maxima(L, H, 1)
     c = np.array([5.0, 6.0])
     peaks.zoom(H, 1, np.array([0.5]), np.ones(1), 10.0, c, np.zeros(2), 5.5, 1, 2)
+    for H_kind in (H, H.astype(np.float32)):  # a sent profile's rows; the band's stacked histories
+        peaks.gather_rows(np.asarray(H_kind, dtype=np.float64), starts, np.zeros(0, dtype=np.int64))

@@ -208,3 +208,21 @@ def zoom(
         step = cs[1] - cs[0]
         lo, hi = max(lo, best_c - step), min(hi, best_c + step)
     return best_c, best, extra
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def gather_rows(
+    H: np.ndarray, inside: np.ndarray, outside: np.ndarray
+) -> np.ndarray:  # pragma: no cover - compiled; tests call it through dae
+    """(speeds, P, len(inside) + len(outside)) C-contiguous: H's rows ``inside``, then ``outside``
+    (the order `window_maxima` reads them in)."""
+    n_s, n_p, _ = H.shape
+    n_in = inside.shape[0]
+    out = np.empty((n_s, n_p, n_in + outside.shape[0]))
+    for s in range(n_s):
+        for p in range(n_p):
+            for k in range(n_in):
+                out[s, p, k] = H[s, p, inside[k]]
+            for k in range(outside.shape[0]):
+                out[s, p, n_in + k] = H[s, p, outside[k]]
+    return out
