@@ -31,7 +31,7 @@ import numpy as np
 
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, CrossingResult, ProfileRoad, simulate_crossing
-from app.physics.peaks import gather_rows, hot_ranges, rows_that_count, window_maxima, zoom
+from app.physics.peaks import gather_rows, peak_histories, rows_that_count, window_maxima, zoom
 from app.physics.profile import RoadProfile
 from app.physics.ramps import unit_ramp_coefficients
 from app.physics.responses import (
@@ -296,13 +296,6 @@ def _all_rows(rs: ResponseSet) -> tuple[np.ndarray, np.ndarray]:
     return np.array([0, lay.n_coarse]), np.array([lay.n_coarse, lay.n_rows])
 
 
-def _coarse_range(rs: ResponseSet) -> tuple[np.ndarray, np.ndarray]:
-    if "coarse_range" not in rs._cache:
-        n = rs.layout.n_coarse
-        rs._cache["coarse_range"] = (np.zeros(1, dtype=np.int64), np.full(1, n, dtype=np.int64))
-    return rs._cache["coarse_range"]
-
-
 def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndarray, np.ndarray]:
     """(P, n) histories at the rows that can hold a peak of any DAE(c), and those rows' indices.
 
@@ -319,8 +312,14 @@ def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndar
     lay = rs.layout
     idx, w = speed_weights(rs, speed_kmh)
     blocks = _blocks(rs, idx)
-    z = _node_vectors(rs, s, blocks)
-    coarse = _rows_at(blocks, w, z, *_coarse_range(rs))
+    # a stencil of 2-3 nodes padded to four with weight 0, a node alone read alone
+    padded = [*blocks, *[blocks[-1]] * (4 - len(blocks))]
+    z = _node_vectors(rs, s, padded)
+    weights = np.zeros(4)
+    weights[: len(blocks)] = w
+    parts = [block.split_rows(lay.n_coarse) for block in padded]
+    if not all(a.flags.c_contiguous and a.shape[2] <= z.shape[2] for part in parts for a in part):
+        raise ValueError("a block's rows must be C-contiguous and no wider than the query vector")
     if "detect" not in rs._cache:
         g = rs.grid
         theta = np.linspace(g.theta(g.damping_min_kns_m), g.theta(g.damping_max_kns_m), DETECT_POINTS)
@@ -329,10 +328,23 @@ def peak_rows(rs: ResponseSet, s: np.ndarray, speed_kmh: float) -> tuple[np.ndar
         # the fine rows of interval k are the contiguous rows bounds[k]:bounds[k + 1] after the coarse
         counts = np.bincount(lay.fine_intervals() + 1, minlength=lay.n_coarse + 1)
         rs._cache["fine_bounds"] = lay.n_coarse + np.concatenate([[0], np.cumsum(counts)])
-    starts, stops, rows = hot_ranges(coarse, rs._cache["detect"], COARSE_MARGIN, rs._cache["fine_bounds"])
-    if not len(starts):
-        return coarse, rows
-    return np.concatenate([coarse, _rows_at(blocks, w, z, starts, stops)], axis=1), rows
+    (c0, f0), (c1, f1), (c2, f2), (c3, f3) = parts
+    return peak_histories(
+        c0,
+        c1,
+        c2,
+        c3,
+        f0,
+        f1,
+        f2,
+        f3,
+        len(blocks),
+        z,
+        weights,
+        rs._cache["detect"],
+        COARSE_MARGIN,
+        rs._cache["fine_bounds"],
+    )
 
 
 def _negative_weight(rs: ResponseSet) -> float:
@@ -536,6 +548,9 @@ def warm_up() -> None:
             rows.flags.writeable = entry.flags.writeable = writeable
             rowdot.add_rows(rows, z[0], 1.0, starts, stops, out, 0)
             rowdot.add_stencil_rows((rows,) * 4, np.repeat(z, 4, axis=0), np.ones(4), starts, stops, out, 0)
+            for n_blocks in (1, 4):  # one coarse row, one fine row after it
+                args = (rows,) * 8 + (n_blocks, np.repeat(z, 4, axis=0), np.ones(4), out, 0.0)
+                peaks.peak_histories(*args, np.array([1, 1, 2]))
             if dtype is np.float32:
                 rowdot.entry_products((entry.reshape(1, 1, 1),) * 4, np.zeros(1, dtype=np.float32), 1)
                 for scale_writeable in (True, False):  # a decoded split block's scale, or a file's

@@ -13,6 +13,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from app.physics.rowdot import _add_rows, _add_stencil_rows
+
 # reassociation and no NaN: the sums and maxima vectorise.  The histories are finite (a block's
 # bytes are checked against their SHA-256, a profile's samples must be finite), so no NaN is lost.
 _FLAGS = {"reassoc", "contract", "nnan", "nsz"}
@@ -226,3 +228,47 @@ def gather_rows(
             for k in range(outside.shape[0]):
                 out[s, p, n_in + k] = H[s, p, outside[k]]
     return out
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def peak_histories(
+    c0: np.ndarray,
+    c1: np.ndarray,
+    c2: np.ndarray,
+    c3: np.ndarray,
+    f0: np.ndarray,
+    f1: np.ndarray,
+    f2: np.ndarray,
+    f3: np.ndarray,
+    n_blocks: int,
+    z: np.ndarray,
+    weights: np.ndarray,
+    detect: np.ndarray,
+    margin: float,
+    bounds: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled; tests call it through dae
+    """`dae.peak_rows` after its vectors, in one call: the coarse rows of a stencil's blocks
+    (``c0..c3``, ``n_blocks`` of them real, the rest repeats of weight 0; z (4, P, width) from
+    `app.physics.responses.stencil_vectors`), the `hot_ranges` they make hot, and those ranges'
+    fine rows (``f0..f3``: the fine rows from ``bounds[0]`` on, row-major).  Returns (P, rows) and
+    the rows' indices, coarse first.  The row sums are `app.physics.rowdot`'s loops: a block alone
+    reads as `_add_rows` does, a stencil as `_add_stencil_rows`."""
+    n_coarse, n_p = c0.shape[0], c0.shape[1]
+    first = np.zeros(1, dtype=np.int64)
+    last = np.full(1, n_coarse, dtype=np.int64)
+    coarse = np.zeros((n_p, n_coarse))
+    if n_blocks == 1:
+        _add_rows(c0, z[0], weights[0], first, last, coarse, 0)
+    else:
+        _add_stencil_rows(c0, c1, c2, c3, z, weights, first, last, coarse, 0)
+    starts, stops, rows = hot_ranges(coarse, detect, margin, bounds)
+    out = np.empty((n_p, rows.shape[0]))
+    out[:, :n_coarse] = coarse
+    out[:, n_coarse:] = 0.0
+    fine_starts = starts - n_coarse
+    fine_stops = stops - n_coarse
+    if n_blocks == 1:
+        _add_rows(f0, z[0], weights[0], fine_starts, fine_stops, out, n_coarse)
+    else:
+        _add_stencil_rows(f0, f1, f2, f3, z, weights, fine_starts, fine_stops, out, n_coarse)
+    return out, rows

@@ -359,6 +359,10 @@ class ResponseBlock:
         """The arrays that hold the rows, in row order (`row_ranges` indexes them)."""
         return (self.by_row,)
 
+    def split_rows(self, n_coarse: int) -> tuple[np.ndarray, np.ndarray]:
+        """The coarse rows and the fine rows, row-major C-contiguous views (as `SplitBlock`'s)."""
+        return self.by_row[:n_coarse], self.by_row[n_coarse:]
+
     def row_ranges(
         self, starts: np.ndarray, stops: np.ndarray
     ) -> list[tuple[int, np.ndarray, np.ndarray, int]]:
@@ -422,6 +426,10 @@ class SplitBlock:
     def row_arrays(self) -> tuple[np.ndarray, ...]:
         """As `ResponseBlock.row_arrays`: the coarse rows, then the fine ones."""
         return (self.coarse, self.fine)
+
+    def split_rows(self, n_coarse: int) -> tuple[np.ndarray, np.ndarray]:
+        """As `ResponseBlock.split_rows` (``n_coarse`` is the block's own)."""
+        return self.coarse, self.fine
 
     def row_ranges(
         self, starts: np.ndarray, stops: np.ndarray
