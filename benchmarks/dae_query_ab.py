@@ -2,11 +2,14 @@
 and 4): `.venv/bin/python benchmarks/dae_query_ab.py --against /tmp/old [SET]`.
 
 ``/tmp/old`` is a work tree of the other revision (``git worktree add /tmp/old 0166933``); its code
-runs in a child process under this checkout's Python (``PYTHONPATH=/tmp/old``), and the two take
-turns, round by round, on the same machine.  The set (default benchmarks/.cache/default-set.bfdrs,
-written by dae_engine.py) is stored with the int16 codec, the product's, and each side holds it
-as its own code's service did: the other revision decoded whole (`decode_set`), this one as the
-block store maps it (`SplitBlock`: the rows as stored), and, for comparison, decoded whole too.
+runs in a child process under this checkout's Python (``PYTHONPATH=/tmp/old``), this checkout's in
+two more, and they take turns on the same machine.  The set (default
+benchmarks/.cache/default-set.bfdrs, written by dae_engine.py) is stored with the int16 codec, the
+product's, and each side holds it as its own code's service did, in a process that holds nothing
+else: the other revision decoded whole (`decode_set`), this one as the block store maps it
+(`SplitBlock`: block files on /dev/shm, the rows as stored), and, for comparison, decoded whole.
+(Until 2026-12-22 the mapped side ran in the parent, beside the set decoded whole for the answers
+and the block files: 0.36-0.39x where its own process gave 0.33x in the same hour.)
 
 Each round: `dae_curve` on 300 profiles (ISO A-D, 60 m) at random speeds between speed nodes, then
 at speed nodes; every query gets a new profile object, so the ramp scale factors are computed in
@@ -45,9 +48,13 @@ import numpy as np
 from pathlib import Path
 from app.physics.response_codec import decode_set, encode_set
 from app.physics.dae import dae_curve
-from dae_query_ab import timed_cases, answer_cases, fresh, run_batch
+from dae_query_ab import timed_cases, answer_cases, fresh, run_batch, mapped_set
 rs = decode_set(encode_set(decode_set(Path(sys.argv[1]).read_bytes()), "int16"))
+if sys.argv[3] == "mapped":
+    rs = mapped_set(rs, Path(sys.argv[4]))
 timed = timed_cases(rs.grid)
+for p, v in timed[0][:10]:  # warm-up (and the compiled loops' first calls)
+    dae_curve(rs, fresh(p), v)
 for line in sys.stdin:
     if line.strip() == "answers":
         out = []
@@ -111,10 +118,30 @@ def fresh(profile):
     return RoadProfile(profile.x0_m, profile.dx_m, profile.elevation_m)
 
 
-def _side(checkout: Path, set_path: Path) -> subprocess.Popen:
+def mapped_set(whole, folder: Path):
+    """``whole`` (a set decoded whole) with its blocks as the block store holds them: block files
+    of the int16 codec in ``folder``, mapped."""
+    from app.blockstore import map_block_file, write_block_file
+    from app.physics.response_codec import decode_split_block, encode_block
+
+    blocks = []
+    for b in whole.blocks:
+        path = folder / f"{b.speed_index}.blk"
+        write_block_file(
+            path, "ab", "cd", decode_split_block(encode_block(b, "int16"), whole.layout.n_coarse)
+        )
+        blocks.append(map_block_file(path, "ab", b.speed_index, "cd")[0])
+    return type(whole)(
+        *(whole.grid, whole.layout, whole.m0_nm, whole.vehicle_name, whole.model_fingerprint), tuple(blocks)
+    )
+
+
+def _side(
+    checkout: Path, set_path: Path, mode: str = "whole", folder: Path | None = None
+) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(checkout)}
     return subprocess.Popen(
-        [sys.executable, "-c", SIDE, str(set_path), str(Path(__file__).parent)],
+        [sys.executable, "-c", SIDE, str(set_path), str(Path(__file__).parent), mode, str(folder)],
         cwd=checkout,
         env=env,
         stdin=subprocess.PIPE,
@@ -139,29 +166,21 @@ def main() -> None:
     parser.add_argument("--against", type=Path, required=True, help="the other revision's work tree")
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
-    from app.blockstore import map_block_file, write_block_file
     from app.physics.dae import dae_curve
-    from app.physics.response_codec import decode_set, decode_split_block, encode_block, encode_set
+    from app.physics.response_codec import decode_set, encode_set
 
     here = Path(__file__).resolve().parent.parent
     whole = decode_set(encode_set(decode_set(args.set.read_bytes()), "int16"))
-    n_coarse = whole.layout.n_coarse
     # as the service reads them: block files of the block store, mapped (in memory when it can)
     folder = Path(tempfile.mkdtemp(dir="/dev/shm" if Path("/dev/shm").is_dir() else None))
-    split_blocks = []
-    for b in whole.blocks:
-        path = folder / f"{b.speed_index}.blk"
-        write_block_file(path, "ab", "cd", decode_split_block(encode_block(b, "int16"), n_coarse))
-        split_blocks.append(map_block_file(path, "ab", b.speed_index, "cd")[0])
-    mapped = type(whole)(
-        *(whole.grid, whole.layout, whole.m0_nm, whole.vehicle_name, whole.model_fingerprint),
-        tuple(split_blocks),
-    )
     timed = timed_cases(whole.grid)
-    sides = {"other": _side(args.against, args.set), "this, decoded whole": _side(here, args.set)}
-    names = [*sides, "this, as the block store maps it"]
-    for p, v in timed[0][:10]:  # warm-up (and the compiled loops' first calls)
-        dae_curve(mapped, fresh(p), v)
+    # each side in a process of its own, holding only its set, so that none has the others' memory
+    sides = {
+        "other": _side(args.against, args.set),
+        "this, decoded whole": _side(here, args.set),
+        "this, as the block store maps it": _side(here, args.set, "mapped", folder),
+    }
+    names = list(sides)
     # the machine's speed drifts by tens of percent within seconds: the sides take turns every
     # BATCH queries, so that each meets the same drift; each round is all 300 cases of each kind
     times: dict[str, list[list[list[float]]]] = {name: [] for name in names}  # [round][kind][query]
@@ -170,11 +189,7 @@ def main() -> None:
             times[name].append([[], []])
         for a in range(0, len(timed[0]), BATCH):
             for name in names:
-                got = (
-                    run_batch(dae_curve, mapped, timed, a, a + BATCH)
-                    if name not in sides
-                    else _ask(sides[name], f"go {a} {a + BATCH}")
-                )
+                got = _ask(sides[name], f"go {a} {a + BATCH}")
                 for k in range(2):
                     times[name][-1][k].extend(got[k])
     print(
@@ -199,6 +214,7 @@ def main() -> None:
         print(f"  ratio {where}, per round: {'; '.join(parts)}")
 
     theirs = _ask(sides["other"], "answers")
+    mapped = mapped_set(whole, folder)
     for side in sides.values():
         assert side.stdin is not None
         side.stdin.close()
