@@ -10,7 +10,10 @@ random blocks.  Prints, per speed node or per stencil of four:
   rows damping-major and row-major, four blocks one after another and in one loop;
 * a query's fine rows (16 runs of 5 rows), damping-major against row-major;
 * the entry products of four blocks: numpy's four products against one compiled loop;
-* the ceiling: a compiled sum of the same int16 bytes (no arithmetic to speak of).
+* the ceiling: a compiled sum of the same int16 bytes (no arithmetic to speak of);
+* the query vector as wide as the rows (221 columns: the compiled sum's last 29 one at a time)
+  against `vector_width` (224, zeros after: every damping node's sum but a row's last in whole
+  turns of 32), for the stencil's coarse and fine rows.
 """
 
 # first: one BLAS thread, for this process and those it starts, before numpy loads
@@ -23,7 +26,7 @@ import time
 
 import numpy as np
 
-from app.physics.rowdot import add_rows, add_stencil_rows, entry_products
+from app.physics.rowdot import add_rows, add_stencil_rows, entry_products, vector_width
 
 N_BLOCKS, P, ROWS, COLUMNS, RAMPS, STATES = 400, 7, 919, 221, 500, 16
 N_COARSE = 204
@@ -85,6 +88,12 @@ def main() -> None:
 
     zf = z[0][:, :, None]
     rows = by_row
+    wide = np.zeros((4, P, vector_width(COLUMNS)), dtype=np.float32)
+    wide[:, :, :COLUMNS] = z
+    add_stencil_rows(tuple(by_row[:4]), wide, weights, *coarse, out, 0)
+
+    def stencil_wide(i: int, part: tuple[np.ndarray, np.ndarray]) -> None:
+        add_stencil_rows(tuple(rows[i : i + 4]), wide, weights, *part, out, 0)
 
     def stencil(i: int, part: tuple[np.ndarray, np.ndarray]) -> None:
         add_stencil_rows(tuple(rows[i : i + 4]), z, weights, *part, out, 0)
@@ -115,6 +124,12 @@ def main() -> None:
         "fine rows of a stencil of four blocks": [
             ("add_rows four times", lambda i: one_by_one(i, fine)),
             ("add_stencil_rows (one loop)", lambda i: stencil(i, fine)),
+        ],
+        "a stencil's rows, the query vector 221 wide against vector_width (224)": [
+            ("coarse rows, 221", lambda i: stencil(i, coarse)),
+            ("coarse rows, 224 (zeros after)", lambda i: stencil_wide(i, coarse)),
+            ("fine rows, 221", lambda i: stencil(i, fine)),
+            ("fine rows, 224 (zeros after)", lambda i: stencil_wide(i, fine)),
         ],
         "entry products E^T s of four blocks (500 ramps x 7 x 16)": [
             (

@@ -526,7 +526,7 @@ from app.physics.synthesis import synthesize_profile
 warm_up()
 loops = [rowdot._add_rows, rowdot._add_stencil_rows, rowdot._entry_products, rowdot._query_vectors,
          peaks.hot_ranges, peaks.rows_that_count, peaks.window_maxima, peaks.zoom,
-         peaks.damping_weights_at, peaks.gather_rows, peaks.peak_histories]
+         peaks.damping_weights_at, peaks.gather_rows, peaks.peak_histories, peaks.curve_and_optimum]
 before = [len(f.signatures) for f in loops]
 whole = decode_set(Path({str(tmp_path / "set.bfdrs")!r}).read_bytes())
 mapped = []

@@ -31,7 +31,7 @@ import numpy as np
 
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, CrossingResult, ProfileRoad, simulate_crossing
-from app.physics.peaks import gather_rows, peak_histories, rows_that_count, window_maxima, zoom
+from app.physics.peaks import curve_and_optimum, peak_histories, rows_that_count
 from app.physics.profile import RoadProfile
 from app.physics.ramps import unit_ramp_coefficients
 from app.physics.responses import (
@@ -443,28 +443,24 @@ def dae_curve(
         H = (w @ at_nodes.reshape(len(idx), -1)).reshape(1, *at_nodes.shape[1:])
         window = rs.layout.in_window
 
-    inside_rows, outside_rows = _rows_that_count(rs, H, window)
-    n_in = len(inside_rows)
-    # window rows first; C order for window_maxima's loops
-    H = gather_rows(np.asarray(H, dtype=np.float64), inside_rows, outside_rows)
-
     c_grid, L_grid = _curve_dampings(rs)
-    # DAE over the window and over the coarse rows outside, worst over speeds
-    inside, outside = window_maxima(L_grid, H, n_in)
-    curve = np.maximum(inside, outside)
-    # zoom on the grid minimum: ZOOM_POINTS dampings between its neighbours, ZOOM_ROUNDS times
-    # (resolution step / (ZOOM_POINTS - 1)^ZOOM_ROUNDS); the passive damping rides along
     if "barycentric" not in rs._cache:
         rs._cache["barycentric"] = _barycentric(g)
     nodes, barycentric = rs._cache["barycentric"]
-    c_hat, dae_hat, dae_passive = zoom(
-        H,
-        n_in,
+    # the rows that count (`_rows_that_count`), the DAE over the window and over the coarse rows
+    # outside at the curve's dampings, worst over speeds, then the zoom on the curve's minimum:
+    # ZOOM_POINTS dampings between its neighbours, ZOOM_ROUNDS times (resolution step /
+    # (ZOOM_POINTS - 1)^ZOOM_ROUNDS), the passive damping riding along
+    curve, inside, outside, c_hat, dae_hat, dae_passive = curve_and_optimum(
+        np.ascontiguousarray(H, dtype=np.float64),
+        np.asarray(window, dtype=bool),
+        _negative_weight(rs),
+        WINDOW_MARGIN,
+        L_grid,
         nodes,
         barycentric,
         g.damping_scale_kns_m,
         c_grid,
-        curve,
         float(passive_damping_kns_m),
         ZOOM_ROUNDS,
         ZOOM_POINTS,
@@ -561,11 +557,10 @@ def warm_up() -> None:
     peaks.hot_ranges(out, out, 0.0, np.zeros(3, dtype=np.int64))
     H = np.zeros((1, 1, 1))
     peaks.rows_that_count(H, np.ones(1, dtype=bool), 0.0, 0.0)
-    for writeable in (True, False):
-        L = np.zeros((1, 1))
-        L.flags.writeable = writeable
-        peaks.window_maxima(L, H, 1)
     c = np.array([5.0, 6.0])
-    peaks.zoom(H, 1, np.array([0.5]), np.ones(1), 10.0, c, np.zeros(2), 5.5, 1, 2)
-    for H_kind in (H, H.astype(np.float32)):  # a sent profile's rows; the band's stacked histories
-        peaks.gather_rows(np.asarray(H_kind, dtype=np.float64), starts, np.zeros(0, dtype=np.int64))
+    for writeable in (True, False):  # a sent profile's window rows; the layout's whole window
+        window = np.ones(1, dtype=bool)
+        window.flags.writeable = writeable
+        peaks.curve_and_optimum(
+            H, window, 0.0, 0.0, np.ones((2, 1)), np.array([0.5]), np.ones(1), 10.0, c, 5.5, 1, 2
+        )

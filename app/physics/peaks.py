@@ -272,3 +272,33 @@ def peak_histories(
     else:
         _add_stencil_rows(f0, f1, f2, f3, z, weights, fine_starts, fine_stops, out, n_coarse)
     return out, rows
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def curve_and_optimum(
+    H: np.ndarray,
+    window: np.ndarray,
+    negative_weight: float,
+    window_margin: float,
+    L_grid: np.ndarray,
+    nodes: np.ndarray,
+    barycentric: np.ndarray,
+    scale_kns_m: float,
+    c_grid: np.ndarray,
+    passive_kns_m: float,
+    rounds: int,
+    points: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float]:  # pragma: no cover - compiled
+    """`dae.dae_curve` after its histories, in one call: the rows that count (`rows_that_count`),
+    gathered window rows first, the DAE at the curve's dampings (``L_grid`` their weights; over
+    the window and outside it, worst over speeds) and `zoom`.  Returns the curve, its window and
+    outside parts, c_hat, the DAE there and at ``passive_kns_m``."""
+    inside_rows, outside_rows = rows_that_count(H, window, negative_weight, window_margin)
+    n_in = inside_rows.shape[0]
+    G = gather_rows(H, inside_rows, outside_rows)
+    inside, outside = window_maxima(L_grid, G, n_in)
+    curve = np.maximum(inside, outside)
+    c_hat, best, extra = zoom(
+        G, n_in, nodes, barycentric, scale_kns_m, c_grid, curve, passive_kns_m, rounds, points
+    )
+    return curve, inside, outside, c_hat, best, extra
