@@ -3,7 +3,8 @@ and 4): `.venv/bin/python benchmarks/dae_query_ab.py --against /tmp/old [SET]`.
 
 ``/tmp/old`` is a work tree of the other revision (``git worktree add /tmp/old 0166933``); its code
 runs in a child process under this checkout's Python (``PYTHONPATH=/tmp/old``), this checkout's in
-two more, and they take turns on the same machine.  The set (default
+two more, and they take turns on the same machine (``--other-mapped``: the other revision's side maps
+block files too, for one that has the block store, issue 13 on).  The set (default
 benchmarks/.cache/default-set.bfdrs, written by dae_engine.py) is stored with the int16 codec, the
 product's, and each side holds it as its own code's service did, in a process that holds nothing
 else: the other revision decoded whole (`decode_set`), this one as the block store maps it
@@ -165,6 +166,11 @@ def main() -> None:
     parser.add_argument("set", nargs="?", type=Path, default=CACHE)
     parser.add_argument("--against", type=Path, required=True, help="the other revision's work tree")
     parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument(
+        "--other-mapped",
+        action="store_true",
+        help="the other revision maps block files too (one with the block store: issue 13 on)",
+    )
     args = parser.parse_args()
     from app.physics.dae import dae_curve
     from app.physics.response_codec import decode_set, encode_set
@@ -173,10 +179,12 @@ def main() -> None:
     whole = decode_set(encode_set(decode_set(args.set.read_bytes()), "int16"))
     # as the service reads them: block files of the block store, mapped (in memory when it can)
     folder = Path(tempfile.mkdtemp(dir="/dev/shm" if Path("/dev/shm").is_dir() else None))
+    other_folder = folder / "other"  # its own files: the other revision's file format
+    other_folder.mkdir()
     timed = timed_cases(whole.grid)
     # each side in a process of its own, holding only its set, so that none has the others' memory
     sides = {
-        "other": _side(args.against, args.set),
+        "other": _side(args.against, args.set, *(("mapped", other_folder) if args.other_mapped else ())),
         "this, decoded whole": _side(here, args.set),
         "this, as the block store maps it": _side(here, args.set, "mapped", folder),
     }
@@ -196,7 +204,7 @@ def main() -> None:
         f"sent-profile query, {args.rounds} rounds of 300 queries of each kind, the three taking turns "
         f"every {BATCH} queries; median per round (ms):"
     )
-    label = {"other": str(args.against)}
+    label = {"other": f"{args.against}{', as its block store maps it' if args.other_mapped else ''}"}
     for name in names:
         for k, where in enumerate(("between speed nodes", "at a speed node")):
             values = [statistics.median(r[k]) * 1e3 for r in times[name]]
