@@ -30,9 +30,10 @@ import numpy as np
 # reassociation lets the column sum vectorise (the order of a float32 sum changes, as BLAS's does
 # between machines); no other fast-math licence: NaN and inf propagate as in numpy
 _FLAGS = {"reassoc", "contract"}
-# the compiled column sum runs 32 columns a turn (4 x 8 lanes) and the rest one at a time: the
-# default grid's 221 columns spent about a third of the sum's time on the last 29
-# (benchmarks/rowdot_kernels.py prints both)
+# the compiled column sum runs 32 columns a turn (4 x 8 lanes) and the rest one at a time: with
+# the default grid's 221 columns, padding the vector to 224 made a stencil's sums 5-10 % faster on
+# rows read from memory (benchmarks/rowdot_kernels.py) and about a third faster on rows in the
+# caches (a throwaway timing)
 LANES = 32
 
 
