@@ -762,3 +762,90 @@ def test_the_zooms_compiled_weights_are_the_damping_weights(small_set):
     np.testing.assert_allclose(got, damping_weights(small_set, c), rtol=0, atol=1e-13)
     np.testing.assert_array_equal(got[-len(nodes) :], np.eye(len(nodes)))
     assert np.abs(got.sum(axis=1) - 1.0).max() < 1e-13
+
+
+def _zoom_as_stated(rs, H, c_grid, extra_c, rounds, points):
+    """`dae_curve`'s zoom in numpy, the rule `peaks.zoom` compiles: the DAE at dampings c is the
+    max over speeds and rows of ``damping_weights(c) @ H``; ``points`` dampings between the grid
+    minimum's neighbours, then between the best point's neighbours within the last interval,
+    ``rounds`` times; ``extra_c`` rides along with the first round, and is no candidate."""
+
+    def dae(c):
+        return np.einsum("cp,spr->csr", damping_weights(rs, c), H).max(axis=(1, 2))
+
+    curve = dae(c_grid)
+    j = int(np.argmin(curve))
+    lo, hi = c_grid[max(j - 1, 0)], c_grid[min(j + 1, len(c_grid) - 1)]
+    best_c, best, extra = c_grid[j], curve[j], np.nan
+    for n in range(rounds):
+        cs = np.linspace(lo, hi, points)
+        values = dae(np.append(cs, extra_c) if n == 0 else cs)
+        if n == 0:
+            extra, values = values[-1], values[:-1]
+        k = int(np.argmin(values))
+        if values[k] < best:
+            best_c, best = cs[k], values[k]
+        step = cs[1] - cs[0]
+        lo, hi = max(lo, best_c - step), min(hi, best_c + step)
+    return curve, best_c, best, extra
+
+
+def test_the_compiled_zoom_is_the_stated_refinement(small_set):
+    """`peaks.zoom` against its rule in numpy (`_zoom_as_stated`): on random histories (two
+    speeds, window rows and others); on a DAE that is a parabola in theta with the passive damping
+    put at its minimum, between zoom points, so that the passive damping's DAE, riding along with
+    the first round, is below every zoom point's and must not be taken for one; and on DAEs
+    monotone in damping, whose minimum is at either end of the range."""
+    from app.physics.dae import _barycentric
+    from app.physics.peaks import zoom
+
+    g = small_set.grid
+    nodes, barycentric = _barycentric(g)
+    c_grid = np.linspace(g.damping_min_kns_m, g.damping_max_kns_m, 81)
+    rng = np.random.default_rng(11)
+    cases = [(rng.normal(size=(2, len(nodes), 6)), 3, rng.uniform(5.0, 45.0)) for _ in range(8)]
+    theta_min = 0.5 * (nodes[1] + nodes[2]) + 0.013
+    parabola = ((nodes - theta_min) ** 2)[None, :, None]
+    c_min = g.damping_scale_kns_m * theta_min / (1.0 - theta_min)
+    cases.append((np.concatenate([parabola, parabola - 1.0], axis=2), 1, c_min))
+    for sign in (1.0, -1.0):  # minimum at the lower end, then at the upper end
+        cases.append((np.tile(sign * nodes[None, :, None], (1, 1, 2)), 1, 10.0))
+    for H, n_in, extra_c in cases:
+        H = np.ascontiguousarray(H, dtype=np.float64)
+        curve, *want = _zoom_as_stated(small_set, H, c_grid, extra_c, 2, 21)
+        got = zoom(H, n_in, nodes, barycentric, g.damping_scale_kns_m, c_grid, curve, extra_c, 2, 21)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+def test_the_zooms_weights_just_off_a_node_interpolate(small_set):
+    """`peaks.damping_weights_at` just off a damping node (1e-7 to 1e-12 away in theta) against
+    `damping_weights` (numpy): interpolated there as numpy interpolates, not rounded to the node
+    (only dampings within 1e-14 in theta are the node itself)."""
+    from app.physics.dae import _barycentric
+    from app.physics.peaks import damping_weights_at
+
+    g = small_set.grid
+    nodes, barycentric = _barycentric(g)
+    off = np.array([-1e-7, -1e-9, -1e-12, 1e-12, 1e-9, 1e-7])
+    theta = (nodes[:, None] + off[None, :]).ravel()
+    theta = theta[(theta >= nodes[0]) & (theta <= nodes[-1])]
+    c = g.damping_scale_kns_m * theta / (1.0 - theta)
+    got = damping_weights_at(c, nodes, barycentric, g.damping_scale_kns_m)
+    want = damping_weights(small_set, c)
+    assert not np.isin(want, [0.0, 1.0]).all(axis=1).any()  # interpolated, none one-hot
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-13)
+
+
+def test_a_set_made_by_replace_answers_for_its_own_blocks(small_set):
+    """`missing_speed_indices` keeps its answer with the tuple of blocks it is for: a set made by
+    `dataclasses.replace` with other blocks shares the first's cache, and each answers for its own
+    blocks (counted here in a loop) whichever asks first; the list returned is the caller's."""
+    blocks = small_set.blocks
+    other = dataclasses.replace(small_set, blocks=(None, *blocks[1:3], None, *blocks[4:]))
+    assert other._cache is small_set._cache
+    for rs in (small_set, other, small_set, other):
+        want = [i for i, b in enumerate(rs.blocks) if b is None]
+        got = rs.missing_speed_indices()
+        assert got == want and rs.complete == (not want)
+        got.append(99)
+    assert other.missing_speed_indices() == [0, 3]

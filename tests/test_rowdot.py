@@ -241,3 +241,107 @@ def test_a_vector_with_zeros_after_the_columns_gives_the_rows_sums(n_cols):
             add_stencil_rows(blocks, bad, weights, starts, stops, np.zeros((n_p, len(rows))), 0)
     with pytest.raises(ValueError, match="columns"):
         add_rows(blocks[0], z[0, :, :-1], 1.0, starts, stops, np.zeros((n_p, len(rows))), 0)
+
+
+def test_the_vector_width_is_the_columns_rounded_up_to_whole_turns_of_the_loop():
+    """`vector_width`: the next multiple of `LANES` (32), a multiple itself unchanged."""
+    assert [vector_width(n) for n in (1, 31, 32, 33, 64, 65, 221)] == [32, 32, 32, 64, 64, 96, 224]
+
+
+@pytest.mark.parametrize("n_cols", [10, 12, 45])
+def test_a_rows_sums_never_read_past_the_rows_array(n_cols):
+    """The zeros after a vector's columns let a damping node's sum read on into the next node's
+    columns, never past the rows' array (a block's fine rows end where its buffer, or a mapped
+    file, may end): rows that are the start of a larger float32 array whose next rows are NaN give
+    the rows' own sums (numpy, float64) in `add_rows` and `add_stencil_rows`, the last row read
+    too.  The widths: 32 for 10 columns (more than two nodes' columns: each node reads its own),
+    32 for 12 and 64 for 45 (within two: all but a row's last node read on)."""
+    from app.physics.rowdot import add_rows, add_stencil_rows
+
+    rng = np.random.default_rng(n_cols)
+    n_rows, n_p = 5, 3
+    blocks = []
+    for _ in range(4):
+        big = np.full((n_rows + 2, n_p, n_cols), np.nan, dtype=np.float32)
+        big[:n_rows] = rng.standard_normal((n_rows, n_p, n_cols))
+        blocks.append(big[:n_rows])  # C-contiguous, NaN right after it
+    z = rng.standard_normal((4, n_p, n_cols)).astype(np.float32)
+    wide = np.zeros((4, n_p, vector_width(n_cols)), dtype=np.float32)
+    wide[:, :, :n_cols] = z
+    starts, stops = np.array([0, 3]), np.array([2, n_rows])
+    rows = np.r_[0:2, 3:n_rows]
+    exact = [
+        np.einsum("rpc,pc->pr", b[rows].astype(np.float64), zk.astype(np.float64))
+        for b, zk in zip(blocks, z, strict=True)
+    ]
+    tol = 1e-5 * max(np.abs(e).max() for e in exact)
+    out = np.zeros((n_p, len(rows)))
+    add_rows(blocks[0], wide[0], 1.0, starts, stops, out, 0)
+    np.testing.assert_allclose(out, exact[0], rtol=0, atol=tol)
+    weights = np.array([0.25, -0.5, 1.0, 0.75])
+    out = np.zeros((n_p, len(rows)))
+    add_stencil_rows(blocks, wide, weights, starts, stops, out, 0)
+    np.testing.assert_allclose(
+        out, sum(w * e for w, e in zip(weights, exact, strict=True)), rtol=0, atol=4 * tol
+    )
+
+
+def test_a_nonzero_anywhere_after_a_vectors_columns_is_refused():
+    """The check of a query vector's zeros looks at every damping node, every block of a stencil
+    and every column after the rows' own, the first of them included (a node's sum multiplies it
+    with the next node's first column): a single nonzero at any of those places is refused by
+    `add_rows` and `add_stencil_rows`."""
+    from app.physics.rowdot import add_rows, add_stencil_rows
+
+    n_rows, n_p, n_cols = 3, 3, 45
+    width = vector_width(n_cols)
+    rows = [np.ones((n_rows, n_p, n_cols), np.int16) for _ in range(4)]
+    starts, stops = np.array([0]), np.array([n_rows])
+    for j in range(4):
+        for p in range(n_p):
+            for c in (n_cols, n_cols + 1, width - 2, width - 1):
+                z = np.zeros((4, n_p, width), np.float32)
+                z[j, p, c] = 1.0
+                out = np.zeros((n_p, n_rows))
+                with pytest.raises(ValueError, match="must be zero"):
+                    add_stencil_rows(rows, z, np.ones(4), starts, stops, out, 0)
+                if j == 0:
+                    with pytest.raises(ValueError, match="must be zero"):
+                        add_rows(rows[0], z[0], 1.0, starts, stops, out, 0)
+
+
+@pytest.mark.parametrize("codec", ["int16", "float32"])
+def test_ranges_that_end_or_start_at_the_cut_are_read_where_their_rows_are(codec):
+    """A split block's row ranges against numpy (the decoded block's rows, float64), as the whole
+    block reads them: coarse ranges ending at the last coarse row, fine ranges starting at the
+    first fine row (a query's coarse-only and fine-only reads), both in one call, and none (nothing
+    added); a range across the cut, by a single row either way, is refused."""
+    rng = np.random.default_rng(41)
+    n_p, n_rows, n_cols, n_coarse = 3, 40, 13, 15
+    moment = rng.normal(size=(n_p, n_rows, n_cols)) * rng.uniform(0.1, 10, size=(1, 1, n_cols))
+    entry = np.zeros((n_p, 2, 2), np.float32)
+    stored = encode_block(ResponseBlock(0, 70.0, moment.astype(np.float32), entry), codec)
+    whole, split = decode_block(stored), decode_split_block(stored, n_coarse)
+    z = rng.normal(size=(n_p, n_cols)).astype(np.float32)
+    for starts, stops in (
+        ([0, 9], [4, 15]),
+        ([14], [15]),
+        ([15], [16]),
+        ([15, 30], [21, 40]),
+        ([16], [40]),
+        ([3, 15], [15, 20]),
+        ([], []),
+    ):
+        a, b = np.array(starts, dtype=np.int64), np.array(stops, dtype=np.int64)
+        rows = np.array([r for i, j in zip(starts, stops, strict=True) for r in range(i, j)], dtype=np.int64)
+        expected = np.einsum("prc,pc->pr", whole.moment[:, rows].astype(np.float64), z)
+        for block, zb in ((whole, z), (split, np.multiply(split.scale, z, dtype=np.float32))):
+            out = np.full((n_p, 1 + len(rows)), 5.0)
+            block.add_rows(a, b, zb, 1.0, out, offset=1)
+            np.testing.assert_array_equal(out[:, :1], 5.0)  # before the offset: untouched
+            np.testing.assert_allclose(
+                out[:, 1:] - 5.0, expected, rtol=1e-5, atol=1e-5 * np.abs(expected).max(initial=1.0)
+            )
+    for starts, stops in (([14], [16]), ([10], [16]), ([14], [20]), ([0, 14], [3, 16])):
+        with pytest.raises(ValueError, match="straddles"):
+            split.add_rows(np.array(starts), np.array(stops), z, 1.0, np.zeros((n_p, 10)))

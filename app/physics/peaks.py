@@ -252,7 +252,10 @@ def peak_histories(
     `app.physics.responses.stencil_vectors`), the `hot_ranges` they make hot, and those ranges'
     fine rows (``f0..f3``: the fine rows from ``bounds[0]`` on, row-major).  Returns (P, rows) and
     the rows' indices, coarse first.  The row sums are `app.physics.rowdot`'s loops: a block alone
-    reads as `_add_rows` does, a stencil as `_add_stencil_rows`."""
+    reads as `_add_rows` does, a stencil as `_add_stencil_rows`.  They are compiled into this
+    function, and numba's cache checks only this file's timestamp: after editing rowdot.py in a
+    work tree, delete ``app/physics/__pycache__/peaks.*`` (a fresh checkout or install has no cache
+    to go stale)."""
     n_coarse, n_p = c0.shape[0], c0.shape[1]
     first = np.zeros(1, dtype=np.int64)
     last = np.full(1, n_coarse, dtype=np.int64)
