@@ -199,6 +199,29 @@ def test_the_planned_block_file_is_the_written_ones_size_for_any_vehicle(tmp_pat
     assert planned_file_bytes(lay, grid) == block_file_bytes(block) < size
 
 
+def _assert_wide_sums(blocks, z, wide, starts, stops, rows, rel, of_largest=False) -> np.ndarray:
+    """`add_rows` (the first block) and `add_stencil_rows` (all four) with the wide vector against
+    numpy in float64 with the vector ``z`` of the rows' own width; the stencil's weights back."""
+    from app.physics.rowdot import add_rows, add_stencil_rows
+
+    n_p = z.shape[1]
+    exact = [
+        np.einsum("rpc,pc->pr", b[rows].astype(np.float64), zk.astype(np.float64))
+        for b, zk in zip(blocks, z, strict=True)
+    ]
+    tol = rel * (max(np.abs(e).max() for e in exact) if of_largest else np.abs(exact[0]).max())
+    out = np.zeros((n_p, len(rows)))
+    add_rows(blocks[0], wide[0], 1.0, starts, stops, out, 0)
+    np.testing.assert_allclose(out, exact[0], rtol=0, atol=tol)
+    weights = np.array([0.25, -0.5, 1.0, 0.75])
+    out = np.zeros((n_p, len(rows)))
+    add_stencil_rows(blocks, wide, weights, starts, stops, out, 0)
+    np.testing.assert_allclose(
+        out, sum(w * e for w, e in zip(weights, exact, strict=True)), rtol=0, atol=4 * tol
+    )
+    return weights
+
+
 @pytest.mark.parametrize("n_cols", [45, 64, 70])
 def test_a_vector_with_zeros_after_the_columns_gives_the_rows_sums(n_cols):
     """A query vector `vector_width` wide (zeros after the columns): the sum of each damping node
@@ -216,22 +239,8 @@ def test_a_vector_with_zeros_after_the_columns_gives_the_rows_sums(n_cols):
     z = rng.standard_normal((4, n_p, n_cols)).astype(np.float32)
     wide = np.zeros((4, n_p, vector_width(n_cols)), dtype=np.float32)
     wide[:, :, :n_cols] = z
-    starts, stops = np.array([0, 5]), np.array([3, 9])
-    rows = np.r_[0:3, 5:9]
-    exact = [
-        np.einsum("rpc,pc->pr", b[rows].astype(np.float64), zk.astype(np.float64))
-        for b, zk in zip(blocks, z, strict=True)
-    ]
-    tol = 2e-6 * np.abs(exact[0]).max()
-    out = np.zeros((n_p, len(rows)))
-    add_rows(blocks[0], wide[0], 1.0, starts, stops, out, 0)
-    np.testing.assert_allclose(out, exact[0], rtol=0, atol=tol)
-    weights = np.array([0.25, -0.5, 1.0, 0.75])
-    out = np.zeros((n_p, len(rows)))
-    add_stencil_rows(blocks, wide, weights, starts, stops, out, 0)
-    np.testing.assert_allclose(
-        out, sum(w * e for w, e in zip(weights, exact, strict=True)), rtol=0, atol=4 * tol
-    )
+    starts, stops, rows = np.array([0, 5]), np.array([3, 9]), np.r_[0:3, 5:9]
+    weights = _assert_wide_sums(blocks, z, wide, starts, stops, rows, 2e-6)
     if vector_width(n_cols) > n_cols:
         bad = wide.copy()
         bad[:, :, -1] = 1.0
@@ -256,7 +265,6 @@ def test_a_rows_sums_never_read_past_the_rows_array(n_cols):
     the rows' own sums (numpy, float64) in `add_rows` and `add_stencil_rows`, the last row read
     too.  The widths: 32 for 10 columns (more than two nodes' columns: each node reads its own),
     32 for 12 and 64 for 45 (within two: all but a row's last node read on)."""
-    from app.physics.rowdot import add_rows, add_stencil_rows
 
     rng = np.random.default_rng(n_cols)
     n_rows, n_p = 5, 3
@@ -269,21 +277,7 @@ def test_a_rows_sums_never_read_past_the_rows_array(n_cols):
     wide = np.zeros((4, n_p, vector_width(n_cols)), dtype=np.float32)
     wide[:, :, :n_cols] = z
     starts, stops = np.array([0, 3]), np.array([2, n_rows])
-    rows = np.r_[0:2, 3:n_rows]
-    exact = [
-        np.einsum("rpc,pc->pr", b[rows].astype(np.float64), zk.astype(np.float64))
-        for b, zk in zip(blocks, z, strict=True)
-    ]
-    tol = 1e-5 * max(np.abs(e).max() for e in exact)
-    out = np.zeros((n_p, len(rows)))
-    add_rows(blocks[0], wide[0], 1.0, starts, stops, out, 0)
-    np.testing.assert_allclose(out, exact[0], rtol=0, atol=tol)
-    weights = np.array([0.25, -0.5, 1.0, 0.75])
-    out = np.zeros((n_p, len(rows)))
-    add_stencil_rows(blocks, wide, weights, starts, stops, out, 0)
-    np.testing.assert_allclose(
-        out, sum(w * e for w, e in zip(weights, exact, strict=True)), rtol=0, atol=4 * tol
-    )
+    _assert_wide_sums(blocks, z, wide, starts, stops, np.r_[0:2, 3:n_rows], 1e-5, of_largest=True)
 
 
 def test_a_nonzero_anywhere_after_a_vectors_columns_is_refused():

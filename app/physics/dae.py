@@ -554,9 +554,8 @@ def warm_up() -> None:
                     scale.flags.writeable = scale_writeable
                     one = np.zeros(1, np.float32)
                     rowdot.query_vectors((entry.reshape(1, 1, 1),) * 4, (scale,) * 4, one, 0, 1)
-    peaks.hot_ranges(out, out, 0.0, np.zeros(3, dtype=np.int64))
+    # hot_ranges and rows_that_count run inside peak_histories and curve_and_optimum only
     H = np.zeros((1, 1, 1))
-    peaks.rows_that_count(H, np.ones(1, dtype=bool), 0.0, 0.0)
     c = np.array([5.0, 6.0])
     for writeable in (True, False):  # a sent profile's window rows; the layout's whole window
         window = np.ones(1, dtype=bool)
