@@ -75,14 +75,14 @@ def list_bridges(
     *, session: Session, limit: int, offset: int, name: str | None = None
 ) -> tuple[list[BridgeRow], int]:
     """A page of bridges, oldest first; ``name``: only those whose name holds it, in any case
-    (``%`` and ``_`` in it are plain characters, not patterns; case folded as Python's
-    ``str.lower``, PostgreSQL's ``lower`` on PostgreSQL)."""
+    (``%`` and ``_`` in it are plain characters, not patterns; case folded by Python's
+    ``str.casefold`` on both sides: the stored side is ``name_folded``, indexed, a trigram index on
+    PostgreSQL)."""
     where = []
     if name:
-        escaped = name.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_")
-        # SQLite's own lower() folds ASCII only: app.db gives its connections Python's
-        lower = func.unicode_lower if session.get_bind().dialect.name == "sqlite" else func.lower
-        where.append(lower(BridgeRow.name).like(f"%{escaped.lower()}%", escape="\\"))
+        folded = name.casefold()
+        escaped = folded.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_")
+        where.append(BridgeRow.name_folded.like(f"%{escaped}%", escape="\\"))
     total = session.scalar(select(func.count()).select_from(BridgeRow).where(*where)) or 0
     items = session.scalars(
         select(BridgeRow)

@@ -23,7 +23,7 @@ from sqlalchemy import (
     UniqueConstraint,
     text,
 )
-from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, validates
 
 NAMING = {
     "ix": "ix_%(column_0_label)s",
@@ -51,6 +51,9 @@ class BridgeRow(Base):
 
     id: Mapped[str] = mapped_column(String(40), primary_key=True, default=lambda: new_id("br"))
     name: Mapped[str] = mapped_column(String(200))
+    # ``name.casefold()``, kept beside it (app.catalog) so a name search reads an index: a trigram
+    # one on PostgreSQL (migration 0008)
+    name_folded: Mapped[str] = mapped_column(String(200))
     span_m: Mapped[float] = mapped_column(Float)
     first_frequency_hz: Mapped[float | None] = mapped_column(Float, nullable=True)
     flexural_rigidity_n_m2: Mapped[float | None] = mapped_column(Float, nullable=True)
@@ -70,7 +73,20 @@ class BridgeRow(Base):
     end_lon: Mapped[float | None] = mapped_column(Float, nullable=True)
     road: Mapped[str | None] = mapped_column(String(200), nullable=True)
 
-    __table_args__ = (Index("ix_bridges_start", "start_lat", "start_lon"),)
+    __table_args__ = (
+        Index("ix_bridges_start", "start_lat", "start_lon"),
+        Index(
+            "ix_bridges_name_folded",
+            "name_folded",
+            postgresql_using="gin",
+            postgresql_ops={"name_folded": "gin_trgm_ops"},
+        ),
+    )
+
+    @validates("name")
+    def _fold_name(self, _key: str, name: str) -> str:
+        self.name_folded = name.casefold()
+        return name
 
     @property
     def speed_band_kmh(self) -> dict[str, float] | None:
@@ -156,6 +172,10 @@ class ResponseBlockRecord(Base):
     speed_index: Mapped[int] = mapped_column(Integer)
     data: Mapped[bytes] = mapped_column(LargeBinary)
     sha256: Mapped[str] = mapped_column(String(64))
+    # SHA-256 of the block's file payload in a host's cache (app.blockstore): a mapped file is
+    # checked against this, never against a digest the file carries.  NULL until a process has
+    # made the file from ``data`` checked against ``sha256`` (rows stored before migration 0008)
+    file_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 
@@ -191,11 +211,13 @@ class Job(Base):
             postgresql_where=text("state IN ('queued', 'running')"),
         ),
         Index("ix_jobs_state_created", "state", "created_at"),
+        Index("ix_jobs_api_key_state", "api_key_id", "state"),
     )
 
     id: Mapped[str] = mapped_column(String(40), primary_key=True, default=lambda: new_id("job"))
     request_key: Mapped[str] = mapped_column(String(64))
     set_id: Mapped[str] = mapped_column(ForeignKey("response_sets.id", ondelete="CASCADE"), index=True)
+    # queued, running, done, failed or cancelled
     state: Mapped[str] = mapped_column(String(10), default="queued")
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
@@ -205,6 +227,8 @@ class Job(Base):
     started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     heartbeat_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    # the key that queued it (None: the command line, the environment's admin key, or before 0008)
+    api_key_id: Mapped[str | None] = mapped_column(String(40), nullable=True)
 
 
 class ApiKey(Base):
@@ -233,6 +257,7 @@ class CampaignRow(Base):
 
     id: Mapped[str] = mapped_column(String(40), primary_key=True, default=lambda: new_id("cp"))
     request: Mapped[dict[str, Any]] = mapped_column(JSON)
+    api_key_id: Mapped[str | None] = mapped_column(String(40), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 

@@ -30,7 +30,7 @@ GRID = ResponseGrid(speed_min_kmh=80.0, speed_max_kmh=82.0, n_speeds=3, n_dampin
 
 def test_migrations_build_exactly_the_models(empty_db_url):
     upgrade(empty_db_url)
-    assert current_revision(empty_db_url) == head_revision() == "0007"
+    assert current_revision(empty_db_url) == head_revision() == "0008"
     with get_engine(empty_db_url).connect() as connection:
         diff = compare_metadata(MigrationContext.configure(connection), Base.metadata)
     assert diff == [], diff
