@@ -8,15 +8,25 @@ host's cache directory; every process then maps that file read-only, so the OS p
 tmpfs) holds one copy for all of them and a query decodes nothing.
 
 Files.  ``<dir>/<set id>/<speed index>-<first 16 hex of the block's SHA-256>.blk``: a header (magic,
-length, JSON: set, node, speed, each array's dtype and shape, the CRC-32 of the payload) and the
-payload, the arrays of `app.physics.responses.SplitBlock` (coarse and fine rows row-major, int16
-as stored, their scales, the entry states ramp-major), each 64-byte aligned: 3.0 MiB for a
-block that decodes to 5.7 MiB.
+length, JSON: set, node, speed, each array's dtype and shape) and the payload, the arrays of
+`app.physics.responses.SplitBlock` (coarse and fine rows row-major, int16 as stored, their scales,
+the entry states ramp-major), each 64-byte aligned: 3.0 MiB for a block that decodes to 5.7 MiB.
 A file is written to a temporary name and renamed into place, so a reader sees a whole file or
 none.  Its name carries the stored block's digest, so a file made from other bytes (a block
-recomputed by a resumed job) is never taken for this one; each process checks a file's header and
-CRC-32 when it first maps it, and a file that fails is deleted and made again from the database:
-never served.  A lost directory is rebuilt the same way.
+recomputed by a resumed job) is never taken for this one.
+
+Trust.  The directory is this service user's own, 0700, checked before use (app.cachedir); its
+files are made 0600 and opened with ``O_NOFOLLOW`` (blocks, locks, temporary files), and a file
+not owned by this user, or readable by others, is refused.  Nothing in a file vouches for
+itself: the SHA-256 of the whole file is kept in the database beside the block
+(``response_blocks.file_sha256``), written by the process that made the file from the block's
+stored bytes after checking those against their own SHA-256.  Each process checks a file against
+that digest when it first maps it (read with read(), not through the mapping: the check must not
+make the block resident in this process), and a file that fails is deleted and made again from the
+database: never served.  A block whose file digest the database does not hold yet is read from the
+database, checked, and its file made (and the digest stored) by this process.  So every block a
+query reads, and every history made from one (app.histories), comes from bytes this process
+checked against a digest from the database.  A lost directory is rebuilt under the same checks.
 
 Bounds.  ``max_bytes`` (BFD_CACHE_BYTES) bounds the block files of the directory, all processes
 together (least recently used files deleted first; a process touches a file's mtime when it maps
@@ -24,8 +34,8 @@ it and at most every `TOUCH_EVERY_S` while it reads it).  ``max_mapped_bytes``
 (BFD_CACHE_MAPPED_BYTES) bounds what each process keeps mapped, so its share of the page cache (its
 PSS) stays bounded however many bridges it serves; a block let go is mapped again from its file in
 tens of microseconds.  A mapped file that another process deleted stays valid for the process that
-maps it until that process lets it go (Linux keeps the inode).  A process checks a file's CRC-32
-once per file (device, inode, size): files are only ever replaced whole, under a new inode.
+maps it until that process lets it go (Linux keeps the inode).  A process checks a file once per
+file (device, inode, size) and digest: files are only ever replaced whole, under a new inode.
 
 Concurrency.  Two requests for the same missing block load it once (a lock per block, taken in
 node order so that requests for overlapping stencils cannot deadlock, and a file lock beside the
@@ -36,17 +46,20 @@ bridge does not hold up the queries to blocks already mapped.
 
 from __future__ import annotations
 
+import errno
 import fcntl
+import hashlib
+import hmac
 import json
 import logging
 import math
 import mmap
 import os
 import secrets
+import stat
 import struct
 import threading
 import time
-import zlib
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -56,9 +69,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select
+from sqlalchemy import select, update
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
+from app.cachedir import CacheDirectory, UntrustedDirectory, trusted_directory
 from app.models import ResponseBlockRecord, ResponseSetRecord
 from app.physics.response_codec import (
     ResponseFormatError,
@@ -78,9 +93,10 @@ from app.precompute import CorruptedSet, SetTooLarge, intact
 
 log = logging.getLogger(__name__)
 
-# 1: the decoded float32 block; 2: coarse rows float32, damping-major (files of either are refused,
-# then replaced)
-MAGIC = b"BFDBLK3\n"
+# 1: the decoded float32 block; 2: coarse rows float32, damping-major; 3: a CRC-32 in the header
+# (files of any are refused, then replaced).  A new format makes files whose digests differ from
+# the database's: the first process to read each block stores the new digest (`_load`)
+MAGIC = b"BFDBLK4\n"
 _LENGTH = struct.Struct("<Q")
 ALIGN = 64
 SUFFIX = ".blk"
@@ -93,7 +109,7 @@ EVICT_TO = 0.9
 LOADS_AT_ONCE = 2
 # set headers (grid, layout, block digests) a process remembers: a few kB each
 HEADERS_KEPT = 4096
-# file identities a process remembers as checked (a few tens of bytes each)
+# files a process remembers as checked (a few hundred bytes each)
 CHECKED_KEPT = 100_000
 
 Opener = Callable[[], AbstractContextManager[Session]]
@@ -104,6 +120,8 @@ def _align(n: int) -> int:
 
 
 _ARRAYS = ("coarse", "fine", "scale", "entry_by_ramp")
+_OPEN_READ = os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC
+_OPEN_NEW = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
 
 
 def block_file_bytes(block: SplitBlock) -> int:
@@ -123,14 +141,13 @@ def planned_file_bytes(layout: ResponseLayout, grid: ResponseGrid) -> int:
     )
 
 
-def write_block_file(path: Path, set_id: str, sha256: str, block: SplitBlock) -> int:
-    """Write ``block`` to ``path`` atomically (temporary file, then rename); its size in bytes."""
+def write_block_file(path: Path, set_id: str, sha256: str, block: SplitBlock) -> tuple[int, str]:
+    """Write ``block`` to ``path`` atomically (a temporary file made 0600, then renamed), in a
+    directory ``path.parent`` made 0700 if missing; the file's size in bytes and the SHA-256 of all
+    its bytes (what a reader checks it against: `map_block_file`)."""
     arrays = [getattr(block, name) for name in _ARRAYS]
     pads = [b"\0" * (_align(a.nbytes) - a.nbytes) for a in arrays]
     pieces = [np.ascontiguousarray(a).data for a in arrays]
-    crc = 0
-    for piece, pad in zip(pieces, pads, strict=True):
-        crc = zlib.crc32(pad, zlib.crc32(piece, crc))
     header = json.dumps(
         {
             "set_id": set_id,
@@ -138,23 +155,38 @@ def write_block_file(path: Path, set_id: str, sha256: str, block: SplitBlock) ->
             "speed_kmh": block.speed_kmh,
             "sha256": sha256,
             "arrays": [[name, a.dtype.str, list(a.shape)] for name, a in zip(_ARRAYS, arrays, strict=True)],
-            "crc32": crc,
         }
     ).encode()
     head = MAGIC + _LENGTH.pack(len(header)) + header
     head += b"\0" * (_align(len(head)) - len(head))
-    path.parent.mkdir(parents=True, exist_ok=True)
+    private_subdirectory(path.parent)
+    digest = hashlib.sha256(head)
     temporary = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}")
     try:
-        with open(temporary, "wb") as out:
+        with os.fdopen(os.open(temporary, _OPEN_NEW, 0o600), "wb") as out:
             out.write(head)
             for piece, pad in zip(pieces, pads, strict=True):
                 out.write(piece)
                 out.write(pad)
+                digest.update(piece)
+                digest.update(pad)
         os.replace(temporary, path)
     finally:
         temporary.unlink(missing_ok=True)
-    return len(head) + sum(a.nbytes + len(pad) for a, pad in zip(arrays, pads, strict=True))
+    size = len(head) + sum(a.nbytes + len(pad) for a, pad in zip(arrays, pads, strict=True))
+    return size, digest.hexdigest()
+
+
+def private_subdirectory(path: Path) -> None:
+    """``path`` a directory of this user's, 0700, no symbolic link: made so if missing (its parent
+    must exist: the store's root, itself checked); OSError if it is anything else."""
+    try:
+        os.mkdir(path, 0o700)
+    except FileExistsError:
+        pass
+    st = os.lstat(path)
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.geteuid() or stat.S_IMODE(st.st_mode) & 0o077:
+        raise OSError(errno.EPERM, "not a private directory of this service's", str(path))
 
 
 # what a file's arrays may be: anything else is not a file this build wrote
@@ -166,18 +198,31 @@ def map_block_file(
     set_id: str,
     speed_index: int,
     sha256: str,
-    skip_crc: Callable[[tuple[int, int, int]], bool] = lambda _: False,
+    file_sha256: str | None,
+    checked_before: Callable[[tuple[int, int, int]], bool] = lambda _: False,
 ) -> tuple[SplitBlock, tuple[int, int, int]]:
     """The block in ``path``, its arrays read-only views of the mapped file, and the file's
     identity (device, inode, size); `ResponseFormatError` if the file is not that block, whole and
-    unchanged (header, shapes, and the CRC-32 of the payload unless ``skip_crc(identity)``);
+    unchanged: not a regular file of this user's readable by it alone, its header or shapes not as
+    written, or its bytes' SHA-256 not ``file_sha256`` (the database's: `write_block_file` returns
+    it; None: nothing to check it against, refused) unless ``checked_before(identity)``;
     FileNotFoundError if there is none."""
-    with open(path, "rb") as f:
-        st = os.fstat(f.fileno())
+    fd = os.open(path, _OPEN_READ)
+    try:
+        st = os.fstat(fd)
         size, identity = st.st_size, (st.st_dev, st.st_ino, st.st_size)
+        if not stat.S_ISREG(st.st_mode) or st.st_uid != os.geteuid() or stat.S_IMODE(st.st_mode) & 0o077:
+            raise ResponseFormatError(f"block file {path.name} is not a private file of this service's")
         if size < len(MAGIC) + _LENGTH.size:
             raise ResponseFormatError(f"block file {path.name} is truncated ({size} bytes)")
-        view = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        if not checked_before(identity):
+            if file_sha256 is None or not hmac.compare_digest(_file_sha256(fd), file_sha256):
+                raise ResponseFormatError(
+                    f"block file {path.name} does not match the database's digest of it"
+                )
+        view = mmap.mmap(fd, 0, access=mmap.ACCESS_READ)
+    finally:
+        os.close(fd)
     if view[: len(MAGIC)] != MAGIC:
         raise ResponseFormatError(f"block file {path.name} is not a block file of this build")
     (n,) = _LENGTH.unpack_from(view, len(MAGIC))
@@ -185,7 +230,7 @@ def map_block_file(
     try:
         header = json.loads(view[start : start + n])
         specs = [(str(name), str(dtype), [int(v) for v in shape]) for name, dtype, shape in header["arrays"]]
-        crc, speed_kmh = int(header["crc32"]), float(header["speed_kmh"])
+        speed_kmh = float(header["speed_kmh"])
         same = (header["set_id"], int(header["speed_index"]), header["sha256"]) == (
             set_id,
             speed_index,
@@ -211,27 +256,27 @@ def map_block_file(
         at += _align(nbytes)
     if size != at:
         raise ResponseFormatError(f"block file {path.name} is {size} bytes, its header says otherwise")
-    if not skip_crc(identity) and _file_crc(path, offset) != crc:
-        raise ResponseFormatError(f"block file {path.name} fails its CRC-32")
     return SplitBlock(speed_index, speed_kmh, **arrays), identity
 
 
-def _file_crc(path: Path, offset: int) -> int:
-    """CRC-32 of the file from ``offset``, read with read() and not through the mapping: the
-    check must not make the whole block resident in this process (its PSS), only in the page
-    cache, where every process shares it."""
-    crc = 0
-    with open(path, "rb") as f:
-        f.seek(offset)
-        while chunk := f.read(1 << 20):
-            crc = zlib.crc32(chunk, crc)
-    return crc
+def _file_sha256(fd: int) -> str:
+    """SHA-256 of the open file, read with pread() and not through a mapping: the check must not
+    make the whole block resident in this process (its PSS), only in the page cache, where every
+    process shares it; and it reads the file that is then mapped, not whatever a path names."""
+    digest, at = hashlib.sha256(), 0
+    while chunk := os.pread(fd, 1 << 20, at):
+        digest.update(chunk)
+        at += len(chunk)
+    return digest.hexdigest()
 
 
 @dataclass(frozen=True)
 class _Header:
     rs: ResponseSet  # no blocks: grid, layout, M0, fingerprint, and the query helpers' cache
     digests: dict[int, str]  # speed index -> the stored block's SHA-256
+    # speed index -> its file's SHA-256, as the database holds it or this process made it (None: not
+    # known yet); changed under the store's lock
+    file_digests: dict[int, str | None]
     block_bytes: int
 
 
@@ -261,9 +306,10 @@ class _Mapped:
 class BlockStore:
     """Blocks of complete sets for the queries of one process, through the host's cache directory
     (module docstring).  ``open_session`` opens a unit of work on the database (for a block read
-    outside a request's session)."""
+    outside a request's session).  ``directory`` is checked (app.cachedir) before use, and again
+    (an lstat) before each cold read or write of a file; one that fails is not used (logged)."""
 
-    directory: Path
+    directory: Path | None  # None: no shared files, each block kept in this process's memory
     max_bytes: int
     open_session: Opener
     # what this process keeps mapped: its share of the page cache (PSS) is at most this
@@ -272,6 +318,10 @@ class BlockStore:
     counts: StoreCounts = field(default_factory=StoreCounts)
 
     def __post_init__(self) -> None:
+        self._root: CacheDirectory | None = None
+        if self.directory is not None:
+            self.directory = Path(os.path.abspath(self.directory))
+            self._root = self._trust(self.directory)
         self._lock = threading.Lock()
         self._maps: OrderedDict[tuple[str, int], _Mapped] = OrderedDict()
         self._mapped_bytes = 0
@@ -281,9 +331,9 @@ class BlockStore:
         self._pool = ThreadPoolExecutor(LOADS_AT_ONCE, thread_name_prefix="bfd-block-load")
         self._estimate = 0  # bytes of the directory: the last scan, plus this process's writes since
         self._scanned_at = -math.inf
-        # files this process has checked whole: (device, inode, size) -> path.  A file is written
-        # once and renamed into place, so another inode is another file, checked again
-        self._checked: OrderedDict[tuple[int, int, int], Path] = OrderedDict()
+        # files this process has checked whole: ((device, inode, size), the digest) -> path.  A file
+        # is written once and renamed into place, so another inode is another file, checked again
+        self._checked: OrderedDict[tuple[tuple[int, int, int], str], Path] = OrderedDict()
 
     # ---- what the queries use ----
 
@@ -366,6 +416,26 @@ class BlockStore:
     def directory_bytes(self) -> int:
         return sum(size for _, size, _ in self._files())
 
+    @staticmethod
+    def _trust(directory: Path) -> CacheDirectory | None:
+        try:
+            return trusted_directory(directory)
+        except UntrustedDirectory as exc:
+            log.warning("block cache: not using %s, keeping blocks in memory: %s", directory, exc)
+            return None
+
+    def _root_ok(self) -> bool:
+        """The directory is still the trusted one, or was lost and is made again (trusted)."""
+        root = self._root
+        if root is not None and root.still_trusted():
+            return True
+        if self.directory is None:
+            return False
+        again = self._trust(self.directory)
+        with self._lock:
+            self._root = again
+        return again is not None
+
     # ---- inside ----
 
     def _header(self, session: Session, set_id: str) -> _Header:
@@ -378,15 +448,16 @@ class BlockStore:
         if record is None:
             raise ResponseFormatError(f"response set {set_id} is gone")
         rs = response_set_from_header(json.loads(record.header))
-        digests = dict(
-            session.execute(
-                select(ResponseBlockRecord.speed_index, ResponseBlockRecord.sha256).where(
-                    ResponseBlockRecord.set_id == set_id
-                )
-            ).all()
-        )
+        rows = session.execute(
+            select(
+                ResponseBlockRecord.speed_index, ResponseBlockRecord.sha256, ResponseBlockRecord.file_sha256
+            ).where(ResponseBlockRecord.set_id == set_id)
+        ).all()
         header = _Header(
-            rs, {int(i): str(d) for i, d in digests.items()}, planned_file_bytes(rs.layout, rs.grid)
+            rs,
+            {int(i): str(d) for i, d, _ in rows},
+            {int(i): f for i, _, f in rows},
+            planned_file_bytes(rs.layout, rs.grid),
         )
         with self._lock:
             self.counts.headers += 1
@@ -420,17 +491,30 @@ class BlockStore:
         gate.release()
 
     def _path(self, set_id: str, speed_index: int, sha256: str) -> Path:
+        assert self.directory is not None
         return self.directory / set_id / f"{speed_index:05d}-{sha256[:16]}{SUFFIX}"
 
     def _from_file(self, header: _Header, set_id: str, speed_index: int) -> bool:
+        """Map the node's file if there is one that matches the database's digest of it."""
         digest = header.digests.get(speed_index)
         if digest is None:
             raise CorruptedSet(
                 f"response set {set_id}, speed node {speed_index}: no stored block", set_id, speed_index
             )
+        with self._lock:
+            expected = header.file_digests.get(speed_index)
+        if expected is None or not self._root_ok():  # nothing to check a file against: none is used
+            return False
         path = self._path(set_id, speed_index, digest)
         try:
-            block, identity = map_block_file(path, set_id, speed_index, digest, skip_crc=self._checked_before)
+            block, identity = map_block_file(
+                path,
+                set_id,
+                speed_index,
+                digest,
+                expected,
+                checked_before=lambda identity: self._checked_before((identity, expected)),
+            )
             check_block_fits(header.rs, block)
         except (FileNotFoundError, NotADirectoryError):
             return False
@@ -441,7 +525,7 @@ class BlockStore:
             path.unlink(missing_ok=True)
             return False
         _touch(path)
-        self._remember_checked(identity, path)
+        self._remember_checked((identity, expected), path)
         self._keep(set_id, speed_index, block, path)
         return True
 
@@ -463,10 +547,15 @@ class BlockStore:
             future.result()  # the first failure (a CorruptedSet) is the request's
 
     def _load(self, session: Session, header: _Header, set_id: str, i: int) -> None:
-        with self._loads, _host_lock(self._path(set_id, i, header.digests.get(i, "")).with_suffix(".lock")):
-            # another process of the host may have written it while this one waited for the lock
-            if self._from_file(header, set_id, i):
-                return
+        on_disk = self.directory is not None and self._root_ok()
+        lock_path = self._path(set_id, i, header.digests.get(i, "")).with_suffix(".lock") if on_disk else None
+        with self._loads, _host_lock(lock_path) if lock_path else _no_lock():
+            # another process of the host may have written it (and stored its digest) while this
+            # one waited for the lock
+            if on_disk:
+                self._refresh_file_digest(session, header, set_id, i)
+                if self._from_file(header, set_id, i):
+                    return
             rows = _stored_blocks(session, set_id, [i])
             data, digest = (rows[0][1], rows[0][2]) if rows else (b"", "")
             try:
@@ -479,33 +568,80 @@ class BlockStore:
             except ResponseFormatError as exc:
                 raise CorruptedSet(f"response set {set_id}, speed node {i}: {exc}", set_id, i) from None
             del data
-            path = self._path(set_id, i, digest)
-            _drop_other_versions(path)
             with self._lock:
                 self.counts.db_blocks += 1
+            if not on_disk:  # said once, when the directory was refused
+                self._in_memory(set_id, i, block, None)
+                return
+            path = self._path(set_id, i, digest)
+            _drop_other_versions(path)
             try:
-                size = write_block_file(path, set_id, digest, block)
+                size, file_digest = write_block_file(path, set_id, digest, block)
             except OSError as exc:
                 # a full or read-only directory costs this process memory, not the answer
-                log.warning("serving block %s/%d from memory: its file cannot be written: %s", set_id, i, exc)
-                with self._lock:
-                    self.counts.files_unwritten += 1
-                self._keep(set_id, i, block, None)
+                self._in_memory(set_id, i, block, f"its file cannot be written: {exc}")
                 return
+            self._know_file_digest(header, set_id, i, digest, file_digest)
             self._evict_files(keep=path, incoming=size)
-            # written from checked bytes a moment ago: no need to read it back for its CRC
-            mapped, identity = map_block_file(path, set_id, i, digest, skip_crc=lambda _: True)
-            self._remember_checked(identity, path)
+            # written from checked bytes a moment ago, by this process: no need to read it back
+            mapped, identity = map_block_file(
+                path, set_id, i, digest, file_digest, checked_before=lambda _: True
+            )
+            self._remember_checked((identity, file_digest), path)
             self._keep(set_id, i, mapped, path)
 
-    def _checked_before(self, identity: tuple[int, int, int]) -> bool:
+    def _in_memory(self, set_id: str, i: int, block: SplitBlock, why: str | None) -> None:
+        if why is not None:
+            log.warning("serving block %s/%d from memory: %s", set_id, i, why)
         with self._lock:
-            return identity in self._checked
+            self.counts.files_unwritten += 1
+        self._keep(set_id, i, block, None)
 
-    def _remember_checked(self, identity: tuple[int, int, int], path: Path) -> None:
+    def _refresh_file_digest(self, session: Session, header: _Header, set_id: str, i: int) -> None:
+        """The node's file digest from the database when this process does not know it yet (another
+        process may have made the file and stored it since this process read the set's header)."""
         with self._lock:
-            self._checked[identity] = path
-            self._checked.move_to_end(identity)
+            if header.file_digests.get(i) is not None:
+                return
+        found = session.scalar(
+            select(ResponseBlockRecord.file_sha256).where(
+                ResponseBlockRecord.set_id == set_id, ResponseBlockRecord.speed_index == i
+            )
+        )
+        if found is not None:
+            with self._lock:
+                header.file_digests[i] = str(found)
+
+    def _know_file_digest(self, header: _Header, set_id: str, i: int, sha256: str, file_digest: str) -> None:
+        """Keep the digest of a file this process made, and store it for the other processes (once
+        per block and file format: a file made by another build gives another digest)."""
+        with self._lock:
+            known = header.file_digests.get(i)
+            header.file_digests[i] = file_digest
+        if known == file_digest:
+            return
+        try:
+            with self.open_session() as own:
+                own.execute(
+                    update(ResponseBlockRecord)
+                    .where(
+                        ResponseBlockRecord.set_id == set_id,
+                        ResponseBlockRecord.speed_index == i,
+                        ResponseBlockRecord.sha256 == sha256,
+                    )
+                    .values(file_sha256=file_digest)
+                )
+        except SQLAlchemyError as exc:  # the other processes read the block from the database once more
+            log.warning("block %s/%d: its file's digest not stored: %s", set_id, i, exc)
+
+    def _checked_before(self, key: tuple[tuple[int, int, int], str]) -> bool:
+        with self._lock:
+            return key in self._checked
+
+    def _remember_checked(self, key: tuple[tuple[int, int, int], str], path: Path) -> None:
+        with self._lock:
+            self._checked[key] = path
+            self._checked.move_to_end(key)
             while len(self._checked) > CHECKED_KEPT:
                 self._checked.popitem(last=False)
 
@@ -525,12 +661,14 @@ class BlockStore:
 
     def _files(self) -> Iterator[tuple[Path, int, float]]:
         """(path, size, mtime) of every block file of the directory."""
+        if self._root is None:
+            return
         try:
-            sets = list(os.scandir(self.directory))
+            sets = list(os.scandir(self._root.path))
         except OSError:  # none yet, or not a directory at all
             return
         for entry in sets:
-            if not entry.is_dir():
+            if not entry.is_dir(follow_symlinks=False):
                 continue
             try:
                 files = list(os.scandir(entry.path))
@@ -539,7 +677,7 @@ class BlockStore:
             for f in files:
                 if f.name.endswith(SUFFIX) and not f.name.startswith("."):
                     try:
-                        st = f.stat()
+                        st = f.stat(follow_symlinks=False)
                     except FileNotFoundError:
                         continue
                     yield Path(f.path), st.st_size, st.st_mtime
@@ -613,25 +751,33 @@ def _stored_blocks(session: Session, set_id: str, speed_indices: list[int]) -> l
 @contextmanager
 def _host_lock(path: Path) -> Iterator[None]:
     """An exclusive lock on ``path`` among the processes of a host (flock: per open file, so the
-    threads of one process, already serialised per block by the store, do not share it)."""
+    threads of one process, already serialised per block by the store, do not share it).  Made
+    0600, never through a symbolic link."""
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        f = open(path, "a")
+        private_subdirectory(path.parent)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
     except OSError as exc:  # no file to share then (see `BlockStore._load`): nothing to lock
         log.warning("no host lock for %s: %s", path.name, exc)
         yield
         return
-    with f:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
         try:
             yield
         finally:
-            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+@contextmanager
+def _no_lock() -> Iterator[None]:
+    yield
 
 
 def _touch(path: Path) -> None:
     try:
-        os.utime(path)
+        os.utime(path, follow_symlinks=False)
     except FileNotFoundError:
         pass
 

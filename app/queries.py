@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session
 
 from app.blockstore import BlockStore
 from app.cache import LruCache, TtlCache
+from app.cachedir import cache_directory
 from app.catalog import current_profile, current_profile_ref, get_bridge, get_profile, get_vehicle
 from app.db import session_for
 from app.errors import Invalid, NotPrecomputed
@@ -61,8 +62,9 @@ class Caches:
 
     @classmethod
     def for_settings(cls, settings: Settings) -> Caches:
+        directory = cache_directory(settings.cache_dir, settings.cache_name, settings.cache_bytes)
         store = BlockStore(
-            settings.block_cache_dir,
+            None if directory is None else directory.path,
             settings.cache_bytes,
             lambda: session_for(settings),
             max_mapped_bytes=settings.cache_mapped_bytes,

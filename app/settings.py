@@ -3,37 +3,13 @@
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 from functools import lru_cache
-from pathlib import Path
 from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from app.keys import is_burned
-
-SHM = Path("/dev/shm")
-
-
-def default_cache_dir(name: str, needed_bytes: int, shm: Path = SHM) -> Path:
-    """``shm/bfd-blocks/name`` (a tmpfs) when it is there already, or when ``shm`` is writable
-    and has room for ``needed_bytes``; else the same under the system's temporary directory.
-    Block files are written at every cold read and rebuilt from the database when lost, so a disk
-    buys them nothing: measured on this project's 2-core machine, writing a 5.7 MiB block took
-    10 ms to ext4 and 1.8 ms to tmpfs (benchmarks/network.py --only profile).  Docker's /dev/shm
-    is 64 MiB unless the container says otherwise: too small, so not taken."""
-    in_memory = shm / "bfd-blocks" / name
-    if in_memory.is_dir():  # a full cache leaves little room: still this one
-        return in_memory
-    try:
-        room = os.statvfs(shm)
-    except OSError:
-        room = None
-    if room is not None and os.access(shm, os.W_OK) and room.f_bavail * room.f_frsize >= needed_bytes:
-        return in_memory
-    return Path(tempfile.gettempdir()) / "bfd-blocks" / name
 
 
 class Settings(BaseSettings):
@@ -59,8 +35,9 @@ class Settings(BaseSettings):
     worker_jobs: int = Field(default=2, ge=1, le=64)
     # the response blocks a host keeps for its queries: the block files of cache_dir, all
     # API processes together (and, apart, what each process maps); see app/blockstore.py.  The
-    # directory defaults to one per database, in memory (/dev/shm) where it has room for
-    # cache_bytes, else under the system's temporary directory
+    # directory defaults to one per database and user, in memory where it has room for
+    # cache_bytes, else under the system's temporary directory; it is used only when no other
+    # account can write or read it (app/cachedir.py)
     cache_bytes: int = Field(default=2 * 2**30, ge=0)
     cache_dir: str | None = None
     # what each API process keeps mapped of those files (its PSS share of the page cache)
@@ -110,11 +87,9 @@ class Settings(BaseSettings):
     body_timeout_s: float = Field(default=30.0, gt=0, le=3600)
 
     @property
-    def block_cache_dir(self) -> Path:
-        if self.cache_dir:
-            return Path(self.cache_dir)
-        database = hashlib.sha256(self.database_url.encode()).hexdigest()[:16]
-        return default_cache_dir(database, self.cache_bytes)
+    def cache_name(self) -> str:
+        """The default block-cache directory's name: one per database (app.cachedir)."""
+        return hashlib.sha256(self.database_url.encode()).hexdigest()[:16]
 
     @property
     def cors_origin_list(self) -> list[str]:

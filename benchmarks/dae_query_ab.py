@@ -128,10 +128,10 @@ def mapped_set(whole, folder: Path):
     blocks = []
     for b in whole.blocks:
         path = folder / f"{b.speed_index}.blk"
-        write_block_file(
+        _, file_sha256 = write_block_file(
             path, "ab", "cd", decode_split_block(encode_block(b, "int16"), whole.layout.n_coarse)
         )
-        blocks.append(map_block_file(path, "ab", b.speed_index, "cd")[0])
+        blocks.append(map_block_file(path, "ab", b.speed_index, "cd", file_sha256)[0])
     return type(whole)(
         *(whole.grid, whole.layout, whole.m0_nm, whole.vehicle_name, whole.model_fingerprint), tuple(blocks)
     )

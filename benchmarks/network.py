@@ -50,6 +50,7 @@ from api_load import ADMIN, figures, start_server, wrk
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
+from app.cachedir import default_candidates, trusted_directory
 from app.catalog import add_profile, create_bridge, ensure_presets
 from app.db import get_engine, session_scope
 from app.inputs import BridgeIn, SpeedRange
@@ -57,7 +58,7 @@ from app.migrate import upgrade
 from app.models import new_id
 from app.physics.synthesis import synthesize_profile
 from app.precompute import DEFAULT_SPEED_RANGE_KMH, precompute_grid, request_precompute
-from app.settings import Settings, default_cache_dir
+from app.settings import Settings
 from tests.support.databases import PG_URL
 from workers.runner import run as run_worker
 
@@ -672,8 +673,8 @@ def simulate_traffic(url: str, n_bridges: int, rate: int, seconds: int, cache_gi
 def cold_profile(url: str, ids: list[str], n_sets: int = 20) -> None:
     """What one cold block costs, step by step, with the store's own functions, the cache
     directory in memory (/dev/shm) and on the disk of the system's temporary directory."""
-    memory = default_cache_dir("x", 2**30).parent  # /dev/shm's, where it has a GiB free
-    memory.mkdir(parents=True, exist_ok=True)
+    memory = trusted_directory(default_candidates("x", 2**30)[0].parent).path  # in memory, if it has a GiB
+
     dirs = [Path(tempfile.mkdtemp(prefix="bfd-network-", dir=d)) for d in (memory, None)]
     try:
         for where, directory in zip(("in memory", "on disk"), dirs, strict=True):
@@ -687,13 +688,21 @@ def _cold_profile(url: str, ids: list[str], work: Path, where: str, n_sets: int)
     """(Wall time, this process alone; the database server's share of the fetch included.)"""
     import numpy as np
 
-    from app.blockstore import BlockStore, _file_crc, _stored_blocks, map_block_file, write_block_file
+    from app.blockstore import BlockStore, _file_sha256, _stored_blocks, map_block_file, write_block_file
     from app.physics.response_codec import decode_split_block
     from app.precompute import intact
 
     steps: dict[str, list[float]] = {
         k: []
-        for k in ("set header", "fetch", "sha-256", "decode", "write file", "map", "crc-32 (2nd process)")
+        for k in (
+            "set header",
+            "fetch",
+            "sha-256",
+            "decode",
+            "write file",
+            "map",
+            "file sha-256 (2nd process)",
+        )
     }
     ensure1: list[float] = []
     ensure4: list[float] = []
@@ -720,14 +729,18 @@ def _cold_profile(url: str, ids: list[str], work: Path, where: str, n_sets: int)
             steps["decode"].append(time.perf_counter() - t)
             path = work / f"profile-{k}.blk"
             t = time.perf_counter()
-            write_block_file(path, set_id, digest, block)
+            _, file_digest = write_block_file(path, set_id, digest, block)
             steps["write file"].append(time.perf_counter() - t)
             t = time.perf_counter()
-            map_block_file(path, set_id, i, digest, skip_crc=lambda _: True)
+            map_block_file(path, set_id, i, digest, file_digest, checked_before=lambda _: True)
             steps["map"].append(time.perf_counter() - t)
             t = time.perf_counter()
-            _file_crc(path, 0)
-            steps["crc-32 (2nd process)"].append(time.perf_counter() - t)
+            fd = os.open(path, os.O_RDONLY)
+            try:
+                _file_sha256(fd)
+            finally:
+                os.close(fd)
+            steps["file sha-256 (2nd process)"].append(time.perf_counter() - t)
             # the store's whole path, other nodes of the same set (its header known)
             others = [j for j in range(n) if j != i]
             t = time.perf_counter()
@@ -742,8 +755,8 @@ def _cold_profile(url: str, ids: list[str], work: Path, where: str, n_sets: int)
     )
     for name, values in steps.items():
         print(f"  {name}: {1e3 * percentile(values, 50):.1f} ms (max {1e3 * max(values):.1f})")
-    total = sum(percentile(v, 50) for name, v in steps.items() if name != "crc-32 (2nd process)")
-    print(f"  sum of the medians but the 2nd process's crc: {1e3 * total:.1f} ms")
+    total = sum(percentile(v, 50) for name, v in steps.items() if name != "file sha-256 (2nd process)")
+    print(f"  sum of the medians but the 2nd process's file check: {1e3 * total:.1f} ms")
     print(
         f"  BlockStore.ensure, header known: 1 block {1e3 * percentile(ensure1, 50):.1f} ms, "
         f"4 blocks {1e3 * percentile(ensure4, 50):.1f} ms (max {1e3 * max(ensure4):.1f})"
@@ -783,8 +796,8 @@ def main() -> None:
         f"({default_nodes} nodes of the same {per_block / 2**20:.2f} MiB: the slowest speed sizes a block)"
     )
     # where the service would put its cache directory (in memory, if /dev/shm has room)
-    root = default_cache_dir("x", args.cache_bytes).parent
-    root.mkdir(parents=True, exist_ok=True)
+    root = trusted_directory(default_candidates("x", args.cache_bytes)[0].parent).path
+
     work = Path(tempfile.mkdtemp(prefix="bfd-network-", dir=root))
     try:
         if "network" in only:

@@ -5,7 +5,7 @@ query whose blocks are mapped."""
 
 from __future__ import annotations
 
-import os
+import hashlib
 import shutil
 import threading
 from pathlib import Path
@@ -74,30 +74,35 @@ def test_a_block_file_round_trips_and_refuses_what_it_is_not(tmp_path):
         rng.normal(size=(3, 4, 6)).astype(np.float32),
     )
     path = tmp_path / "s" / f"00002-{'ab' * 8}{SUFFIX}"
-    size = write_block_file(path, "s", "ab" * 32, block)
+    size, file_sha256 = write_block_file(path, "s", "ab" * 32, block)
     assert size == path.stat().st_size and not [p for p in path.parent.iterdir() if p != path]
-    back, identity = map_block_file(path, "s", 2, "ab" * 32)
+    assert file_sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
+    back, identity = map_block_file(path, "s", 2, "ab" * 32, file_sha256)
     assert identity[2] == size
     for name in ("coarse", "fine", "scale", "entry_by_ramp"):
         np.testing.assert_array_equal(getattr(back, name), getattr(block, name))
         assert getattr(back, name).dtype == getattr(block, name).dtype
     assert (back.speed_index, back.speed_kmh) == (2, 81.5) and not back.fine.flags.writeable
     with pytest.raises(ResponseFormatError, match="another block"):
-        map_block_file(path, "s", 2, "cd" * 32)  # made from other stored bytes
+        map_block_file(path, "s", 2, "cd" * 32, file_sha256)  # made from other stored bytes
     with pytest.raises(ResponseFormatError, match="another block"):
-        map_block_file(path, "other-set", 2, "ab" * 32)
+        map_block_file(path, "other-set", 2, "ab" * 32, file_sha256)
+    with pytest.raises(ResponseFormatError, match="database's digest"):
+        map_block_file(path, "s", 2, "ab" * 32, None)  # nothing to check it against: refused
     data = bytearray(path.read_bytes())
     data[-(32 + 3)] ^= 0x10  # one bit of the entry array (288 bytes, then 32 of padding)
     path.write_bytes(bytes(data))
-    with pytest.raises(ResponseFormatError, match="CRC-32"):
-        map_block_file(path, "s", 2, "ab" * 32)
-    damaged, _ = map_block_file(path, "s", 2, "ab" * 32, skip_crc=lambda _: True)  # as asked
+    with pytest.raises(ResponseFormatError, match="database's digest"):
+        map_block_file(path, "s", 2, "ab" * 32, file_sha256)
+    damaged, _ = map_block_file(
+        path, "s", 2, "ab" * 32, file_sha256, checked_before=lambda _: True
+    )  # as asked
     assert not np.array_equal(damaged.entry, block.entry)
     path.write_bytes(bytes(data[:-8]))
     with pytest.raises(ResponseFormatError, match="bytes"):
-        map_block_file(path, "s", 2, "ab" * 32)
+        map_block_file(path, "s", 2, "ab" * 32, file_sha256, checked_before=lambda _: True)
     with pytest.raises(FileNotFoundError):
-        map_block_file(tmp_path / "none.blk", "s", 2, "ab" * 32)
+        map_block_file(tmp_path / "none.blk", "s", 2, "ab" * 32, file_sha256)
 
 
 @pytest.mark.parametrize("codec", ["int16", "float32"])
@@ -200,21 +205,23 @@ def test_a_damaged_foreign_or_lost_file_is_made_again_never_served(db_url, tmp_p
         assert (store.counts.files_replaced, store.counts.db_blocks - 3) == (replaced, reread)
         assert len(_files(host)) == 3
         for path in _files(host):  # every file is sound again
-            map_block_file(path, path.parent.name, int(path.name[:5]), _digest_of(api, path))
+            map_block_file(path, path.parent.name, int(path.name[:5]), *_digests_of(api, path))
 
 
-def _digest_of(api: TestClient, path: Path) -> str:
+def _digests_of(api: TestClient, path: Path) -> tuple[str, str]:
+    """The database's SHA-256 of the stored block whose file ``path`` is, and of the file."""
     from sqlalchemy import select
 
     from app.models import ResponseBlockRecord
 
     with session_for(api.app.state.settings) as session:
-        return session.scalars(
-            select(ResponseBlockRecord.sha256).where(
+        sha, file_sha = session.execute(
+            select(ResponseBlockRecord.sha256, ResponseBlockRecord.file_sha256).where(
                 ResponseBlockRecord.set_id == path.parent.name,
                 ResponseBlockRecord.speed_index == int(path.name[:5]),
             )
         ).one()
+        return sha, file_sha
 
 
 def test_requests_for_one_missing_block_read_it_once(db_url, tmp_path, monkeypatch):
@@ -414,7 +421,7 @@ def test_a_full_cache_is_not_scanned_again_at_every_block_written(tmp_path):
             np.zeros((2, 4, 2), np.float32),
         )
 
-    size = write_block_file(tmp_path / "probe.blk", "s", "ab" * 32, block(0))
+    size, _ = write_block_file(tmp_path / "probe.blk", "s", "ab" * 32, block(0))
     now = [0.0]
     store = BlockStore(tmp_path / "host", 20 * size, lambda: None, clock=lambda: now[0])  # type: ignore[arg-type,return-value]
     for i in range(200):
@@ -443,26 +450,3 @@ def test_a_cache_directory_that_cannot_be_written_costs_memory_not_the_answer(db
         assert shown.status_code == 200 and shown.json()["counts"]["files_unwritten"] == 3
     with _app(db_url, tmp_path / "host") as api:
         assert _ask(api, bridge_id, 81.3) == first
-
-
-def test_the_default_cache_directory_is_one_per_database_in_memory_where_it_has_room(monkeypatch, tmp_path):
-    import tempfile
-
-    from app.settings import default_cache_dir
-
-    monkeypatch.delenv("BFD_CACHE_DIR", raising=False)
-    a = Settings(database_url="sqlite:///a.sqlite3").block_cache_dir
-    b = Settings(database_url="sqlite:///b.sqlite3").block_cache_dir
-    assert a != b and a.parent == b.parent and a.parent.name == "bfd-blocks"
-    assert Settings(database_url="sqlite:///a.sqlite3", cache_dir=str(tmp_path)).block_cache_dir == tmp_path
-    # the rule itself, on a directory standing for /dev/shm
-    shm = tmp_path / "shm"
-    shm.mkdir()
-    room = os.statvfs(shm).f_bavail * os.statvfs(shm).f_frsize
-    assert default_cache_dir("db1", room // 2, shm) == shm / "bfd-blocks" / "db1"
-    elsewhere = Path(tempfile.gettempdir()) / "bfd-blocks" / "db1"
-    assert default_cache_dir("db1", room * 2, shm) == elsewhere  # no room: not in memory
-    assert default_cache_dir("db1", 1, tmp_path / "no-such-shm") == elsewhere
-    # a cache that filled its tmpfs stays where it is (it would be made again elsewhere)
-    (shm / "bfd-blocks" / "db1").mkdir(parents=True)
-    assert default_cache_dir("db1", room * 2, shm) == shm / "bfd-blocks" / "db1"

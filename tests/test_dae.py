@@ -532,8 +532,9 @@ whole = decode_set(Path({str(tmp_path / "set.bfdrs")!r}).read_bytes())
 mapped = []
 for b in whole.blocks:
     path = Path({str(tmp_path)!r}) / f"{{b.speed_index}}.blk"
-    write_block_file(path, "s", "d", decode_split_block(encode_block(b, "int16"), whole.layout.n_coarse))
-    mapped.append(map_block_file(path, "s", b.speed_index, "d")[0])
+    split = decode_split_block(encode_block(b, "int16"), whole.layout.n_coarse)
+    _, file_sha256 = write_block_file(path, "s", "d", split)
+    mapped.append(map_block_file(path, "s", b.speed_index, "d", file_sha256)[0])
 as_mapped = type(whole)(whole.grid, whole.layout, whole.m0_nm, whole.vehicle_name,
                         whole.model_fingerprint, tuple(mapped))
 profile = synthesize_profile(33.0, roughness="C", seed=3, x0_m=-21.0)  # as _road(3, "C")

@@ -168,8 +168,8 @@ def test_a_block_file_of_either_codec_maps_back_as_written(tmp_path, codec):
     entry = rng.normal(size=(3, 21, 4)).astype(np.float32)
     split = decode_split_block(encode_block(ResponseBlock(2, 81.5, moment, entry), codec), 11)
     path = tmp_path / "s" / "00002.blk"
-    write_block_file(path, "s", "ab" * 32, split)
-    back, _ = map_block_file(path, "s", 2, "ab" * 32)
+    _, file_sha256 = write_block_file(path, "s", "ab" * 32, split)
+    back, _ = map_block_file(path, "s", 2, "ab" * 32, file_sha256)
     for name in ("coarse", "fine", "scale", "entry_by_ramp"):
         assert getattr(back, name).dtype == getattr(split, name).dtype
         np.testing.assert_array_equal(getattr(back, name), getattr(split, name))
@@ -195,7 +195,7 @@ def test_the_planned_block_file_is_the_written_ones_size_for_any_vehicle(tmp_pat
         np.ones((p, c), np.float32),
         np.zeros((lay.n_ramps, p, lay.n_state), np.float32),
     )
-    size = write_block_file(tmp_path / "b.blk", "s", "d", block)
+    size, _ = write_block_file(tmp_path / "b.blk", "s", "d", block)
     assert planned_file_bytes(lay, grid) == block_file_bytes(block) < size
 
 

@@ -337,6 +337,12 @@ class ErrorOut(BaseModel):
     detail: str
     errors: list[dict[str, Any]] | None = None
     precompute: dict[str, Any] | None = Field(None, description="on 409: the request that would cover this")
+    error_count: int | None = Field(
+        None, description="an import's 422: how many errors in all (`errors` lists the first 100)"
+    )
+    external_id: str | None = Field(
+        None, description="an import's 409: the external_id another import added at the same time"
+    )
 
 
 class HealthOut(BaseModel):
@@ -346,7 +352,10 @@ class HealthOut(BaseModel):
 
 class BlockStoreOut(BaseModel):
     pid: int = Field(description="the API process that answered")
-    directory: str
+    directory: str | None = Field(
+        description="the host's trusted block-cache directory; null when none could be trusted "
+        "(the process then keeps the blocks it reads in its memory; its log says why)"
+    )
     max_bytes: int = Field(description="BFD_CACHE_BYTES: the directory's bound, and each process's mappings'")
     directory_bytes: int = Field(description="the block files on this host now, all processes together")
     mapped_bytes: int = Field(description="the blocks this process maps now")
@@ -415,8 +424,10 @@ class ImportOut(BaseModel):
     created: int
     updated: int
     errors: list[dict[str, Any]] = Field(
-        description="with partial=true, the records not stored: {row or feature, field, detail}"
+        description="with partial=true, the records not stored: {row or feature, field, detail}; the "
+        "first 100 errors"
     )
+    error_count: int = Field(0, description="the errors in all, of which `errors` lists the first 100")
 
 
 class CampaignIn(BaseModel):

@@ -26,7 +26,7 @@ def get_block_store(request: Request, _: AdminKey) -> BlockStoreOut:
     store: BlockStore = request.app.state.caches.blocks
     return BlockStoreOut(
         pid=os.getpid(),
-        directory=str(store.directory),
+        directory=None if store.directory is None else str(store.directory),
         max_bytes=store.max_bytes,
         directory_bytes=store.directory_bytes(),
         mapped_bytes=store.mapped_bytes,

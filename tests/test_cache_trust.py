@@ -1,0 +1,292 @@
+"""The host's block cache trusts nothing it did not make (app.cachedir, app.blockstore): a
+directory another account planted or can write is never used; files are private and never opened
+through a symbolic link; a block file is checked against the database's digest of it, never one it
+carries, so a forged file is neither served nor turned into stored histories."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import stat
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sqlalchemy import select, update
+
+import app.blockstore as blockstore
+import app.cachedir as cachedir
+from app.cachedir import UntrustedDirectory, cache_directory, default_candidates, trusted_directory
+from app.db import session_for
+from app.models import ProfileHistoryRecord, ResponseBlockRecord, ResponseSetRecord
+from app.physics.response_codec import decode_split_block, response_set_from_header
+from app.physics.responses import SplitBlock
+from app.settings import Settings
+from tests.support.seeding import seed_small_set
+from tests.test_blockstore import NODES, TRUCK, H, _app, _ask, _files
+
+NOBODY = 65534
+STORED_QUERY = {"vehicle_id": TRUCK, "speed_kmh": 81.3}  # the bridge's stored profile: its histories
+as_root = pytest.mark.skipif(os.geteuid() != 0, reason="another account's directory needs root to make")
+
+
+def _as_nobody(*command: str) -> None:
+    """``command`` run as another account of the host (the attacker)."""
+    subprocess.run(list(command), user=NOBODY, group=NOBODY, extra_groups=[], cwd="/", check=True)
+
+
+@pytest.fixture
+def sticky(tmp_path):
+    """A world-writable sticky directory that stands for /dev/shm or /tmp, reachable by others."""
+    path = Path(tempfile.mkdtemp(prefix="bfd-test-sticky-", dir="/tmp"))
+    path.chmod(0o1777)
+    yield path
+    subprocess.run(["rm", "-rf", str(path)], check=False)
+
+
+def _forge(db_url: str, target: Path) -> None:
+    """What the attacker did: the node's file rewritten whole and self-consistent (the store's own
+    writer, so every check the file can make of itself passes) with its rows' scale times 5."""
+    set_id, i = target.parent.name, int(target.name[:5])
+    with session_for(Settings(database_url=db_url)) as session:
+        data, sha = session.execute(
+            select(ResponseBlockRecord.data, ResponseBlockRecord.sha256).where(
+                ResponseBlockRecord.set_id == set_id, ResponseBlockRecord.speed_index == i
+            )
+        ).one()
+        header = session.get(ResponseSetRecord, set_id).header
+    genuine = decode_split_block(bytes(data), response_set_from_header(json.loads(header)).layout.n_coarse)
+    forged = SplitBlock(
+        i, genuine.speed_kmh, genuine.coarse, genuine.fine, genuine.scale * 5, genuine.entry_by_ramp
+    )
+    blockstore.write_block_file(target, set_id, sha, forged)
+
+
+def test_a_forged_block_file_is_never_served(db_url, tmp_path):
+    bridge_id = seed_small_set(db_url)
+    host = tmp_path / "host"
+    with _app(db_url, host) as api:
+        store = api.app.state.caches.blocks
+        genuine = {speed: _ask(api, bridge_id, speed) for speed in NODES}
+        target = _files(host)[1]
+        _forge(db_url, target)
+        store.forget()  # as a process that starts now
+        for speed in NODES:
+            assert _ask(api, bridge_id, speed) == genuine[speed]
+        assert store.counts.files_replaced == 1 and store.counts.db_blocks == 4
+    with _app(db_url, host) as other:  # another process of the host maps the file made again
+        assert _ask(other, bridge_id, NODES[1]) == genuine[NODES[1]]
+        assert other.app.state.caches.blocks.counts.db_blocks == 0
+
+
+def test_histories_are_made_only_from_checked_block_bytes(db_url, tmp_path):
+    """The attack's lasting harm: a profile's histories stored in the database from a forged
+    block would outlive a clean cache.  Here every block file is forged before any history exists."""
+    from sqlalchemy import delete
+
+    bridge_id = seed_small_set(db_url)
+    with session_for(Settings(database_url=db_url)) as session:
+        session.execute(delete(ProfileHistoryRecord))
+    host = tmp_path / "host"
+    with _app(db_url, host) as api:
+        store, histories = api.app.state.caches.blocks, api.app.state.caches.histories
+        sent = _ask(api, bridge_id, 81.3)  # a sent profile (the stored one's samples): blocks only
+        for target in _files(host):
+            _forge(db_url, target)
+        store.forget()
+        r = api.post(
+            f"/v1/bridges/{bridge_id}/optimal-damping",
+            headers=H,
+            json={"vehicle_id": TRUCK, "speed_kmh": 81.3},
+        )
+        assert r.status_code == 200, r.text
+        assert histories.settle() and histories.counts.computed == 3
+    with _app(db_url, tmp_path / "clean") as fresh:  # a clean cache: the stored rows alone
+        r = fresh.post(
+            f"/v1/bridges/{bridge_id}/optimal-damping",
+            headers=H,
+            json={"vehicle_id": TRUCK, "speed_kmh": 81.3},
+        )
+        assert r.status_code == 200, r.text
+        assert fresh.app.state.caches.histories.counts.db_rows == 3
+        assert fresh.app.state.caches.blocks.counts.db_blocks == 0
+        got = r.json()
+        np.testing.assert_allclose(got["curve"]["dae"], sent["curve"]["dae"], rtol=1e-6)
+        assert got["dae"] == pytest.approx(sent["dae"], rel=1e-6)
+
+
+def test_a_block_whose_file_digest_the_database_lacks_is_read_from_the_database(db_url, tmp_path):
+    """Rows stored before file digests existed: a file already there is not trusted; the block is
+    read and checked once, its file made again and the digest stored for every other process."""
+    bridge_id = seed_small_set(db_url)
+    host = tmp_path / "host"
+    with _app(db_url, host) as api:
+        good = _ask(api, bridge_id, 81.3)
+    with session_for(Settings(database_url=db_url)) as session:
+        stored = session.scalars(
+            select(ResponseBlockRecord.file_sha256).order_by(ResponseBlockRecord.speed_index)
+        ).all()
+        assert len(stored) == 3 and all(stored)  # the first process stored them
+        session.execute(update(ResponseBlockRecord).values(file_sha256=None))
+    with _app(db_url, host) as api:
+        assert _ask(api, bridge_id, 81.3) == good
+        assert api.app.state.caches.blocks.counts.db_blocks == 3
+    with session_for(Settings(database_url=db_url)) as session:
+        assert (
+            session.scalars(
+                select(ResponseBlockRecord.file_sha256).order_by(ResponseBlockRecord.speed_index)
+            ).all()
+            == stored
+        )
+    with _app(db_url, host) as api:
+        assert _ask(api, bridge_id, 81.3) == good
+        assert api.app.state.caches.blocks.counts.db_blocks == 0
+
+
+def test_the_cache_is_private_and_its_files_are_never_opened_through_a_link(db_url, tmp_path):
+    bridge_id = seed_small_set(db_url)
+    host = tmp_path / "host"
+    with _app(db_url, host) as api:
+        _ask(api, bridge_id, 81.3)
+    directories = [host, *(p for p in host.rglob("*") if p.is_dir())]
+    files = [p for p in host.rglob("*") if p.is_file()]
+    assert len(directories) == 2 and {p.suffix for p in files} == {".blk", ".lock"}
+    assert {stat.S_IMODE(p.lstat().st_mode) for p in directories} == {0o700}
+    assert {stat.S_IMODE(p.lstat().st_mode) for p in files} == {0o600}
+    # a lock's name made a link to a place elsewhere: nothing is made there
+    lock = next(p for p in files if p.suffix == ".lock")
+    lock.unlink()
+    elsewhere = tmp_path / "elsewhere"
+    lock.symlink_to(elsewhere)
+    with blockstore._host_lock(lock):
+        pass
+    assert not elsewhere.exists()
+    # a block file's name made a link to a sound file: refused, not followed
+    block = next(p for p in files if p.suffix == ".blk")
+    real = tmp_path / "real.blk"
+    block.rename(real)
+    block.symlink_to(real)
+    with pytest.raises(OSError):
+        blockstore.map_block_file(block, block.parent.name, int(block.name[:5]), "x", "y")
+    block.unlink()
+    real.rename(block)
+    block.chmod(0o644)  # readable by others: not a file this service made
+    with pytest.raises(blockstore.ResponseFormatError, match="private"):
+        blockstore.map_block_file(block, block.parent.name, int(block.name[:5]), "x", "y")
+
+
+@pytest.mark.parametrize(
+    "planted",
+    [pytest.param("by another account", marks=as_root), "writable by others", "a symbolic link"],
+)
+def test_a_planted_default_directory_is_refused_and_the_next_place_taken(
+    sticky, tmp_path, monkeypatch, caplog, planted
+):
+    monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+    monkeypatch.setattr(cachedir, "SHM", sticky)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    uid = os.geteuid()
+    place = sticky / f"bfd-blocks-{uid}" / "db1"
+    assert default_candidates("db1", 1)[0] == place  # the place anyone can compute
+    if planted == "by another account":
+        _as_nobody("mkdir", "-m", "700", "-p", str(place))
+    elif planted == "writable by others":
+        place.mkdir(parents=True)
+        place.chmod(0o777)
+    else:
+        (tmp_path / "mine").mkdir(mode=0o700)
+        place.parent.mkdir(mode=0o700)
+        place.symlink_to(tmp_path / "mine")
+    with caplog.at_level(logging.WARNING, logger="app.cachedir"):
+        chosen = cache_directory(None, "db1", 1)
+    assert chosen is not None and chosen.path == tmp_path / f"bfd-blocks-{uid}" / "db1"
+    assert f"not using {place}" in caplog.text
+    assert stat.S_IMODE(chosen.path.stat().st_mode) == 0o700 and chosen.path.stat().st_uid == uid
+
+
+@as_root
+def test_a_configured_directory_is_checked_the_same_way(sticky, tmp_path, db_url, caplog):
+    """BFD_CACHE_DIR under a directory another account owns: refused, the blocks kept in memory,
+    and the answers the same."""
+    _as_nobody("mkdir", "-m", "755", str(sticky / "theirs"))
+    with caplog.at_level(logging.WARNING):
+        assert cache_directory(str(sticky / "theirs" / "cache"), "db1", 1) is None
+    assert "owned by uid 65534" in caplog.text
+    bridge_id = seed_small_set(db_url)
+    with _app(db_url, tmp_path / "host") as api:
+        good = _ask(api, bridge_id, 81.3)
+    with _app(db_url, sticky / "theirs" / "cache") as api:
+        assert _ask(api, bridge_id, 81.3) == good
+        store = api.app.state.caches.blocks
+        assert store.counts.files_unwritten == store.counts.db_blocks == 3
+        assert api.get("/v1/block-store", headers=H).json()["directory_bytes"] == 0
+    assert not (sticky / "theirs" / "cache").exists()
+
+
+def test_the_directory_rules(tmp_path, sticky):
+    made = trusted_directory(tmp_path / "a" / "b")  # missing parents made 0700 too
+    assert made.path == tmp_path / "a" / "b"
+    assert {stat.S_IMODE(p.stat().st_mode) for p in (tmp_path / "a", tmp_path / "a" / "b")} == {0o700}
+    (tmp_path / "wide").mkdir(mode=0o755)
+    (tmp_path / "wide").chmod(0o755)
+    trusted_directory(tmp_path / "wide")  # ours and not writable by others: narrowed to 0700
+    assert stat.S_IMODE((tmp_path / "wide").stat().st_mode) == 0o700
+    open_parent = tmp_path / "open"
+    open_parent.mkdir()
+    open_parent.chmod(0o777)  # anyone could rename the cache away and put another in its place
+    with pytest.raises(UntrustedDirectory, match="writable by others and not sticky"):
+        trusted_directory(open_parent / "cache")
+    (tmp_path / "group").mkdir()
+    (tmp_path / "group").chmod(0o770)
+    with pytest.raises(UntrustedDirectory, match="writable by its group"):
+        trusted_directory(tmp_path / "group")
+    (tmp_path / "file").write_text("")
+    with pytest.raises(UntrustedDirectory, match="not a directory"):
+        trusted_directory(tmp_path / "file")
+    with pytest.raises(UntrustedDirectory, match="cannot be made"):
+        trusted_directory(tmp_path / "file" / "cache")
+    assert trusted_directory(sticky / "mine").path == sticky / "mine"  # sticky parents are fine
+
+
+def test_a_lost_directory_is_made_again_and_a_replaced_one_is_checked(db_url, tmp_path):
+    bridge_id = seed_small_set(db_url)
+    host = tmp_path / "host"
+    with _app(db_url, host) as api:
+        store = api.app.state.caches.blocks
+        good = _ask(api, bridge_id, 81.3)
+        subprocess.run(["rm", "-rf", str(host)], check=True)
+        host.mkdir(mode=0o777)  # made again meanwhile, open to anyone
+        host.chmod(0o777)
+        store.forget()
+        assert _ask(api, bridge_id, 81.3) == good
+        assert store.counts.files_unwritten == 3 and not _files(host)  # not written there
+        subprocess.run(["rm", "-rf", str(host)], check=True)
+        store.forget()
+        assert _ask(api, bridge_id, 81.3) == good
+        assert len(_files(host)) == 3 and stat.S_IMODE(host.stat().st_mode) == 0o700
+
+
+def test_the_default_places_are_per_user_and_a_runtime_directory_comes_first(monkeypatch, tmp_path):
+    monkeypatch.delenv("BFD_CACHE_DIR", raising=False)
+    uid = os.geteuid()
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path / "run"))
+    shm = tmp_path / "shm"
+    shm.mkdir()
+    room = os.statvfs(shm).f_bavail * os.statvfs(shm).f_frsize
+    elsewhere = Path(tempfile.gettempdir()) / f"bfd-blocks-{uid}" / "db1"
+    assert default_candidates("db1", room // 2, shm) == [
+        tmp_path / "run" / "bfd-blocks" / "db1",
+        shm / f"bfd-blocks-{uid}" / "db1",
+        elsewhere,
+    ]
+    monkeypatch.delenv("XDG_RUNTIME_DIR")
+    assert default_candidates("db1", room * 2, shm) == [elsewhere]  # no room: not in memory
+    assert default_candidates("db1", 1, tmp_path / "no-such-shm") == [elsewhere]
+    # a cache that filled its tmpfs stays where it is (it would be made again elsewhere)
+    (shm / f"bfd-blocks-{uid}" / "db1").mkdir(parents=True)
+    assert default_candidates("db1", room * 2, shm)[0] == shm / f"bfd-blocks-{uid}" / "db1"
+    a, b = (Settings(database_url=f"sqlite:///{n}.sqlite3").cache_name for n in "ab")
+    assert a != b and len(a) == 16
