@@ -135,3 +135,27 @@ def test_a_batch_counts_one_request_per_item_against_the_key(db_url, tmp_path, s
         refused = batch(api, [item] * 8, headers=client)  # 5 + 8 > 12
         assert refused.status_code == 429 and "batch of 8" in refused.json()["detail"]
         assert batch(api, [item] * 6, headers=client).status_code == 200  # what is left: 12 - 5 - 1
+
+
+def test_a_batch_costing_more_than_the_burst_passes_on_a_full_budget(db_url, tmp_path, seeded):
+    """50 robust items count 500 tokens, more than the default burst of 400: the whole cost is
+    taken in one take capped at the burst, so a key whose bucket is full is answered, where a
+    second take on top of the gate's could never fit (429 with Retry-After: 1, for ever)."""
+    from fastapi.testclient import TestClient
+
+    from app.api.main import create_app
+    from app.settings import Settings
+    from tests.support.servers import LIVE_ADMIN
+
+    defaults = Settings(database_url=db_url, admin_api_key=LIVE_ADMIN, cache_dir=str(tmp_path / "host"))
+    assert (defaults.rate_limit_per_s, defaults.rate_limit_burst) == (200, 400)
+    app = create_app(defaults)
+    app.state.rate.clock = lambda: 1000.0  # no refill: the answer is the full bucket's
+    with TestClient(app) as api:
+        client = {"X-API-Key": api.post("/v1/api-keys", headers=H, json={"name": "fleet"}).json()["key"]}
+        robust = {"bridge_id": seeded, "speed_kmh": SPEED, "speed_uncertainty_kmh": 0.5}
+        r = batch(api, [robust] * 50, headers=client)
+        assert r.status_code == 200, r.text
+        assert [g["status"] for g in r.json()["items"]] == [200] * 50
+        # it took the whole bucket, no more: the next request waits for tokens
+        assert batch(api, [{"bridge_id": seeded, "speed_kmh": SPEED}], headers=client).status_code == 429

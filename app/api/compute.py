@@ -7,11 +7,11 @@ from collections.abc import Awaitable, Callable
 from functools import partial
 
 import anyio.to_thread
-from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi import APIRouter, Depends, Request
 
 from app.api.admission import Lane
 from app.api.deps import ClientKey, SettingsDep, Weighs
-from app.api.limits import retry_after_header
+from app.api.limits import charge
 from app.api.pool import OffloadPool
 from app.api.schemas import (
     DaeCurve,
@@ -81,19 +81,6 @@ def _gone(request: Request) -> Callable[[], Awaitable[None]]:
     return wait
 
 
-def charge(request: Request, tokens: float, what: str) -> None:
-    """Take more from the key's bucket once the body says what the request costs."""
-    settings: Settings = request.app.state.settings
-    wait = request.app.state.rate.retry_after_s(request.state.bucket, tokens)
-    if wait > 0:
-        raise HTTPException(
-            status_code=429,
-            detail=f"rate limit of {settings.rate_limit_per_s:g} requests/s exceeded ({what} counts "
-            f"{tokens:g} more); retry in {wait:.2f} s",
-            headers={"Retry-After": retry_after_header(wait)},
-        )
-
-
 @router.post(
     "/{bridge_id}/optimal-damping",
     response_model=OptimalDampingOut,
@@ -109,7 +96,7 @@ async def optimal_damping(
     bridge_id: PathId, body: OptimalDampingIn, request: Request, settings: SettingsDep, principal: ClientKey
 ) -> OptimalDampingOut:
     if body.speed_uncertainty_kmh > 0:
-        charge(request, ROBUST_QUERY_TOKENS - 1, "a robust query")
+        charge(request, ROBUST_QUERY_TOKENS, "a robust query")
     return await answer_one(request, settings, principal, bridge_id, body)
 
 
@@ -195,8 +182,7 @@ async def verify(
             )
         )
         if plan.cost_s > VERIFY_INCLUDED_S:  # the route's weight covers a usual verify
-            extra = (plan.cost_s - VERIFY_INCLUDED_S) * VERIFY_TOKENS / VERIFY_INCLUDED_S
-            charge(request, extra, "this verify")
+            charge(request, plan.cost_s * VERIFY_TOKENS / VERIFY_INCLUDED_S, "this verify")
         sweep = await pool.run(
             sweep_daf, plan.vehicle, plan.bridge, plan.crossing, plan.road, plan.dampings, plan.guess_kns_m
         )

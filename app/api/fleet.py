@@ -11,9 +11,10 @@ from fastapi import APIRouter, Request
 from pydantic import ValidationError
 from sqlalchemy.exc import OperationalError
 
-from app.api.compute import ROBUST_QUERY_TOKENS, answer_one, charge
+from app.api.compute import ROBUST_QUERY_TOKENS, answer_one
 from app.api.deps import ClientKey, SettingsDep
 from app.api.errors import error_body, status_of
+from app.api.limits import charge
 from app.api.schemas import (
     BatchItemOut,
     ErrorOut,
@@ -42,9 +43,8 @@ async def optimal_damping_batch(
     body: OptimalDampingBatchIn, request: Request, settings: SettingsDep, principal: ClientKey
 ) -> OptimalDampingBatchOut:
     robust = sum(1 for item in body.items if item.speed_uncertainty_kmh > 0)
-    extra = len(body.items) - 1 + robust * (ROBUST_QUERY_TOKENS - 1)
-    if extra > 0:
-        charge(request, extra, f"a batch of {len(body.items)} items")
+    tokens = len(body.items) + robust * (ROBUST_QUERY_TOKENS - 1)
+    charge(request, tokens, f"a batch of {len(body.items)} items")
     out = []
     for i, item in enumerate(body.items):
         try:

@@ -258,6 +258,8 @@ class Gate:
         refusal = self._throttle(state.rate, digest, policy.cost + body_tokens)
         if refusal is not None:
             return refusal
+        # what was taken, for app.api.limits.charge once the body says what the request weighs
+        charged = min(policy.cost + body_tokens, state.rate.burst)
         held = self.in_flight.get(digest, 0)
         if held >= self.settings.max_in_flight_per_key:
             return Refusal(
@@ -272,6 +274,8 @@ class Gate:
         scope.setdefault("state", {})
         scope["state"]["principal"] = principal
         scope["state"]["bucket"] = digest
+        scope["state"]["charged"] = charged
+        scope["state"]["body_tokens"] = body_tokens
         return None
 
     def _throttle(self, rate: RateLimiter, bucket: str, cost: float) -> Refusal | None:

@@ -1,4 +1,6 @@
-"""The rate limit: a token bucket per API key (429 past it); the gate (app.api.gate) applies it."""
+"""The rate limit: a token bucket per API key (429 past it).  The gate (app.api.gate) takes a
+request's route cost and body tokens before the body is read; `charge` takes the rest once the
+body or the read says what the request weighs."""
 
 from __future__ import annotations
 
@@ -7,6 +9,8 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
+
+from fastapi import HTTPException, Request
 
 
 class RateLimiter:
@@ -47,3 +51,25 @@ class RateLimiter:
 
 def retry_after_header(wait_s: float) -> str:
     return str(max(1, math.ceil(wait_s)))
+
+
+def charge(request: Request, tokens: float, what: str) -> None:
+    """Charge the request ``tokens`` for its work (its body's tokens besides), now that its body or
+    its read says what that is.  What the gate took counts towards it, and the whole is at most the
+    burst: a request whose whole cost were taken in two parts, each capped, could need more than a
+    full bucket holds and be refused for ever (a batch of 50 robust items was)."""
+    rate: RateLimiter = request.app.state.rate
+    taken: float = request.state.charged
+    whole = min(request.state.body_tokens + tokens, rate.burst)
+    if whole <= taken:
+        return
+    wait = rate.retry_after_s(request.state.bucket, whole - taken)
+    if wait > 0:
+        per_s = request.app.state.settings.rate_limit_per_s
+        raise HTTPException(
+            status_code=429,
+            detail=f"rate limit of {per_s:g} requests/s exceeded ({what} counts {whole:g}); "
+            f"retry in {wait:.2f} s",
+            headers={"Retry-After": retry_after_header(wait)},
+        )
+    request.state.charged = whole
