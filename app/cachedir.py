@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import stat
 import tempfile
 from dataclasses import dataclass
@@ -142,10 +143,26 @@ def default_candidates(name: str, needed_bytes: int, shm: Path | None = None) ->
     return candidates
 
 
+def retire_shared_default(name: str, shm: Path | None = None) -> None:
+    """Remove the cache that builds before per-user names kept in ``shm/bfd-blocks/name`` (up to
+    BFD_CACHE_BYTES of a tmpfs, that is memory, never read again), when it is this user's own
+    directory; anyone else's, or a link, is left alone."""
+    old = (SHM if shm is None else shm) / "bfd-blocks" / name
+    try:
+        st = os.lstat(old)
+    except OSError:
+        return
+    if stat.S_ISDIR(st.st_mode) and st.st_uid == os.geteuid():
+        log.warning("block cache: removing %s, the shared place of earlier builds", old)
+        shutil.rmtree(old, ignore_errors=True)  # its fd-based walk follows no link
+
+
 def cache_directory(configured: str | None, name: str, needed_bytes: int) -> CacheDirectory | None:
     """The trusted directory for a host's blocks: ``configured`` (BFD_CACHE_DIR) if given, else
     the first trusted of `default_candidates`; None (blocks kept in the process's memory) when
     none is, each refusal logged with its reason."""
+    if not configured:
+        retire_shared_default(name)
     for candidate in [Path(configured)] if configured else default_candidates(name, needed_bytes):
         try:
             return trusted_directory(candidate)

@@ -290,3 +290,18 @@ def test_the_default_places_are_per_user_and_a_runtime_directory_comes_first(mon
     assert default_candidates("db1", room * 2, shm)[0] == shm / f"bfd-blocks-{uid}" / "db1"
     a, b = (Settings(database_url=f"sqlite:///{n}.sqlite3").cache_name for n in "ab")
     assert a != b and len(a) == 16
+
+
+@as_root
+def test_the_shared_place_of_earlier_builds_is_removed_when_it_is_ours_only(sticky):
+    from app.cachedir import retire_shared_default
+
+    (sticky / "bfd-blocks" / "mine").mkdir(parents=True)
+    (sticky / "bfd-blocks" / "mine" / "s").mkdir()
+    (sticky / "bfd-blocks" / "mine" / "s" / "00000-x.blk").write_bytes(b"old")
+    _as_nobody("mkdir", "-m", "700", str(sticky / "theirs"))
+    (sticky / "bfd-blocks" / "link").symlink_to(sticky / "theirs")
+    retire_shared_default("mine", sticky)
+    retire_shared_default("link", sticky)
+    assert not (sticky / "bfd-blocks" / "mine").exists()
+    assert (sticky / "theirs").is_dir() and (sticky / "bfd-blocks" / "link").is_symlink()
