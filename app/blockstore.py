@@ -425,13 +425,19 @@ class BlockStore:
             return None
 
     def _root_ok(self) -> bool:
-        """The directory is still the trusted one, or was lost and is made again (trusted)."""
+        """The directory is still the trusted one, or was lost and is made again (trusted).  A
+        refusal is logged when the directory stops being trusted, not at every cold read after."""
         root = self._root
         if root is not None and root.still_trusted():
             return True
         if self.directory is None:
             return False
-        again = self._trust(self.directory)
+        try:
+            again: CacheDirectory | None = trusted_directory(self.directory)
+        except UntrustedDirectory as exc:
+            again = None
+            if root is not None:
+                log.warning("block cache: not using %s, keeping blocks in memory: %s", self.directory, exc)
         with self._lock:
             self._root = again
         return again is not None
