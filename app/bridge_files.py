@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from dataclasses import dataclass, field
 from typing import Any
 
 from app.errors import Invalid
+from app.json_input import read_json
 
 COLUMNS = (
     "external_id",
@@ -32,17 +32,37 @@ FLOATS = {"span_m", "first_frequency_hz", "mass_per_length_kg_m", "damping_ratio
 INTEGERS = {"n_modes"}
 LOCATION = ("start_lat", "start_lon", "end_lat", "end_lon")
 MAX_RECORDS = 10_000
+# an import reports the details of its first errors only, and counts the rest: 300 unknown
+# properties on each of 10,000 features made a 224 MB answer
+MAX_ERRORS = 100
 
 
 @dataclass
 class Record:
     """One bridge of a file: its number there (``row`` in a CSV, ``feature`` in GeoJSON), its
-    fields as BridgeIn takes them, and the errors found while reading it."""
+    fields as BridgeIn takes them, the errors found while reading it (those among the file's first
+    `MAX_ERRORS`), and how many there were in all."""
 
     kind: str
     number: int
     fields: dict[str, Any]
     errors: list[tuple[str, str]] = field(default_factory=list)
+    n_errors: int = 0
+
+
+class _Kept:
+    """The details of a file's first `MAX_ERRORS` reading errors, kept on their records; the
+    others are only counted (a record's `n_errors`), so what is parsed stays small however many
+    errors a file holds."""
+
+    def __init__(self) -> None:
+        self.room = MAX_ERRORS
+
+    def trim(self, rec: Record) -> Record:
+        rec.n_errors = len(rec.errors)
+        del rec.errors[self.room :]
+        self.room -= len(rec.errors)
+        return rec
 
 
 def parse_bridges(content_type: str, text: str) -> list[Record]:
@@ -102,6 +122,7 @@ def _csv(text: str) -> list[Record]:
             "body", f"the header must be {','.join(COLUMNS)} ({what or 'in that order; '}got {got})"
         )
     records: list[Record] = []
+    kept = _Kept()
     try:
         for number, row in enumerate(reader, start=1):
             if not any(cell.strip() for cell in row):
@@ -109,23 +130,17 @@ def _csv(text: str) -> list[Record]:
             if len(records) >= MAX_RECORDS:
                 raise Invalid("body", f"more than {MAX_RECORDS} bridges; split the file")
             if len(row) != len(COLUMNS):
-                records.append(
-                    Record("row", number, {}, [("body", f"{len(row)} fields, not {len(COLUMNS)}")])
-                )
-                continue
-            records.append(
-                _record("row", number, dict(zip(COLUMNS, (c.strip() for c in row), strict=True)), True)
-            )
+                rec = Record("row", number, {}, [("body", f"{len(row)} fields, not {len(COLUMNS)}")])
+            else:
+                rec = _record("row", number, dict(zip(COLUMNS, (c.strip() for c in row), strict=True)), True)
+            records.append(kept.trim(rec))
     except csv.Error as exc:
         raise Invalid("body", f"line {reader.line_num}: {exc}") from None
     return records
 
 
 def _geojson(text: str) -> list[Record]:
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise Invalid("body", f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    doc = read_json(text)
     if (
         not isinstance(doc, dict)
         or doc.get("type") != "FeatureCollection"
@@ -136,35 +151,38 @@ def _geojson(text: str) -> list[Record]:
     if len(features) > MAX_RECORDS:
         raise Invalid("body", f"more than {MAX_RECORDS} bridges; split the file")
     records = []
+    kept = _Kept()
     for number, feature in enumerate(features, start=1):
-        if not isinstance(feature, dict) or feature.get("type") != "Feature":
-            records.append(Record("feature", number, {}, [("body", "not a GeoJSON Feature")]))
-            continue
-        props = feature.get("properties") or {}
-        if not isinstance(props, dict):
-            records.append(Record("feature", number, {}, [("properties", "must be an object")]))
-            continue
-        raw = {k: v for k, v in props.items() if k not in LOCATION}
-        unknown = sorted(set(raw) - set(COLUMNS))
-        geometry = feature.get("geometry")
-        problems: list[tuple[str, str]] = [(u, "not a bridge field") for u in unknown]
-        if geometry is not None:
-            coords = geometry.get("coordinates") if isinstance(geometry, dict) else None
-            ok = (
-                isinstance(geometry, dict)
-                and geometry.get("type") == "LineString"
-                and isinstance(coords, list)
-                and len(coords) >= 2
-                and all(isinstance(c, list) and len(c) >= 2 for c in (coords[0], coords[-1]))
-            )
-            if not ok or not isinstance(coords, list):
-                problems.append(
-                    ("geometry", "a LineString of the deck, [[lon, lat], ..., [lon, lat]], start first")
-                )
-            else:
-                (lon0, lat0), (lon1, lat1) = coords[0][:2], coords[-1][:2]
-                raw.update(start_lat=lat0, start_lon=lon0, end_lat=lat1, end_lon=lon1)
-        rec = _record("feature", number, {k: v for k, v in raw.items() if k in COLUMNS}, False)
-        rec.errors[:0] = problems
-        records.append(rec)
+        records.append(kept.trim(_feature(number, feature)))
     return records
+
+
+def _feature(number: int, feature: Any) -> Record:
+    if not isinstance(feature, dict) or feature.get("type") != "Feature":
+        return Record("feature", number, {}, [("body", "not a GeoJSON Feature")])
+    props = feature.get("properties") or {}
+    if not isinstance(props, dict):
+        return Record("feature", number, {}, [("properties", "must be an object")])
+    raw = {k: v for k, v in props.items() if k not in LOCATION}
+    unknown = sorted(set(raw) - set(COLUMNS))
+    geometry = feature.get("geometry")
+    problems: list[tuple[str, str]] = [(u, "not a bridge field") for u in unknown]
+    if geometry is not None:
+        coords = geometry.get("coordinates") if isinstance(geometry, dict) else None
+        ok = (
+            isinstance(geometry, dict)
+            and geometry.get("type") == "LineString"
+            and isinstance(coords, list)
+            and len(coords) >= 2
+            and all(isinstance(c, list) and len(c) >= 2 for c in (coords[0], coords[-1]))
+        )
+        if not ok or not isinstance(coords, list):
+            problems.append(
+                ("geometry", "a LineString of the deck, [[lon, lat], ..., [lon, lat]], start first")
+            )
+        else:
+            (lon0, lat0), (lon1, lat1) = coords[0][:2], coords[-1][:2]
+            raw.update(start_lat=lat0, start_lon=lon0, end_lat=lat1, end_lon=lon1)
+    rec = _record("feature", number, {k: v for k, v in raw.items() if k in COLUMNS}, False)
+    rec.errors[:0] = problems
+    return rec

@@ -39,7 +39,7 @@ def bridges(api) -> dict[str, dict]:
 def test_a_csv_inventory_is_stored_and_a_reimport_updates_it(api):
     r = send(api, "\n".join([HEADER, *ROWS]) + "\n")
     assert r.status_code == 200, r.text
-    assert r.json() == {"created": 3, "updated": 0, "errors": []}
+    assert r.json() == {"created": 3, "updated": 0, "errors": [], "error_count": 0}
     got = bridges(api)
     assert got["NL-1"]["location"] == {
         "start_lat": 52.5,
@@ -52,7 +52,7 @@ def test_a_csv_inventory_is_stored_and_a_reimport_updates_it(api):
     assert got["NL-3"]["location"] is None and got["NL-3"]["n_modes"] == 4
     renamed = [ROWS[0].replace("Vecht", "Vecht (new deck joints)"), *ROWS[1:]]
     again = send(api, "\n".join([HEADER, *renamed]))
-    assert again.json() == {"created": 0, "updated": 3, "errors": []}
+    assert again.json() == {"created": 0, "updated": 3, "errors": [], "error_count": 0}
     after = bridges(api)
     assert len(after) == 3 and after["NL-1"]["name"] == "Vecht (new deck joints)"
     assert after["NL-1"]["id"] == got["NL-1"]["id"]
@@ -138,7 +138,7 @@ def test_a_geojson_inventory_takes_the_deck_from_its_linestring(api):
     assert [(e["feature"], e["field"]) for e in r.json()["errors"]] == [(3, "geometry"), (4, "colour")]
     doc["features"] = doc["features"][:2]
     ok = send(api, json.dumps(doc), "application/geo+json")
-    assert ok.json() == {"created": 2, "updated": 0, "errors": []}
+    assert ok.json() == {"created": 2, "updated": 0, "errors": [], "error_count": 0}
     got = bridges(api)
     assert got["G-1"]["location"]["start_lat"] == 52.5 and got["G-1"]["location"]["start_lon"] == 6.0
     assert got["G-1"]["location"]["road"] == "A28" and got["G-2"]["location"] is None
@@ -277,3 +277,139 @@ def test_make_run_seeds_the_example_inventory_once(db_url, tmp_path):
             )
             assert bridge.location["road"] == row["road"]
         assert seed_inventory(session, tmp_path / "absent.csv") == 0
+
+
+def _feature(k: int, **properties) -> dict:
+    return {
+        "type": "Feature",
+        "geometry": None,
+        "properties": {
+            "external_id": f"F-{k}",
+            "span_m": 10,
+            "first_frequency_hz": 10,
+            "mass_per_length_kg_m": 17125,
+            **properties,
+        },
+    }
+
+
+def test_an_import_with_many_errors_lists_the_first_100_and_counts_all(api):
+    """Odd features carry two unknown properties (two reading errors each), even ones a negative
+    span (one validation error each): 300 errors, of which the first 100 in feature order are
+    listed (features 1 to 66, then the first of feature 67's), and all 300 counted."""
+    features = [
+        _feature(k, colour="red", paint="blue") if k % 2 else _feature(k, span_m=-5) for k in range(1, 201)
+    ]
+    text = json.dumps({"type": "FeatureCollection", "features": features})
+    r = send(api, text, "application/geo+json")
+    assert r.status_code == 422, r.text[:300]
+    body = r.json()
+    assert body["error_count"] == 300 and len(body["errors"]) == 100
+    assert [(e["feature"], e["field"]) for e in body["errors"][:3]] == [
+        (1, "colour"),
+        (1, "paint"),
+        (2, "span_m"),
+    ]
+    assert (body["errors"][-1]["feature"], body["errors"][-1]["field"]) == (67, "colour")
+    assert "(and 299 more errors; errors lists the first 100); nothing was stored" in body["detail"]
+    assert len(r.content) < 20_000
+    partial = send(api, text, "application/geo+json", partial="true")
+    assert partial.status_code == 200
+    assert partial.json()["created"] == 0 and partial.json()["error_count"] == 300
+    assert len(partial.json()["errors"]) == 100
+    assert bridges(api) == {}
+
+
+def test_an_inventory_with_thousands_of_unknown_properties_answers_a_small_body(api):
+    """The issue's shape, smaller: 2,000 features of 300 unknown properties each."""
+    junk = {f"p{i:03d}": i for i in range(300)}
+    features = [_feature(k, **junk) for k in range(2000)]
+    r = send(api, json.dumps({"type": "FeatureCollection", "features": features}), "application/geo+json")
+    assert r.status_code == 422
+    assert r.json()["error_count"] == 600_000 and len(r.json()["errors"]) == 100
+    assert len(r.content) < 20_000
+
+
+def test_the_csv_reader_keeps_the_details_of_the_first_errors_and_counts_the_rest():
+    from app.bridge_files import MAX_ERRORS, parse_bridges
+
+    bad = "NL-{k},b,ten,eleven,17125,,,,,,,"  # two reading errors a row
+    records = parse_bridges("text/csv", "\n".join([HEADER, *(bad.format(k=k) for k in range(200))]))
+    assert sum(r.n_errors for r in records) == 400
+    assert sum(len(r.errors) for r in records) == MAX_ERRORS
+    assert [len(r.errors) for r in records[49:51]] == [2, 0] and records[50].n_errors == 2
+
+
+def _add_elsewhere(db_url: str, external_id: str) -> None:
+    """A bridge stored and committed by another unit of work, as a concurrent import would."""
+    from app.catalog import create_bridge
+    from app.db import session_scope
+    from app.inputs import BridgeIn
+
+    with session_scope(db_url) as session:
+        create_bridge(
+            session=session,
+            data=BridgeIn(
+                name="the other import's",
+                external_id=external_id,
+                span_m=10.0,
+                first_frequency_hz=10.0,
+                mass_per_length_kg_m=17125.0,
+            ),
+        )
+
+
+def _after_planning(monkeypatch, then) -> None:
+    """``then(attempt)`` after each of an import's looks at which external_ids exist (the moment
+    another import's insert can slip in), before it stores."""
+    import app.imports as imports
+
+    plan, attempts = imports._plan, []
+
+    def planned(*args, **kwargs):
+        out = plan(*args, **kwargs)
+        attempts.append(1)
+        then(len(attempts))
+        return out
+
+    monkeypatch.setattr(imports, "_plan", planned)
+
+
+def test_an_external_id_added_while_an_import_stores_is_then_updated(api, db_url, monkeypatch):
+    _after_planning(monkeypatch, lambda attempt: attempt == 1 and _add_elsewhere(db_url, "NL-1"))
+    r = send(api, "\n".join([HEADER, *ROWS]))
+    assert r.status_code == 200, r.text
+    assert (r.json()["created"], r.json()["updated"]) == (2, 1)
+    got = bridges(api)
+    assert sorted(got) == ["NL-1", "NL-2", "NL-3"] and got["NL-1"]["name"] == "Vecht"
+
+
+def test_a_second_collision_is_a_409_naming_the_external_id_and_stores_nothing(api, db_url, monkeypatch):
+    if db_url.startswith("sqlite"):
+        pytest.skip("SQLite: the retry holds the writer's lock, so no other import can insert before it")
+    _after_planning(monkeypatch, lambda attempt: _add_elsewhere(db_url, f"NL-{attempt}"))
+    r = send(api, "\n".join([HEADER, *ROWS]))
+    assert r.status_code == 409, r.text
+    assert r.json()["external_id"] == "NL-2"
+    assert r.json()["detail"].startswith("body: row 2: external_id 'NL-2' was added by another import")
+    got = bridges(api)
+    assert sorted(got) == ["NL-1", "NL-2"] and {b["name"] for b in got.values()} == {"the other import's"}
+
+
+def test_two_imports_racing_with_the_same_new_external_ids_both_succeed(api, monkeypatch):
+    """Both look before either stores (a barrier holds each after its first look): one creates the
+    bridges, the other's insert collides and it updates them instead; no 500."""
+    import threading
+
+    barrier = threading.Barrier(2, timeout=30)
+    _after_planning(monkeypatch, lambda attempt: attempt <= 2 and barrier.wait())
+    text = "\n".join([HEADER, *ROWS])
+    answers: list = []
+    threads = [threading.Thread(target=lambda: answers.append(send(api, text))) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert [a.status_code for a in answers] == [200, 200], [a.text for a in answers]
+    assert sorted((a.json()["created"], a.json()["updated"]) for a in answers) == [(0, 3), (3, 0)]
+    assert sorted(bridges(api)) == ["NL-1", "NL-2", "NL-3"]

@@ -59,7 +59,7 @@ def test_an_inventory_uploaded_as_a_form_file_is_imported(api):
         "/v1/bridges:import", headers=H, files={"file": ("inventory.csv", text, "application/octet-stream")}
     )
     assert r.status_code == 200, r.text
-    assert r.json() == {"created": 3, "updated": 0, "errors": []}
+    assert r.json() == {"created": 3, "updated": 0, "errors": [], "error_count": 0}
     again = api.post("/v1/bridges:import", headers=H, files={"file": ("inventory.csv", text, "text/csv")})
     assert again.json()["updated"] == 3
 

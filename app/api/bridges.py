@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 from typing import Annotated
 
@@ -40,6 +39,7 @@ from app.db import within_session
 from app.errors import Invalid, UnsupportedMedia
 from app.imports import import_bridges
 from app.inputs import BridgeIn, BridgeLocation, ProfileIn, error_field
+from app.json_input import read_json
 from app.mapping import bridge_public, job_public, profile_summary
 from app.physics.profile import MAX_PROFILE_OFFSET_M, ProfileError, RoadProfile, check_extent
 from app.places import MAX_AHEAD_M, bridges_ahead, set_location
@@ -152,7 +152,15 @@ def _parse_import(content_type: str, body: bytes) -> list[Record]:
         }
     },
     responses={
-        422: {"model": ErrorOut, "description": "records failed; `errors` lists each with its number"}
+        409: {
+            "model": ErrorOut,
+            "description": "another import added one of the file's new external_ids meanwhile",
+        },
+        422: {
+            "model": ErrorOut,
+            "description": "records failed; `errors` lists the first 100 with their numbers, "
+            "`error_count` counts all",
+        },
     },
     dependencies=[LargeBody],
 )
@@ -172,7 +180,9 @@ async def import_inventory(
         found = import_bridges(
             session=session, records=records or _parse_import(content_type, body), partial=partial
         )
-        return ImportOut(created=found.created, updated=found.updated, errors=found.errors)
+        return ImportOut(
+            created=found.created, updated=found.updated, errors=found.errors, error_count=found.error_count
+        )
 
     return await anyio.to_thread.run_sync(within_session, settings, store)
 
@@ -248,11 +258,7 @@ def _parse_profile(content_type: str, body: bytes, x0_m: float | None = None) ->
         if x0_m is not None:
             raise Invalid("x0_m", "only for ERD uploads (CSV and JSON carry their own positions)")
         try:
-            return ProfileIn.model_validate(json.loads(text or "null")).raw(), "json"
-        except json.JSONDecodeError as exc:
-            raise Invalid(
-                "body", f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
-            ) from None
+            return ProfileIn.model_validate(read_json(text or "null")).raw(), "json"
         except ValidationError as exc:
             field, problem = error_field(exc)
             raise Invalid(f"body.{field}" if field else "body", problem) from None

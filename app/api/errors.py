@@ -18,6 +18,7 @@ from app.api.admission import Busy, ClientGone, TooManyWaiting
 from app.api.pool import OffloadFailed
 from app.api.schemas import ErrorOut
 from app.errors import Conflict, Forbidden, Invalid, NotFound, NotPrecomputed, ServiceError, UnsupportedMedia
+from app.json_input import too_deep
 from app.physics.response_codec import ResponseFormatError
 from app.precompute import SetTooLarge
 
@@ -112,6 +113,8 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
         if exc.status_code == 400 and exc.detail == "There was an error parsing the body":
+            if isinstance(exc.__cause__, RecursionError):  # FastAPI's json.loads, as app.json_input's
+                return JSONResponse({"detail": too_deep().message}, status_code=status_of(too_deep()))
             # bytes that are not text: invalid input like any other, named as the body
             return JSONResponse({"detail": "body: not readable as JSON or text (UTF-8)"}, status_code=422)
         if exc.status_code == 405:
