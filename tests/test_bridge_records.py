@@ -141,50 +141,71 @@ def test_response_sets_say_what_they_cover_what_is_stored_and_their_job(api, db_
     assert api.get(f"/v1/bridges/{other}/response-sets", headers=key).json() == {"items": []}
 
 
+def put_samples(api, bridge_id: str, x0_m: float, dx_m: float, elevation: np.ndarray) -> None:
+    body = {"x0_m": x0_m, "dx_m": dx_m, "elevation_m": elevation.tolist()}
+    big = {"X-API-Key": LIVE_ADMIN, "Content-Type": "application/json"}
+    r = api.put(f"/v1/bridges/{bridge_id}/profile", headers=big, content=json.dumps(body))
+    assert r.status_code == 200, r.text
+
+
+def expected_outline(elevation: np.ndarray, points: int) -> list[int]:
+    """The outline's rule read independently: stretches of the shortest power of two samples (8 at
+    least) that make at most points/2 of them, laid from the first sample, the last one taking
+    the remainder; of each, the first lowest and the first highest sample."""
+    n = elevation.size
+    size = next(s for s in (8 * 2**k for k in range(40)) if n // s <= points // 2)
+    starts = list(range(0, n - size + 1, size))
+    picked = set()
+    for i, start in enumerate(starts):
+        stop = n if i == len(starts) - 1 else start + size
+        part = elevation[start:stop]
+        picked |= {start + int(np.argmin(part)), start + int(np.argmax(part))}
+    return sorted(picked)
+
+
 def test_an_outline_keeps_every_stretchs_extremes(api):
-    """The outline against an independent reading of its rule: the first and last sample, and
-    of each of points/2 - 1 equal stretches (the last one short) the lowest and the highest."""
     bridge = api.post("/v1/bridges", headers=ADMIN, json=PAPER).json()
     rng = np.random.default_rng(11)
     elevation = np.cumsum(rng.normal(0, 1e-4, 99_991))
     elevation[51_234] = 0.9  # a spike a plain subsample would skip
-    body = {"x0_m": -60.0, "dx_m": 0.05, "elevation_m": elevation.tolist()}
-    big = {"X-API-Key": LIVE_ADMIN, "Content-Type": "application/json"}
-    assert (
-        api.put(f"/v1/bridges/{bridge['id']}/profile", headers=big, content=json.dumps(body)).status_code
-        == 200
-    )
+    put_samples(api, bridge["id"], -60.0, 0.05, elevation)
     key = client_key(api)
-    out = api.get(
-        f"/v1/bridges/{bridge['id']}/profiles/1/outline", headers=key, params={"points": 500}
-    ).json()
-    stretches, n = 500 // 2 - 1, elevation.size
-    size = -(-n // stretches)
-    expected = {0, n - 1}
-    for start in range(0, n, size):
-        part = elevation[start : start + size]
-        expected |= {start + int(np.argmin(part)), start + int(np.argmax(part))}
-    x = np.array(out["x_m"])
-    picked = np.rint((x + 60.0) / 0.05).astype(int)
-    assert sorted(expected) == picked.tolist() and len(picked) <= 500
-    assert out["elevation_m"] == elevation[picked].tolist()
-    assert max(out["elevation_m"]) == 0.9 and min(out["elevation_m"]) == elevation.min()
+    path = f"/v1/bridges/{bridge['id']}/profiles/1/outline"
+    n = elevation.size
+    for points in (16, 500, 3000, 10_000):
+        out = api.get(path, headers=key, params={"points": points}).json()
+        picked = np.rint((np.array(out["x_m"]) + 60.0) / 0.05).astype(int)
+        assert picked.tolist() == expected_outline(elevation, points) and len(picked) <= points
+        assert out["elevation_m"] == elevation[picked].tolist()
+        assert max(out["elevation_m"]) == 0.9 and min(out["elevation_m"]) == elevation.min()
     assert (out["x0_m"], out["n_samples"]) == (-60.0, n) and out["end_m"] == pytest.approx(
         -60.0 + (n - 1) * 0.05
     )
-    small = api.get(f"/v1/bridges/{bridge['id']}/profiles/1/outline", headers=key, params={"points": 10_000})
-    assert len(small.json()["x_m"]) <= 10_000
     for bad in (15, 10_001, "x"):
-        r = api.get(f"/v1/bridges/{bridge['id']}/profiles/1/outline", headers=key, params={"points": bad})
+        r = api.get(path, headers=key, params={"points": bad})
         assert r.status_code == 422 and "points" in str(r.json())
 
 
-def test_a_short_profile_is_its_own_outline(api):
+@pytest.mark.parametrize("n", [2, 7, 8, 40, 1001, 20_000])
+def test_a_client_key_never_reads_a_quarter_of_the_samples_through_outlines(api, n):
+    """Whatever ``points`` it asks for, and however many outlines it gathers, a client key gets
+    fewer than a quarter of a profile's samples (the owner's data: all of them are admin only)."""
     bridge = api.post("/v1/bridges", headers=ADMIN, json=PAPER).json()
-    body = {"x0_m": -3.0, "dx_m": 0.25, "elevation_m": [0.001 * k for k in range(40)]}
-    api.put(f"/v1/bridges/{bridge['id']}/profile", headers=ADMIN, json=body)
-    out = api.get(f"/v1/bridges/{bridge['id']}/profiles/1/outline", headers=client_key(api)).json()
-    assert out["elevation_m"] == body["elevation_m"] and out["x_m"] == [-3.0 + 0.25 * k for k in range(40)]
+    rng = np.random.default_rng(n)
+    elevation = rng.normal(0, 1e-3, n)  # rough: every sample a different stretch's extreme
+    put_samples(api, bridge["id"], -0.05 * n, 0.05, elevation)
+    key = client_key(api)
+    path = f"/v1/bridges/{bridge['id']}/profiles/1"
+    gathered: set[int] = set()
+    asked = {16, 17, 33, 100, 999, 2000, 4096, 10_000, max(16, n // 4), max(16, min(10_000, n))}
+    for points in sorted(asked):
+        out = api.get(f"{path}/outline", headers=key, params={"points": points}).json()
+        picked = np.rint((np.array(out["x_m"]) + 0.05 * n) / 0.05).astype(int)
+        assert len(picked) <= n // 4 and out["elevation_m"] == elevation[picked].tolist()
+        gathered |= set(picked.tolist())
+    assert len(gathered) <= n // 4
+    assert api.get(path, headers=key).status_code == 403
+    assert api.get(path, headers=ADMIN).json()["elevation_m"] == elevation.tolist()
 
 
 def test_names_are_searched_in_any_case_beyond_ascii_and_control_characters_refused(api):
