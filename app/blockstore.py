@@ -60,6 +60,7 @@ import stat
 import struct
 import threading
 import time
+import weakref
 from collections import OrderedDict
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -101,6 +102,9 @@ _LENGTH = struct.Struct("<Q")
 ALIGN = 64
 SUFFIX = ".blk"
 TOUCH_EVERY_S = 30.0
+# a temporary block file older than this was left by a writer that was killed (a block is written
+# in milliseconds)
+STALE_TEMPORARY_S = 600.0
 RESCAN_EVERY_S = 5.0
 # a scan that finds the directory over its bound deletes down to this fraction of it: with the
 # cache full, every block written would otherwise scan (and stat) the whole directory again
@@ -292,6 +296,7 @@ class StoreCounts:
     waits: int = 0  # requests that found their block being loaded by another and waited
     files_unwritten: int = 0  # blocks kept in this process's memory: their file could not be written
     scans: int = 0  # scans of the directory to keep it within its bound
+    temporaries_removed: int = 0  # files a writer left half-written (killed), removed by a scan
 
 
 @dataclass
@@ -324,6 +329,11 @@ class BlockStore:
             self._root = self._trust(self.directory)
         self._lock = threading.Lock()
         self._maps: OrderedDict[tuple[str, int], _Mapped] = OrderedDict()
+        # blocks let go by `_maps` (its bound) that a query still holds: taken back rather than
+        # read again, so a block is never twice in this process (decoded blocks, kept in memory
+        # when there is no directory, would otherwise be copied once per request that reads them)
+        self._alive: weakref.WeakValueDictionary[tuple[str, int], SplitBlock] = weakref.WeakValueDictionary()
+        self._files_of: weakref.WeakKeyDictionary[SplitBlock, Path | None] = weakref.WeakKeyDictionary()
         self._mapped_bytes = 0
         self._headers: OrderedDict[str, _Header] = OrderedDict()
         self._loading: dict[tuple[str, int], threading.Lock] = {}
@@ -354,25 +364,30 @@ class BlockStore:
                 f"{header.block_bytes / 2**20:.1f} MiB, more than the {self.max_bytes / 2**20:.1f} MiB "
                 "of BFD_CACHE_BYTES: raise it"
             )
-        missing = [i for i in wanted if not self._hit(set_id, i)]
+        # each block is held here from the moment it is found: this process's bound may let go of
+        # it again before the last is loaded
+        found: dict[int, SplitBlock] = {}
+        for i in wanted:
+            if (hit := self._hit(set_id, i)) is not None:
+                found[i] = hit
+        missing = [i for i in wanted if i not in found]
         if missing:
             with ExitStack() as held:
                 for i in missing:  # in node order: two requests never hold each other's next lock
                     self._hold(held, set_id, i)
-                still = [
-                    i for i in missing if not self._hit(set_id, i) and not self._from_file(header, set_id, i)
-                ]
+                still = []
+                for i in missing:
+                    block = self._hit(set_id, i) or self._from_file(header, set_id, i)
+                    if block is None:
+                        still.append(i)
+                    else:
+                        found[i] = block
                 if still:
                     # the caller's connection goes back to the pool first: requests waiting here
                     # for loads that each open their own must not hold every connection (seen: 16
                     # cold requests held the pool's 15 and waited 30 s for one)
                     session.commit()
-                    self._from_database(session, header, set_id, still)
-        with self._lock:
-            found = {i: m.block for i in wanted if (m := self._maps.get((set_id, i))) is not None}
-        for i in wanted:
-            if i not in found:  # let go again by this process since (its bound): mapped afresh
-                found[i] = self.block(set_id, i)
+                    found.update(self._from_database(session, header, set_id, still))
         return found
 
     def block_digests(self, session: Session, set_id: str) -> dict[int, str]:
@@ -405,6 +420,7 @@ class BlockStore:
         files stay)."""
         with self._lock:
             self._maps.clear()
+            self._alive.clear()
             self._mapped_bytes = 0
             self._headers.clear()
             self._checked.clear()
@@ -414,7 +430,7 @@ class BlockStore:
         return self._mapped_bytes
 
     def directory_bytes(self) -> int:
-        return sum(size for _, size, _ in self._files())
+        return sum(size for _, size, _, _ in self._files())
 
     @staticmethod
     def _trust(directory: Path) -> CacheDirectory | None:
@@ -472,13 +488,21 @@ class BlockStore:
                 self._headers.popitem(last=False)
         return header
 
-    def _hit(self, set_id: str, speed_index: int) -> bool:
+    def _hit(self, set_id: str, speed_index: int) -> SplitBlock | None:
+        """The block if this process has it: mapped, or let go by its bound but still held by a
+        query (then kept again)."""
         with self._lock:
             key = (set_id, speed_index)
-            if key in self._maps:
+            mapped = self._maps.get(key)
+            if mapped is not None:
                 self._maps.move_to_end(key)
-                return True
-            return False
+                return mapped.block
+            held = self._alive.get(key)
+            if held is None:
+                return None
+            path = self._files_of.get(held)
+        self._keep(set_id, speed_index, held, path)
+        return held
 
     def _hold(self, held: ExitStack, set_id: str, speed_index: int) -> None:
         key = (set_id, speed_index)
@@ -500,8 +524,9 @@ class BlockStore:
         assert self.directory is not None
         return self.directory / set_id / f"{speed_index:05d}-{sha256[:16]}{SUFFIX}"
 
-    def _from_file(self, header: _Header, set_id: str, speed_index: int) -> bool:
-        """Map the node's file if there is one that matches the database's digest of it."""
+    def _from_file(self, header: _Header, set_id: str, speed_index: int) -> SplitBlock | None:
+        """The node's block mapped from its file, if there is one that matches the database's
+        digest of it."""
         digest = header.digests.get(speed_index)
         if digest is None:
             raise CorruptedSet(
@@ -510,7 +535,7 @@ class BlockStore:
         with self._lock:
             expected = header.file_digests.get(speed_index)
         if expected is None or not self._root_ok():  # nothing to check a file against: none is used
-            return False
+            return None
         path = self._path(set_id, speed_index, digest)
         try:
             block, identity = map_block_file(
@@ -523,36 +548,35 @@ class BlockStore:
             )
             check_block_fits(header.rs, block)
         except (FileNotFoundError, NotADirectoryError):
-            return False
+            return None
         except (ResponseFormatError, OSError, ValueError) as exc:
             log.warning("replacing a damaged block file: %s", exc)
             with self._lock:
                 self.counts.files_replaced += 1
             path.unlink(missing_ok=True)
-            return False
+            return None
         _touch(path)
         self._remember_checked((identity, expected), path)
         self._keep(set_id, speed_index, block, path)
-        return True
+        return block
 
     def _from_database(
         self, session: Session, header: _Header, set_id: str, speed_indices: list[int]
-    ) -> None:
+    ) -> dict[int, SplitBlock]:
         """Read, check and write the blocks; several at once on `LOADS_AT_ONCE` threads, each
         with its own session (the hashing, decoding and writing release the GIL), so a cold
         query's four blocks take about two blocks' time on an idle host."""
         if len(speed_indices) == 1:
-            self._load(session, header, set_id, speed_indices[0])
-            return
+            return {speed_indices[0]: self._load(session, header, set_id, speed_indices[0])}
 
-        def load_alone(i: int) -> None:
+        def load_alone(i: int) -> SplitBlock:
             with self.open_session() as own:
-                self._load(own, header, set_id, i)
+                return self._load(own, header, set_id, i)
 
-        for future in [self._pool.submit(load_alone, i) for i in speed_indices]:
-            future.result()  # the first failure (a CorruptedSet) is the request's
+        futures = {i: self._pool.submit(load_alone, i) for i in speed_indices}
+        return {i: future.result() for i, future in futures.items()}  # the first failure is the request's
 
-    def _load(self, session: Session, header: _Header, set_id: str, i: int) -> None:
+    def _load(self, session: Session, header: _Header, set_id: str, i: int) -> SplitBlock:
         on_disk = self.directory is not None and self._root_ok()
         lock_path = self._path(set_id, i, header.digests.get(i, "")).with_suffix(".lock") if on_disk else None
         with self._loads, _host_lock(lock_path) if lock_path else _no_lock():
@@ -560,8 +584,8 @@ class BlockStore:
             # one waited for the lock
             if on_disk:
                 self._refresh_file_digest(session, header, set_id, i)
-                if self._from_file(header, set_id, i):
-                    return
+                if (mapped_now := self._from_file(header, set_id, i)) is not None:
+                    return mapped_now
             rows = _stored_blocks(session, set_id, [i])
             data, digest = (rows[0][1], rows[0][2]) if rows else (b"", "")
             try:
@@ -577,16 +601,14 @@ class BlockStore:
             with self._lock:
                 self.counts.db_blocks += 1
             if not on_disk:  # said once, when the directory was refused
-                self._in_memory(set_id, i, block, None)
-                return
+                return self._in_memory(set_id, i, block, None)
             path = self._path(set_id, i, digest)
             _drop_other_versions(path)
             try:
                 size, file_digest = write_block_file(path, set_id, digest, block)
             except OSError as exc:
                 # a full or read-only directory costs this process memory, not the answer
-                self._in_memory(set_id, i, block, f"its file cannot be written: {exc}")
-                return
+                return self._in_memory(set_id, i, block, f"its file cannot be written: {exc}")
             self._know_file_digest(header, set_id, i, digest, file_digest)
             self._evict_files(keep=path, incoming=size)
             # written from checked bytes a moment ago, by this process: no need to read it back
@@ -595,13 +617,15 @@ class BlockStore:
             )
             self._remember_checked((identity, file_digest), path)
             self._keep(set_id, i, mapped, path)
+            return mapped
 
-    def _in_memory(self, set_id: str, i: int, block: SplitBlock, why: str | None) -> None:
+    def _in_memory(self, set_id: str, i: int, block: SplitBlock, why: str | None) -> SplitBlock:
         if why is not None:
             log.warning("serving block %s/%d from memory: %s", set_id, i, why)
         with self._lock:
             self.counts.files_unwritten += 1
         self._keep(set_id, i, block, None)
+        return block
 
     def _refresh_file_digest(self, session: Session, header: _Header, set_id: str, i: int) -> None:
         """The node's file digest from the database when this process does not know it yet (another
@@ -660,13 +684,16 @@ class BlockStore:
             if old is not None:
                 self._mapped_bytes -= old.nbytes
             self._maps[key] = _Mapped(block, path, nbytes, self.clock())
+            self._alive[key] = block
+            self._files_of[block] = path
             self._mapped_bytes += nbytes
             while len(self._maps) > 1 and self._mapped_bytes > min(self.max_bytes, self.max_mapped_bytes):
                 _, gone = self._maps.popitem(last=False)
                 self._mapped_bytes -= gone.nbytes
 
-    def _files(self) -> Iterator[tuple[Path, int, float]]:
-        """(path, size, mtime) of every block file of the directory."""
+    def _files(self) -> Iterator[tuple[Path, int, float, bool]]:
+        """(path, size, mtime, temporary) of every block file of the directory, and of every
+        temporary file a writer left (``.<name>.<pid>.<random>``: a process killed mid-write)."""
         if self._root is None:
             return
         try:
@@ -681,12 +708,13 @@ class BlockStore:
             except FileNotFoundError:
                 continue
             for f in files:
-                if f.name.endswith(SUFFIX) and not f.name.startswith("."):
+                temporary = f.name.startswith(".") and SUFFIX + "." in f.name
+                if temporary or f.name.endswith(SUFFIX):
                     try:
                         st = f.stat(follow_symlinks=False)
                     except FileNotFoundError:
                         continue
-                    yield Path(f.path), st.st_size, st.st_mtime
+                    yield Path(f.path), st.st_size, st.st_mtime, temporary
 
     def _evict_files(self, keep: Path, incoming: int) -> None:
         """Delete the least recently used files until the directory is within ``max_bytes`` (down
@@ -701,8 +729,18 @@ class BlockStore:
                 self._scanned_at = now
         if not due:
             return
-        files = sorted(self._files(), key=lambda f: f[2])
-        total = sum(size for _, size, _ in files)
+        found = list(self._files())
+        total = sum(size for _, size, _, _ in found)
+        stale = time.time() - STALE_TEMPORARY_S  # file times are wall-clock times
+        for path, size, mtime, temporary in found:
+            if temporary and mtime < stale:
+                path.unlink(missing_ok=True)
+                total -= size
+                with self._lock:
+                    self.counts.temporaries_removed += 1
+        files = sorted(
+            ((p, size, mtime) for p, size, mtime, temporary in found if not temporary), key=lambda f: f[2]
+        )
         with self._lock:
             self.counts.scans += 1
         target = self.max_bytes * EVICT_TO if total > self.max_bytes else self.max_bytes

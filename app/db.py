@@ -4,18 +4,23 @@ key lookups, the work an async route hands to a thread, the command line)."""
 
 from __future__ import annotations
 
+import logging
+import os
+import stat
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
 from functools import lru_cache
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 if TYPE_CHECKING:
     from app.settings import Settings
 
 T = TypeVar("T")
+log = logging.getLogger(__name__)
 
 
 def _unicode_lower(text: str | None) -> str | None:
@@ -27,6 +32,7 @@ def get_engine(url: str, timeout_s: float = 5.0) -> Engine:
     """One engine per URL per process.  SQLite gets foreign keys, WAL (readers do not block the
     writer) and a busy timeout; PostgreSQL a connect timeout, so a stopped database fails fast."""
     if url.startswith("sqlite"):
+        _private_sqlite_file(url)
         engine = create_engine(url, connect_args={"timeout": timeout_s, "check_same_thread": False})
 
         @event.listens_for(engine, "connect")
@@ -48,6 +54,31 @@ def get_engine(url: str, timeout_s: float = 5.0) -> Engine:
         pool_timeout=timeout_s,
         connect_args={"connect_timeout": max(1, int(timeout_s))},
     )
+
+
+def _private_sqlite_file(url: str) -> None:
+    """A new SQLite database file is made 0600 before SQLite makes it with the umask's mode (0644:
+    any account of the host could read the stored profiles, blocks and key hashes); SQLite gives
+    its -wal and -shm files the database file's mode.  An existing file is left as its owner set
+    it, with a warning when others may read it."""
+    database = make_url(url).database
+    if not database or database == ":memory:" or database.startswith("file:"):
+        return
+    try:
+        os.close(
+            os.open(database, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
+        )
+    except FileExistsError:
+        try:
+            mode = stat.S_IMODE(os.stat(database).st_mode)
+        except OSError:
+            return
+        if mode & 0o077:
+            log.warning(
+                "the database %s may be read by other accounts (mode %o): chmod 600 it", database, mode
+            )
+    except OSError:
+        pass  # SQLite says what is wrong when it opens it
 
 
 @lru_cache(maxsize=8)

@@ -186,8 +186,8 @@ def test_a_planted_default_directory_is_refused_and_the_next_place_taken(
     sticky, tmp_path, monkeypatch, caplog, planted
 ):
     monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache-home"))
     monkeypatch.setattr(cachedir, "SHM", sticky)
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     uid = os.geteuid()
     place = sticky / f"bfd-blocks-{uid}" / "db1"
     assert default_candidates("db1", 1)[0] == place  # the place anyone can compute
@@ -196,14 +196,14 @@ def test_a_planted_default_directory_is_refused_and_the_next_place_taken(
     elif planted == "writable by others":
         place.mkdir(parents=True)
         place.chmod(0o777)
-    else:
-        (tmp_path / "mine").mkdir(mode=0o700)
-        place.parent.mkdir(mode=0o700)
-        place.symlink_to(tmp_path / "mine")
+    else:  # the per-user directory itself a link to a place of the attacker's choosing
+        (tmp_path / "elsewhere").mkdir(mode=0o700)
+        _link(tmp_path / "elsewhere", place.parent)
     with caplog.at_level(logging.WARNING, logger="app.cachedir"):
         chosen = cache_directory(None, "db1", 1)
-    assert chosen is not None and chosen.path == tmp_path / f"bfd-blocks-{uid}" / "db1"
+    assert chosen is not None and chosen.path == tmp_path / "cache-home" / "bfd-blocks" / "db1"
     assert f"not using {place}" in caplog.text
+    assert not (tmp_path / "elsewhere" / "db1").exists()
     assert stat.S_IMODE(chosen.path.stat().st_mode) == 0o700 and chosen.path.stat().st_uid == uid
 
 
@@ -226,6 +226,70 @@ def test_a_configured_directory_is_checked_the_same_way(sticky, tmp_path, db_url
     assert not (sticky / "theirs" / "cache").exists()
 
 
+def _link(target: Path, at: Path) -> None:
+    """A symbolic link ``at`` -> ``target`` made by another account (by this one when not root)."""
+    if os.geteuid() == 0:
+        _as_nobody("ln", "-s", str(target), str(at))
+    else:
+        at.symlink_to(target)
+
+
+def test_a_link_of_another_accounts_anywhere_on_the_path_is_refused_and_nothing_made(
+    sticky, tmp_path, monkeypatch
+):
+    victim = tmp_path / "victim"  # a directory of this service's, or / itself
+    victim.mkdir(mode=0o700)
+    _link(victim, sticky / "link")
+    for path in (sticky / "link", sticky / "link" / "cache", sticky / "link" / "a" / "b"):
+        with pytest.raises(UntrustedDirectory, match="symbolic link of uid"):
+            trusted_directory(path)
+    assert list(victim.iterdir()) == []
+    monkeypatch.setattr(cachedir, "SHM", tmp_path / "no-shm")
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(sticky / "link"))  # a runtime directory the attacker names
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache-home"))
+    chosen = cache_directory(None, "db1", 1)
+    assert chosen is not None and chosen.path.is_relative_to(tmp_path / "cache-home")
+    assert list(victim.iterdir()) == []
+
+
+@as_root
+def test_roots_links_are_followed_and_the_target_checked_from_the_top(tmp_path, sticky):
+    (tmp_path / "real").mkdir()
+    (tmp_path / "via").symlink_to(tmp_path / "real")  # root's, as /var/run -> /run
+    assert trusted_directory(tmp_path / "via" / "cache").path == tmp_path / "real" / "cache"
+    (tmp_path / "to-theirs").symlink_to(sticky / "theirs")
+    _as_nobody("mkdir", "-m", "755", str(sticky / "theirs"))
+    with pytest.raises(UntrustedDirectory, match="owned by uid 65534"):
+        trusted_directory(tmp_path / "to-theirs" / "cache")
+
+
+@as_root
+def test_every_directory_up_to_the_root_is_checked(sticky):
+    """A directory of root's inside another account's can be renamed away by that account: the
+    walk does not stop at the first directory root owns."""
+    _as_nobody("mkdir", "-m", "755", str(sticky / "theirs"))
+    (sticky / "theirs" / "roots").mkdir(mode=0o755)
+    with pytest.raises(UntrustedDirectory, match="owned by uid 65534"):
+        trusted_directory(sticky / "theirs" / "roots" / "cache")
+    assert not (sticky / "theirs" / "roots" / "cache").exists()
+
+
+def test_a_name_that_changes_under_the_check_is_a_refusal_not_an_error(tmp_path, monkeypatch):
+    """A link that another account makes and removes again, over and over: whatever the walk
+    meets, it answers with a refusal (it was a FileNotFoundError that stopped the service)."""
+    (tmp_path / "flicker").symlink_to(tmp_path)
+    real_lstat = os.lstat
+
+    def vanished(path, *args, **kwargs):
+        if kwargs.get("dir_fd") is not None:
+            raise FileNotFoundError(2, "No such file or directory", str(path))
+        return real_lstat(path, *args, **kwargs)
+
+    monkeypatch.setattr(os, "lstat", vanished)
+    with pytest.raises(UntrustedDirectory):
+        trusted_directory(tmp_path / "flicker" / "cache")
+
+
 def test_the_directory_rules(tmp_path, sticky):
     made = trusted_directory(tmp_path / "a" / "b")  # missing parents made 0700 too
     assert made.path == tmp_path / "a" / "b"
@@ -246,7 +310,7 @@ def test_the_directory_rules(tmp_path, sticky):
     (tmp_path / "file").write_text("")
     with pytest.raises(UntrustedDirectory, match="not a directory"):
         trusted_directory(tmp_path / "file")
-    with pytest.raises(UntrustedDirectory, match="cannot be made"):
+    with pytest.raises(UntrustedDirectory, match="not a directory"):
         trusted_directory(tmp_path / "file" / "cache")
     assert trusted_directory(sticky / "mine").path == sticky / "mine"  # sticky parents are fine
 
@@ -273,6 +337,8 @@ def test_the_default_places_are_per_user_and_a_runtime_directory_comes_first(mon
     monkeypatch.delenv("BFD_CACHE_DIR", raising=False)
     uid = os.geteuid()
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(tmp_path / "run"))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache-home"))
+    home = tmp_path / "cache-home" / "bfd-blocks" / "db1"
     shm = tmp_path / "shm"
     shm.mkdir()
     room = os.statvfs(shm).f_bavail * os.statvfs(shm).f_frsize
@@ -280,11 +346,18 @@ def test_the_default_places_are_per_user_and_a_runtime_directory_comes_first(mon
     assert default_candidates("db1", room // 2, shm) == [
         tmp_path / "run" / "bfd-blocks" / "db1",
         shm / f"bfd-blocks-{uid}" / "db1",
+        home,
         elsewhere,
     ]
     monkeypatch.delenv("XDG_RUNTIME_DIR")
-    assert default_candidates("db1", room * 2, shm) == [elsewhere]  # no room: not in memory
-    assert default_candidates("db1", 1, tmp_path / "no-such-shm") == [elsewhere]
+    assert default_candidates("db1", room * 2, shm) == [home, elsewhere]  # no room: not in memory
+    assert default_candidates("db1", 1, tmp_path / "no-such-shm") == [home, elsewhere]
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "h"))
+    assert (
+        default_candidates("db1", 1, tmp_path / "no-such-shm")[0]
+        == tmp_path / "h" / ".cache" / "bfd-blocks" / "db1"
+    )
     # a cache that filled its tmpfs stays where it is (it would be made again elsewhere)
     (shm / f"bfd-blocks-{uid}" / "db1").mkdir(parents=True)
     assert default_candidates("db1", room * 2, shm)[0] == shm / f"bfd-blocks-{uid}" / "db1"
@@ -293,15 +366,73 @@ def test_the_default_places_are_per_user_and_a_runtime_directory_comes_first(mon
 
 
 @as_root
-def test_the_shared_place_of_earlier_builds_is_removed_when_it_is_ours_only(sticky):
+def test_the_shared_place_of_earlier_builds_is_removed_when_it_is_ours_only(sticky, monkeypatch):
     from app.cachedir import retire_shared_default
 
-    (sticky / "bfd-blocks" / "mine").mkdir(parents=True)
-    (sticky / "bfd-blocks" / "mine" / "s").mkdir()
+    def retire(name: str) -> None:
+        monkeypatch.setattr(cachedir, "_retired", False)  # once per process, so: a process each
+        retire_shared_default(name, sticky)
+
+    (sticky / "bfd-blocks" / "mine" / "s").mkdir(parents=True)
     (sticky / "bfd-blocks" / "mine" / "s" / "00000-x.blk").write_bytes(b"old")
     _as_nobody("mkdir", "-m", "700", str(sticky / "theirs"))
     (sticky / "bfd-blocks" / "link").symlink_to(sticky / "theirs")
-    retire_shared_default("mine", sticky)
-    retire_shared_default("link", sticky)
+    retire("mine")
+    retire("link")
     assert not (sticky / "bfd-blocks" / "mine").exists()
     assert (sticky / "theirs").is_dir() and (sticky / "bfd-blocks" / "link").is_symlink()
+    # the shared directory itself another account's link to this user's live cache: left alone
+    subprocess.run(["rm", "-rf", str(sticky / "bfd-blocks")], check=True)
+    live = sticky / "bfd-blocks-0" / "db1"
+    live.mkdir(parents=True)
+    (live / "00000-x.blk").write_bytes(b"live")
+    _as_nobody("ln", "-s", str(sticky / "bfd-blocks-0"), str(sticky / "bfd-blocks"))
+    retire("db1")
+    assert (live / "00000-x.blk").read_bytes() == b"live"
+
+
+def test_without_a_directory_a_block_is_never_twice_in_memory(db_url, tmp_path):
+    """Kept in memory (no trusted directory), a block that the process's bound let go while a query
+    still holds it is taken back, not read again as another copy."""
+    bridge_id = seed_small_set(db_url)
+    (tmp_path / "a-file").write_text("")
+    with _app(db_url, tmp_path / "a-file" / "cache", cache_mapped_bytes=1) as api:
+        store = api.app.state.caches.blocks
+        set_id = _set_id(db_url)
+        with session_for(api.app.state.settings) as session:
+            held = store.ensure(session, set_id, [0, 1, 2])  # a query holding all three
+            assert len(store._maps) == 1 and store.counts.db_blocks == 3
+            again = store.ensure(session, set_id, [0, 1, 2])
+        assert store.counts.db_blocks == 3
+        assert all(again[i] is held[i] for i in range(3))
+        del held, again
+        _ask(api, bridge_id, 81.3)
+        assert store.counts.db_blocks > 3  # let go and no longer held: read again, as it should
+
+
+def _set_id(db_url: str) -> str:
+    with session_for(Settings(database_url=db_url)) as session:
+        return session.scalars(select(ResponseSetRecord.id)).one()
+
+
+def test_half_written_files_of_a_killed_writer_are_counted_and_removed(tmp_path):
+    from app.blockstore import BlockStore
+
+    store = BlockStore(tmp_path / "host", 2**30, lambda: None)  # type: ignore[arg-type,return-value]
+    (tmp_path / "host" / "s").mkdir(mode=0o700)
+    old = tmp_path / "host" / "s" / ".00001-abcd.blk.4242.0123abcd"
+    new = tmp_path / "host" / "s" / ".00002-abcd.blk.4243.0123abcd"
+    for path in (old, new):
+        path.write_bytes(b"x" * 1000)
+    os.utime(old, (0, 0))
+    assert store.directory_bytes() == 2000  # they hold bytes: counted
+    store._evict_files(keep=new, incoming=0)
+    assert not old.exists() and new.exists() and store.counts.temporaries_removed == 1
+
+
+def test_a_new_sqlite_database_is_readable_by_its_owner_alone(tmp_path):
+    from app.migrate import upgrade
+
+    upgrade(f"sqlite:///{tmp_path / 'bfd.sqlite3'}")
+    made = [p for p in tmp_path.iterdir() if p.name.startswith("bfd.sqlite3")]
+    assert made and {stat.S_IMODE(p.stat().st_mode) for p in made} == {0o600}, made

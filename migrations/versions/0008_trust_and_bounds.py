@@ -12,6 +12,11 @@ Create Date: 2026-12-24 12:20:00
   every row folded on the fly.  On PostgreSQL the index is a trigram one (pg_trgm), which serves
   ``LIKE '%part%'``; where the extension cannot be created (no privilege) a plain b-tree index of
   the same name stands in, and a search falls back to scanning the column (no folding per row).
+* ``profile_histories`` emptied: builds before this one made them from block files they checked
+  only against a CRC the file itself carried, so a row may hold histories of a forged block under
+  the genuine block's digest (seen in an attacker's review).  They are derived data: the workers'
+  fill and the queries make them again, from checked bytes.  Stop every older build before
+  upgrading: one still running would go on making such rows.
 * ``jobs.api_key_id`` / ``campaigns.api_key_id``: the key that queued them (NULL for jobs queued
   before, by the command line or by the environment's admin key), for the bounds on queued work
   per key; a job may now also be ``cancelled``.
@@ -29,6 +34,7 @@ BATCH = 1000
 
 
 def upgrade() -> None:
+    op.execute("DELETE FROM profile_histories")
     with op.batch_alter_table("response_blocks") as batch:
         batch.add_column(sa.Column("file_sha256", sa.String(length=64), nullable=True))
     with op.batch_alter_table("jobs") as batch:
