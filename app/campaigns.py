@@ -8,15 +8,30 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from app.catalog import get_vehicle
-from app.errors import Invalid, NotFound
-from app.models import BridgeRow, CampaignJobRow, CampaignRow, Job
-from app.precompute import PrecomputeBudget, precompute_grid, request_precompute, request_speeds
+from app.db import session_for
+from app.errors import Finished, Invalid, NotFound
+from app.mapping import vehicle_model
+from app.models import BridgeRow, CampaignJobRow, CampaignRow, Job, ResponseSetRecord, utcnow
+from app.physics.responses import ResponseGrid
+from app.precompute import (
+    PrecomputeBudget,
+    check_queue,
+    jobs_for_keys,
+    new_set,
+    precompute_grid,
+    queue_jobs,
+    request_key,
+    request_speeds,
+)
+from app.settings import Settings
 
 MAX_CAMPAIGN_JOBS = 10_000
+# the states of a job that will not change (it counts as 1 in a campaign's progress)
+ENDED = ("done", "failed", "cancelled")
 
 
 @dataclass(frozen=True)
@@ -38,11 +53,66 @@ class CampaignStatus:
     failed_jobs: list[dict[str, Any]] = field(default_factory=list)
 
 
+# jobs queued in one unit of work: each is its own short transaction, so SQLite's writer lock is
+# held for one chunk's inserts at a time (a campaign in one transaction held it for all 2,000
+# jobs' 40 s, and any other writer waited its busy timeout)
+CHUNK_JOBS = 250
+
+
+@dataclass(frozen=True)
+class _Pair:
+    bridge: BridgeRow
+    vehicle_id: str
+    grid: ResponseGrid
+    key: str  # the request key of its set (app.precompute.request_key)
+
+
 def create_campaign(
-    *, session: Session, request: CampaignRequest, budget: PrecomputeBudget | None
-) -> CampaignRow:
-    """Every bridge and vehicle checked first (an unknown one is a 404 naming it, nothing queued),
-    then one job each."""
+    *,
+    settings: Settings,
+    request: CampaignRequest,
+    budget: PrecomputeBudget | None,
+    api_key_id: str | None = None,
+) -> str:
+    """The new campaign's id.  Every bridge and vehicle is checked first (an unknown one is a 404
+    naming it, nothing queued), and so is every new set's cost and the queue's bounds, in one
+    look that writes nothing; then the campaign and its jobs are stored `CHUNK_JOBS` at a time,
+    each chunk a unit of work of its own (so settings, not a session: the caller's one unit of
+    work would hold the database's writer for the whole campaign).  Jobs are recorded as queued
+    by ``api_key_id``."""
+    with session_for(settings) as session:
+        pairs = _pairs(session, request)
+        existing = jobs_for_keys(session, [p.key for p in pairs])
+        models = {v: vehicle_model(get_vehicle(session=session, vehicle_id=v)) for v in request.vehicle_ids}
+        new: dict[str, ResponseSetRecord] = {}
+        for p in pairs:
+            if p.key not in existing:
+                new[p.key] = new_set(models[p.vehicle_id], p.bridge, p.vehicle_id, p.grid, budget)
+        if budget is not None:
+            check_queue(session=session, api_key_id=api_key_id, new_jobs=len(new), budget=budget)
+        campaign = CampaignRow(request=_as_stored(request), api_key_id=api_key_id)
+        session.add(campaign)
+    for start in range(0, len(pairs), CHUNK_JOBS):
+        chunk = pairs[start : start + CHUNK_JOBS]
+        with session_for(settings) as session:
+            fresh = [(p.key, new.pop(p.key)) for p in chunk if p.key in new]
+            queued = queue_jobs(session=session, new=fresh, api_key_id=api_key_id)
+            jobs = {key: job.id for key, job in queued.items()}
+            session.add_all(
+                CampaignJobRow(
+                    campaign_id=campaign.id,
+                    job_id=jobs.get(p.key) or existing[p.key].id,
+                    bridge_id=p.bridge.id,
+                    vehicle_id=p.vehicle_id,
+                )
+                for p in chunk
+            )
+    return campaign.id
+
+
+def _pairs(session: Session, request: CampaignRequest) -> list[_Pair]:
+    """Each bridge and vehicle of the request once, bridges in their order; a 404 naming the first
+    unknown id, a 422 when there is none or too many."""
     for i, vehicle_id in enumerate(request.vehicle_ids):
         try:
             get_vehicle(session=session, vehicle_id=vehicle_id)
@@ -51,29 +121,20 @@ def create_campaign(
     if request.bridge_ids is None:
         bridges = list(session.scalars(select(BridgeRow).order_by(BridgeRow.created_at, BridgeRow.id)))
     else:
-        found = {
-            b.id: b for b in session.scalars(select(BridgeRow).where(BridgeRow.id.in_(request.bridge_ids)))
-        }
+        found: dict[str, BridgeRow] = {}
+        for start in range(0, len(request.bridge_ids), 500):  # bounded IN lists
+            chunk = request.bridge_ids[start : start + 500]
+            found.update({b.id: b for b in session.scalars(select(BridgeRow).where(BridgeRow.id.in_(chunk)))})
         for i, bridge_id in enumerate(request.bridge_ids):
             if bridge_id not in found:
                 raise NotFound(f"bridge_ids[{i}]: bridge {bridge_id!r} not found")
         bridges = [found[b] for b in dict.fromkeys(request.bridge_ids)]
     if not bridges:
         raise Invalid("all_bridges", "there is no bridge to precompute")
-    if len(bridges) * len(request.vehicle_ids) > MAX_CAMPAIGN_JOBS:
+    vehicles = list(dict.fromkeys(request.vehicle_ids))
+    if len(bridges) * len(vehicles) > MAX_CAMPAIGN_JOBS:
         raise Invalid("body", f"more than {MAX_CAMPAIGN_JOBS} jobs; split the campaign")
-    campaign = CampaignRow(
-        request={
-            "vehicle_ids": request.vehicle_ids,
-            "bridge_ids": request.bridge_ids,
-            "speed_kmh": request.speed_kmh,
-            "damping_kns_m": request.damping_kns_m,
-            "approach_m": request.approach_m,
-            "n_speeds": request.n_speeds,
-        }
-    )
-    session.add(campaign)
-    session.flush()
+    pairs: list[_Pair] = []
     for bridge in bridges:
         grid = precompute_grid(
             speed_kmh=request_speeds(bridge, request.speed_kmh),
@@ -81,17 +142,38 @@ def create_campaign(
             approach_m=request.approach_m,
             n_speeds=request.n_speeds,
         )
-        for vehicle_id in dict.fromkeys(request.vehicle_ids):
-            job = request_precompute(
-                session=session, bridge_id=bridge.id, vehicle_id=vehicle_id, grid=grid, budget=budget
-            )
-            session.add(
-                CampaignJobRow(
-                    campaign_id=campaign.id, job_id=job.id, bridge_id=bridge.id, vehicle_id=vehicle_id
-                )
-            )
-    session.flush()
-    return campaign
+        pairs.extend(_Pair(bridge, v, grid, request_key(bridge.id, v, grid)) for v in vehicles)
+    return pairs
+
+
+def _as_stored(request: CampaignRequest) -> dict[str, Any]:
+    return {
+        "vehicle_ids": request.vehicle_ids,
+        "bridge_ids": request.bridge_ids,
+        "speed_kmh": request.speed_kmh,
+        "damping_kns_m": request.damping_kns_m,
+        "approach_m": request.approach_m,
+        "n_speeds": request.n_speeds,
+    }
+
+
+def cancel_campaign(*, session: Session, campaign_id: str) -> CampaignStatus:
+    """Cancel every job of the campaign that has not finished (as `cancel_job` does one; a job
+    another campaign or request shares is cancelled for it too), and return the campaign's
+    status.  A campaign whose jobs had all finished, none cancelled, is `Finished` (409)."""
+    status = campaign_status(session=session, campaign_id=campaign_id)
+    if status.state in ("done", "failed"):
+        raise Finished(f"campaign {campaign_id} is {status.state}: every job has finished; nothing to cancel")
+    session.execute(
+        update(Job)
+        .where(
+            Job.id.in_(select(CampaignJobRow.job_id).where(CampaignJobRow.campaign_id == campaign_id)),
+            Job.state.in_(("queued", "running")),
+        )
+        .values(state="cancelled", finished_at=utcnow())
+        .execution_options(synchronize_session=False)
+    )
+    return campaign_status(session=session, campaign_id=campaign_id)
 
 
 def campaign_status(*, session: Session, campaign_id: str) -> CampaignStatus:
@@ -110,20 +192,21 @@ def campaign_status(*, session: Session, campaign_id: str) -> CampaignStatus:
         .where(CampaignJobRow.campaign_id == campaign_id)
         .order_by(CampaignJobRow.id)
     ).all()
-    counts = dict.fromkeys(("queued", "running", "done", "failed"), 0)
+    counts = dict.fromkeys(("queued", "running", "done", "failed", "cancelled"), 0)
     failed = []
     progress = 0.0
     for job_id, bridge_id, vehicle_id, state, job_progress, error in rows:
         counts[state] += 1
-        progress += 1.0 if state in ("done", "failed") else float(job_progress)
+        progress += 1.0 if state in ENDED else float(job_progress)
         if state == "failed":
             failed.append(
                 {"job_id": job_id, "bridge_id": bridge_id, "vehicle_id": vehicle_id, "error": error}
             )
     n = max(len(rows), 1)
     if counts["queued"] + counts["running"] == 0:
-        state = "failed" if counts["failed"] else "done"
-    elif counts["running"] or counts["done"] or counts["failed"]:
+        # someone stopped it: that says more than the failures, which failed_jobs lists anyway
+        state = "cancelled" if counts["cancelled"] else "failed" if counts["failed"] else "done"
+    elif any(counts[s] for s in ("running", *ENDED)):
         state = "running"
     else:
         state = "queued"

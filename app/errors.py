@@ -53,6 +53,18 @@ class Conflict(ServiceError):
     """The request would duplicate what must be unique (a bridge's external_id)."""
 
 
+class Finished(ServiceError):
+    """The request would change what has finished (cancel a job that is done or failed)."""
+
+
+class TooManyQueued(ServiceError):
+    """A precompute request would queue more jobs than its key may have waiting."""
+
+
+class JobQueueFull(ServiceError):
+    """A precompute request would queue more jobs than all keys together may have waiting."""
+
+
 class NotPrecomputed(ServiceError):
     """No finished precompute covers the request; ``detail['precompute']`` says what to request."""
 

@@ -23,7 +23,15 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.catalog import get_bridge, get_vehicle
-from app.errors import Invalid, NotFound, NotPrecomputed, ServiceError
+from app.errors import (
+    Finished,
+    Invalid,
+    JobQueueFull,
+    NotFound,
+    NotPrecomputed,
+    ServiceError,
+    TooManyQueued,
+)
 from app.mapping import beam, vehicle_model
 from app.models import BridgeRow, Job, ResponseBlockRecord, ResponseSetRecord, utcnow
 from app.physics.beam import Bridge as BeamBridge
@@ -113,13 +121,16 @@ def estimate_set(vehicle: VehicleModel, bridge: BeamBridge, rs: ResponseSet) -> 
 
 @dataclass(frozen=True)
 class PrecomputeBudget:
-    """The most one precompute request may cost; beyond it the request is refused (422)."""
+    """The most one precompute request may cost (beyond it the request is refused, 422), and the
+    jobs that may wait to run, per key and in all (`check_queue`)."""
 
     max_set_bytes: int
     max_block_bytes: int
     max_cpu_s: float
     # the host's block cache (app.blockstore): it must hold the blocks of a few queries at once
     cache_bytes: int
+    max_queued_per_key: int | None = None
+    max_queued: int | None = None
 
     @classmethod
     def from_settings(cls, settings: Settings) -> PrecomputeBudget:
@@ -128,6 +139,8 @@ class PrecomputeBudget:
             max_block_bytes=settings.precompute_max_block_bytes,
             max_cpu_s=settings.precompute_max_cpu_s,
             cache_bytes=settings.cache_bytes,
+            max_queued_per_key=settings.job_queue_per_key,
+            max_queued=settings.job_queue,
         )
 
 
@@ -223,46 +236,159 @@ def request_precompute(
     vehicle_id: str,
     grid: ResponseGrid,
     budget: PrecomputeBudget | None = None,
+    api_key_id: str | None = None,
 ) -> Job:
     """The job for this response set: the queued or running one if there is one (also when two
     requests race: a partial unique index admits one), the finished one if the set is complete,
-    else a new queued job with an empty set.  A new set costing more than ``budget`` is refused
-    (`check_budget`) before anything is queued."""
+    else a new queued job with an empty set, recorded as queued by ``api_key_id``.  A new set
+    costing more than ``budget``, or a job beyond its queue bounds, is refused (`check_budget`,
+    `check_queue`) before anything is queued."""
     bridge = get_bridge(session=session, bridge_id=bridge_id)
     vehicle = get_vehicle(session=session, vehicle_id=vehicle_id)
     key = request_key(bridge_id, vehicle_id, grid)
     existing = _job_for_key(session, key)
     if existing is not None:
         return existing
+    record = new_set(vehicle_model(vehicle), bridge, vehicle_id, grid, budget)
+    if budget is not None:
+        check_queue(session=session, api_key_id=api_key_id, new_jobs=1, budget=budget)
+    return queue_job(session=session, key=key, record=record, api_key_id=api_key_id)
+
+
+def new_set(
+    model: VehicleModel,
+    bridge: BridgeRow,
+    vehicle_id: str,
+    grid: ResponseGrid,
+    budget: PrecomputeBudget | None,
+) -> ResponseSetRecord:
+    """The empty set a new job fills (not added to any session), once its cost is within ``budget``."""
     try:
-        model, deck = vehicle_model(vehicle), beam(bridge)
+        deck = beam(bridge)
         rs = empty_response_set(model, deck, grid)
     except (ResponseError, ValueError) as exc:
         raise Invalid("body", str(exc)) from None
     if budget is not None:
         check_budget(estimate_set(model, deck, rs), budget)
-    record = ResponseSetRecord(
-        bridge_id=bridge_id,
+    return ResponseSetRecord(
+        bridge_id=bridge.id,
         vehicle_id=vehicle_id,
         grid=grid.as_dict(),
         header=json.dumps(set_header(rs)),
         model_fingerprint=rs.model_fingerprint,
         n_blocks=grid.n_speeds,
     )
+
+
+def queue_job(*, session: Session, key: str, record: ResponseSetRecord, api_key_id: str | None) -> Job:
+    """A queued job filling ``record``; if another request queued one for the same key meanwhile
+    (the partial unique index refuses the second), that one instead."""
     try:
         with session.begin_nested():
             session.add(record)
             session.flush()
-            job = Job(request_key=key, set_id=record.id)
+            job = Job(request_key=key, set_id=record.id, api_key_id=api_key_id)
             session.add(job)
             session.flush()
     except IntegrityError:
-        # another request created the active job between our check and insert
         raced = _job_for_key(session, key)
         if raced is None:
             raise
         return raced
     return job
+
+
+def queue_jobs(
+    *, session: Session, new: list[tuple[str, ResponseSetRecord]], api_key_id: str | None
+) -> dict[str, Job]:
+    """`queue_job` for many keys at once, by key: one insert of the sets and one of the jobs
+    (the per-row flushes cost a campaign of 2,000 jobs most of its 40 s); if another request
+    queued one of the keys meanwhile, the keys are queued one by one instead."""
+    try:
+        with session.begin_nested():
+            session.add_all([record for _, record in new])
+            session.flush()
+            jobs = {key: Job(request_key=key, set_id=record.id, api_key_id=api_key_id) for key, record in new}
+            session.add_all(jobs.values())
+            session.flush()
+        return jobs
+    except IntegrityError:
+        return {
+            key: queue_job(session=session, key=key, record=_fresh(record), api_key_id=api_key_id)
+            for key, record in new
+        }
+
+
+def _fresh(record: ResponseSetRecord) -> ResponseSetRecord:
+    """A new, unsaved copy of a set that a rolled-back insert had flushed."""
+    return ResponseSetRecord(
+        bridge_id=record.bridge_id,
+        vehicle_id=record.vehicle_id,
+        grid=record.grid,
+        header=record.header,
+        model_fingerprint=record.model_fingerprint,
+        n_blocks=record.n_blocks,
+    )
+
+
+def jobs_for_keys(session: Session, keys: Collection[str]) -> dict[str, Job]:
+    """`_job_for_key` for many keys in a few queries: the queued or running job of each key, else
+    its newest done job whose set is complete."""
+    out: dict[str, Job] = {}
+    keys = list(dict.fromkeys(keys))
+    for start in range(0, len(keys), 500):  # bounded IN lists
+        chunk = keys[start : start + 500]
+        done = session.scalars(
+            select(Job)
+            .join(ResponseSetRecord, ResponseSetRecord.id == Job.set_id)
+            .where(Job.request_key.in_(chunk), Job.state == "done", ResponseSetRecord.complete)
+            .order_by(Job.finished_at)
+        )
+        out.update({job.request_key: job for job in done})  # the newest last
+        active = session.scalars(
+            select(Job).where(Job.request_key.in_(chunk), Job.state.in_(("queued", "running")))
+        )
+        out.update({job.request_key: job for job in active})
+    return out
+
+
+def check_queue(*, session: Session, api_key_id: str | None, new_jobs: int, budget: PrecomputeBudget) -> None:
+    """Refuse ``new_jobs`` more queued jobs beyond the budget's bounds: `Invalid` when they could
+    never fit, `TooManyQueued` (429) when the key's own queued jobs and these would pass its
+    bound, `JobQueueFull` (503) when all keys' would.  ``api_key_id`` None is the environment's
+    admin key (and the command line).  Two requests at once may together pass a bound by the
+    smaller's jobs: it bounds the queue's growth, it is not a lock."""
+    for bound, setting in (
+        (budget.max_queued_per_key, "BFD_JOB_QUEUE_PER_KEY"),
+        (budget.max_queued, "BFD_JOB_QUEUE"),
+    ):
+        if bound is not None and new_jobs > bound:
+            raise Invalid(
+                "body", f"{new_jobs} new jobs, more than may be queued at once ({bound}, {setting}): split it"
+            )
+    queued = Job.state == "queued"
+    if budget.max_queued_per_key is not None:
+        own = Job.api_key_id.is_(None) if api_key_id is None else Job.api_key_id == api_key_id
+        n = session.scalar(select(func.count(Job.id)).where(queued, own)) or 0
+        if n + new_jobs > budget.max_queued_per_key:
+            raise TooManyQueued(
+                f"this key has {n} jobs queued; {new_jobs} more would pass its bound of "
+                f"{budget.max_queued_per_key} (BFD_JOB_QUEUE_PER_KEY): cancel some "
+                "(DELETE /v1/jobs/{id} or /v1/campaigns/{id}) or wait for them to run",
+                headers={"Retry-After": str(QUEUE_RETRY_AFTER_S)},
+            )
+    if budget.max_queued is not None:
+        n = session.scalar(select(func.count(Job.id)).where(queued)) or 0
+        if n + new_jobs > budget.max_queued:
+            raise JobQueueFull(
+                f"{n} jobs are queued; {new_jobs} more would pass the bound of {budget.max_queued} "
+                "(BFD_JOB_QUEUE) for all keys together: try again once some have run",
+                headers={"Retry-After": str(QUEUE_RETRY_AFTER_S)},
+            )
+
+
+# a job takes a minute or two (the default set ~100 s on one core): the queue drains no faster
+QUEUE_RETRY_AFTER_S = 60
 
 
 def _job_for_key(session: Session, key: str) -> Job | None:
@@ -370,11 +496,18 @@ def block_tasks(*, session: Session, job: Job) -> list[BlockTask]:
     ]
 
 
+class JobCancelled(Exception):
+    """The job was cancelled (`cancel_job`): its worker stops and stores nothing more."""
+
+
 def store_block(*, session: Session, job_id: str, set_id: str, speed_index: int, data: bytes) -> float:
     """Write a block once (a second write of the same node is ignored), beat the job's heartbeat
     and return its progress (stored blocks / all blocks).  A job that is done or failed keeps its
     progress and heartbeat: a slow worker whose job was taken over and finished by another may
-    still be storing, and a finished set that was withdrawn would otherwise show as done at 67 %."""
+    still be storing, and a finished set that was withdrawn would otherwise show as done at 67 %.
+    A cancelled job's block is not stored: `JobCancelled`, and the worker stops."""
+    if session.scalar(select(Job.state).where(Job.id == job_id)) == "cancelled":
+        raise JobCancelled(job_id)
     record = session.get(ResponseSetRecord, set_id)
     assert record is not None
     block = decode_block(data)  # never store what cannot be read back
@@ -411,14 +544,16 @@ def store_block(*, session: Session, job_id: str, set_id: str, speed_index: int,
     return progress
 
 
-def finish_job(*, session: Session, job_id: str) -> None:
-    """Mark the job done and its set complete, once every block is stored.  A job already done is
-    left as it is: when a slow worker's job was taken over, both workers finish it, and the second
-    finish must not re-date the set (queries use the newest complete set) nor bring back a set the
-    API withdrew since.  The conditional UPDATE makes one of two finishers at once the one."""
+def finish_job(*, session: Session, job_id: str) -> str:
+    """Mark the job done and its set complete, once every block is stored; returns the job's
+    state.  A job already done is left as it is: when a slow worker's job was taken over, both
+    workers finish it, and the second finish must not re-date the set (queries use the newest
+    complete set) nor bring back a set the API withdrew since.  A cancelled job stays cancelled
+    and its set incomplete, so no query uses it.  The conditional UPDATE makes one of two
+    finishers at once (or a finisher and a cancel) the one."""
     job = get_job(session=session, job_id=job_id)
-    if job.state == "done":
-        return
+    if job.state in ("done", "cancelled"):
+        return job.state
     record = session.get(ResponseSetRecord, job.set_id)
     assert record is not None
     n = (
@@ -432,14 +567,41 @@ def finish_job(*, session: Session, job_id: str) -> None:
     now = utcnow()
     finished = session.execute(
         update(Job)
-        .where(Job.id == job_id, Job.state != "done")
+        .where(Job.id == job_id, Job.state.in_(("queued", "running", "failed")))
         .values(state="done", progress=1.0, error=None, finished_at=now, heartbeat_at=now)
         .execution_options(synchronize_session=False)
     )
     session.expire(job)
     if finished.rowcount != 1:  # type: ignore[attr-defined]
-        return  # another worker finished it between our look and now
+        return job.state  # another worker finished it, or it was cancelled, since our look
     record.complete, record.completed_at = True, now
+    return "done"
+
+
+def cancel_job(*, session: Session, job_id: str) -> Job:
+    """Cancel a job that has not finished: a queued one is never claimed, a running one's worker
+    stops at its next block or heartbeat (`store_block`, `cancelled_jobs`) and its set stays
+    incomplete, so no query uses it; a new request for the same set then queues a new job.  A
+    job cancelled already is left so; a done or failed one is `Finished` (409)."""
+    job = get_job(session=session, job_id=job_id)
+    if job.state in ("queued", "running"):
+        session.execute(
+            update(Job)
+            .where(Job.id == job_id, Job.state.in_(("queued", "running")))
+            .values(state="cancelled", finished_at=utcnow())
+            .execution_options(synchronize_session=False)
+        )
+        session.refresh(job)  # a finish between our look and the UPDATE wins: done
+    if job.state in ("done", "failed"):
+        raise Finished(f"job {job_id} is {job.state}; only a queued or running job can be cancelled")
+    return job
+
+
+def cancelled_jobs(*, session: Session, job_ids: Collection[str]) -> set[str]:
+    """Those of ``job_ids`` that were cancelled (a worker holding them stops)."""
+    if not job_ids:
+        return set()
+    return set(session.scalars(select(Job.id).where(Job.id.in_(list(job_ids)), Job.state == "cancelled")))
 
 
 def beat_jobs(*, session: Session, worker: str, job_ids: Collection[str]) -> int:
@@ -478,7 +640,14 @@ def fail_job(*, session: Session, job_id: str, speed_index: int | None, reason: 
     where = "a block" if speed_index is None else f"block {speed_index + 1} of {record.n_blocks}"
     error = f"{where} {reason}; quote job {job_id} to an administrator (the details are in the worker's log)"
     now = utcnow()
-    job.state, job.error, job.finished_at, job.heartbeat_at = "failed", error, now, now
+    # a job cancelled, or finished by the worker that took it over, meanwhile stays so
+    session.execute(
+        update(Job)
+        .where(Job.id == job_id, Job.state.in_(("queued", "running")))
+        .values(state="failed", error=error, finished_at=now, heartbeat_at=now)
+        .execution_options(synchronize_session=False)
+    )
+    session.expire(job)
 
 
 # the speeds a precompute request may ask for (app.inputs.Speed), and its default range when

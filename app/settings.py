@@ -51,6 +51,11 @@ class Settings(BaseSettings):
     precompute_max_set_bytes: int = Field(default=2**30, ge=0)
     precompute_max_block_bytes: int = Field(default=512 * 2**20, ge=0)
     precompute_max_cpu_s: float = Field(default=1800.0, gt=0)
+    # precompute jobs waiting to run (queued), per API key and all keys together: a request that
+    # would queue more is refused (429 for the key's, 503 for all), one that never could with 422.
+    # The key's bound holds one campaign of the most jobs (10,000); a default set is ~100 s of CPU
+    job_queue_per_key: int = Field(default=10_000, ge=1, le=10_000_000)
+    job_queue: int = Field(default=50_000, ge=1, le=10_000_000)
     database_timeout_s: float = Field(default=5.0, gt=0)
     # per API key and process; 0 turns the limit off
     rate_limit_per_s: float = Field(default=200.0, ge=0)

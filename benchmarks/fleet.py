@@ -260,15 +260,13 @@ def campaign_timing(n_bridges: int, worker_jobs: int, n_speeds: int | None = Non
                         name=f"c{k}", span_m=span, first_frequency_hz=f1, mass_per_length_kg_m=17125.0
                     ),
                 )
-            request = CampaignRequest(["harris2007-5axle"], None, (80.0, 90.0), (5.0, 45.0), 50.0, n_speeds)
-            campaign_id = create_campaign(session=session, request=request, budget=None).id
-        t = time.perf_counter()
-        run_worker(
-            Settings(
-                database_url=url, worker_poll_s=0.05, cache_dir=str(Path(tmp) / "c"), worker_jobs=worker_jobs
-            ),
-            until_idle=True,
+        request = CampaignRequest(["harris2007-5axle"], None, (80.0, 90.0), (5.0, 45.0), 50.0, n_speeds)
+        settings = Settings(
+            database_url=url, worker_poll_s=0.05, cache_dir=str(Path(tmp) / "c"), worker_jobs=worker_jobs
         )
+        campaign_id = create_campaign(settings=settings, request=request, budget=None)
+        t = time.perf_counter()
+        run_worker(settings, until_idle=True)
         elapsed = time.perf_counter() - t
         with session_scope(url) as session:
             status = campaign_status(session=session, campaign_id=campaign_id)

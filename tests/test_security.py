@@ -55,6 +55,8 @@ def test_client_keys_reach_no_admin_endpoint(db_url):
                 ("POST", "/v1/bridges:import"),
                 ("POST", "/v1/campaigns"),
                 ("GET", "/v1/campaigns/{campaign_id}"),
+                ("DELETE", "/v1/campaigns/{campaign_id}"),
+                ("DELETE", "/v1/jobs/{job_id}"),
                 ("POST", "/v1/bridges/{bridge_id}/precompute"),
                 ("POST", "/v1/api-keys"),
                 ("GET", "/v1/api-keys"),

@@ -25,7 +25,9 @@ from app.precompute import (
     BlockTask,
     beat_jobs,
     block_tasks,
+    cancel_job,
     claim_job,
+    covering_ranges,
     get_job,
     load_response_set,
     request_precompute,
@@ -305,7 +307,7 @@ def test_a_job_whose_blocks_take_longer_than_the_lease_is_not_taken_over(
 
     beats: list[float] = []
     beat = runner._beat
-    monkeypatch.setattr(runner, "_beat", lambda *a: (beats.append(time.monotonic()), beat(*a)))
+    monkeypatch.setattr(runner, "_beat", lambda *a: (beats.append(time.monotonic()), beat(*a))[1])
     job_id = _job(db_url)
     THIEF.clear()
     THIEF.update(url=db_url, lease_s=2.0, after_s=5.0)
@@ -372,3 +374,104 @@ def test_a_job_whose_run_raises_is_left_to_its_lease_and_the_others_go_on(
     with session_scope(db_url) as session:  # claimable again once the lease has run out
         assert claim_job(session=session, worker="next", lease_s=0.4).id == doomed
         assert _utc(beaten_at) <= _utc(get_job(session=session, job_id=doomed).started_at)
+
+
+# the job a compute function cancels (module state, as CALLS: the cluster runs in this process)
+CANCEL: dict[str, Any] = {}
+STORED_TWO = threading.Event()
+HOLD = threading.Event()
+
+
+def _cancel(url: str, job_id: str) -> None:
+    with session_scope(url) as session:
+        cancel_job(session=session, job_id=job_id)
+
+
+def cancelled_at_the_last_block(task: BlockTask) -> bytes:
+    """Blocks 1 and 2 as usual; block 3 cancels the job once they are stored, then finishes."""
+    if task.speed_index == 2:
+        assert STORED_TWO.wait(60)
+        _cancel(CANCEL["url"], CANCEL["job_id"])
+    return compute_block_bytes(task)
+
+
+def cancelled_while_held(task: BlockTask) -> bytes:
+    """Every block cancels the job, then waits for the end of the test: none finishes."""
+    _cancel(CANCEL["url"], CANCEL["job_id"])
+    HOLD.wait(60)
+    return compute_block_bytes(task)
+
+
+def test_a_cancelled_queued_job_is_never_run(db_url, client):
+    job_id = _job(db_url)
+    _cancel(db_url, job_id)
+    CALLS.clear()
+    assert run(_settings(db_url), client=client, until_idle=True, compute=counting) == 0
+    assert CALLS == []
+    assert _stored(db_url, job_id)[0] == "cancelled" and _stored(db_url, job_id)[3] == []
+
+
+def test_a_running_job_cancelled_stops_at_its_next_block_and_a_new_request_completes(
+    db_url, client, expected, monkeypatch
+):
+    """The worker finds the job cancelled when it stores its next block: it stores nothing more and
+    drops the rest; the set stays incomplete, so no query uses it; the same request then queues a
+    new job (the old one no longer holds the request's place), which completes."""
+    import workers.runner as runner
+
+    job_id = _job(db_url)
+    stored = runner.store_block
+
+    def counted(**kwargs):
+        progress = stored(**kwargs)
+        if progress >= 2 / GRID.n_speeds:
+            STORED_TWO.set()
+        return progress
+
+    monkeypatch.setattr(runner, "store_block", counted)
+    STORED_TWO.clear()
+    CANCEL.update(url=db_url, job_id=job_id)
+    assert run(_settings(db_url), client=client, until_idle=True, compute=cancelled_at_the_last_block) == 1
+    state, _, error, blocks, set_id = _stored(db_url, job_id)
+    assert (state, error) == ("cancelled", None) and blocks == expected[:2]
+    with session_scope(db_url) as session:
+        assert not session.get(ResponseSetRecord, set_id).complete
+        bridge_id = session.get(ResponseSetRecord, set_id).bridge_id
+        assert covering_ranges(session=session, bridge_id=bridge_id, vehicle_id="harris2007-5axle") == []
+        again = request_precompute(
+            session=session, bridge_id=bridge_id, vehicle_id="harris2007-5axle", grid=GRID
+        )
+        assert again.id != job_id and again.state == "queued"
+        again_id = again.id
+    assert run(_settings(db_url), client=client, until_idle=True) == 1
+    state, _, _, blocks, new_set = _stored(db_url, again_id)
+    assert state == "done" and blocks == expected
+    with session_scope(db_url) as session:
+        assert covering_ranges(session=session, bridge_id=bridge_id, vehicle_id="harris2007-5axle") == [
+            (new_set, 80.0, 82.0)
+        ]
+    assert _stored(db_url, job_id)[0] == "cancelled"  # the first job stays as it was
+
+
+def test_a_running_job_cancelled_while_its_blocks_wait_stops_at_its_heartbeat(db_url, client):
+    """No block finishes (the cluster is busy): the heartbeat sees the cancel and the run stops
+    without waiting for them."""
+    job_id = _job(db_url)
+    CANCEL.update(url=db_url, job_id=job_id)
+    HOLD.clear()
+    try:
+        t = time.monotonic()
+        assert (
+            run(
+                _settings(db_url, job_lease_s=1.0),
+                client=client,
+                until_idle=True,
+                compute=cancelled_while_held,
+            )
+            == 1
+        )
+        assert time.monotonic() - t < 20  # not the 60 s the held blocks would take
+        state, _, _, blocks, _ = _stored(db_url, job_id)
+        assert state == "cancelled" and blocks == []
+    finally:
+        HOLD.set()  # let the cluster's threads go

@@ -27,8 +27,10 @@ from app.db import session_for, session_scope
 from app.physics.response_codec import ResponseFormatError
 from app.precompute import (
     BlockTask,
+    JobCancelled,
     beat_jobs,
     block_tasks,
+    cancelled_jobs,
     claim_job,
     fail_job,
     finish_job,
@@ -75,13 +77,24 @@ STOP_GRACE_S = 60.0
 CLOSE_TIMEOUT_S = 30.0
 
 
-def _completed(futures: list[Any], stop: threading.Event | None) -> Iterator[Any]:
-    """The futures as they finish (as `distributed.as_completed`), then None once ``stop`` has been
-    set for `STOP_GRACE_S` with none finishing: a wait that a stop can end."""
+# what `_completed` yields in place of a future when the wait ends without one
+STALLED = "stalled"  # stopping, and no block finished within the grace time
+CANCELLED = "cancelled"  # the job was cancelled
+
+
+def _completed(
+    futures: list[Any], stop: threading.Event | None, cancel: threading.Event | None = None
+) -> Iterator[Any]:
+    """The futures as they finish (as `distributed.as_completed`), then `STALLED` once ``stop``
+    has been set for `STOP_GRACE_S` with none finishing, or `CANCELLED` as soon as ``cancel`` is
+    set: a wait that a stop or a cancel can end."""
     from distributed import wait
 
     pending, stopping_since = set(futures), None
     while pending:
+        if cancel is not None and cancel.is_set():
+            yield CANCELLED
+            return
         try:
             done = wait(list(pending), timeout=1.0, return_when="FIRST_COMPLETED").done
         except TimeoutError:
@@ -94,7 +107,7 @@ def _completed(futures: list[Any], stop: threading.Event | None) -> Iterator[Any
             if done or stopping_since is None:
                 stopping_since = now
             elif now - stopping_since > STOP_GRACE_S:
-                yield None
+                yield STALLED
                 return
 
 
@@ -104,12 +117,15 @@ def run_job(
     settings: Settings,
     compute: Callable[[BlockTask], bytes] | None = None,
     stop: threading.Event | None = None,
+    cancel: threading.Event | None = None,
 ) -> str:
     """Compute and store the missing blocks of a claimed job; returns its final state.  Once
     ``stop`` is set it stores the block in hand, cancels the rest and gives the job back to the
     queue ("queued"): a stopping worker finishes in about one block's time and loses nothing.
     If no block finishes within `STOP_GRACE_S` of the stop (a stalled cluster), it gives the job
-    back without waiting longer: the blocks stored stay, the rest are computed by the next run."""
+    back without waiting longer: the blocks stored stay, the rest are computed by the next run.
+    A job cancelled meanwhile ("cancelled": its next block finds it so, or ``cancel`` is set by
+    the heartbeat that saw it) drops its blocks in flight and stores nothing more."""
 
     if compute is None:
         from workers.tasks import compute_block_bytes
@@ -118,6 +134,8 @@ def run_job(
     url, timeout = settings.database_url, settings.database_timeout_s
     with session_scope(url, timeout) as session:
         job = get_job(session=session, job_id=job_id)
+        if job.state == "cancelled":
+            return "cancelled"
         tasks = block_tasks(session=session, job=job)
         attempt = job.attempts
     log.info("job %s: %d blocks to compute", job_id, len(tasks))
@@ -135,8 +153,10 @@ def run_job(
     }
     task: BlockTask | None = None
     try:
-        for future in _completed(list(futures), stop):
-            if future is None:  # stopping, and no block finished within the grace time
+        for future in _completed(list(futures), stop, cancel):
+            if future is CANCELLED:
+                raise JobCancelled(job_id)
+            if future is STALLED:
                 for pending in futures:
                     pending.cancel()
                 with session_scope(url, timeout) as session:
@@ -163,6 +183,11 @@ def run_job(
                     release_job(session=session, job_id=job_id)
                 log.info("job %s: stopping; back in the queue with %.0f %% stored", job_id, 100 * progress)
                 return "queued"
+    except JobCancelled:
+        for pending in futures:
+            pending.cancel()
+        log.info("job %s: cancelled; its blocks in flight dropped", job_id)
+        return "cancelled"
     except Exception as exc:  # a task that failed after its retries, or a block that did not decode
         for pending in futures:
             pending.cancel()
@@ -173,7 +198,10 @@ def run_job(
             fail_job(session=session, job_id=job_id, speed_index=node, reason=reason)
         return "failed"
     with session_scope(url, timeout) as session:
-        finish_job(session=session, job_id=job_id)
+        state = finish_job(session=session, job_id=job_id)
+    if state != "done":  # cancelled after its last block was stored
+        log.info("job %s: %s before it was finished", job_id, state)
+        return state
     log.info("job %s done", job_id)
     _fill_histories(settings, job_id)
     return "done"
@@ -246,6 +274,7 @@ def run(
     name = worker_name()
     beat_every_s = settings.job_lease_s / 4
     held: dict[Future[str], str] = {}
+    cancels: dict[str, threading.Event] = {}
     n = 0
     pool = ThreadPoolExecutor(max_workers=settings.worker_jobs, thread_name_prefix="bfd-job")
     try:
@@ -256,7 +285,8 @@ def run(
                 if job_id is None:
                     break
                 log.info("claimed job %s", job_id)
-                held[pool.submit(run_job, job_id, client, settings, compute, stop)] = job_id
+                cancels[job_id] = threading.Event()
+                held[pool.submit(run_job, job_id, client, settings, compute, stop, cancels[job_id])] = job_id
             if not held:
                 if until_idle:
                     break
@@ -266,10 +296,13 @@ def run(
                 list(held), timeout=settings.worker_poll_s, return_when=FIRST_COMPLETED
             )
             for future in finished:
-                n += _ended(future, held.pop(future))
+                job_id = held.pop(future)
+                cancels.pop(job_id, None)
+                n += _ended(future, job_id)
             if time.monotonic() - last_beat >= beat_every_s:
                 last_beat = time.monotonic()
-                _beat(settings, name, held.values())
+                for job_id in _beat(settings, name, held.values()):
+                    cancels[job_id].set()
         for future in as_completed(list(held)):  # stopping: each job stores its block in hand
             n += _ended(future, held.pop(future))
     finally:
@@ -299,12 +332,16 @@ def _ended(future: Future[str], job_id: str) -> int:
         return 0
 
 
-def _beat(settings: Settings, name: str, job_ids: Collection[str]) -> None:
+def _beat(settings: Settings, name: str, job_ids: Collection[str]) -> set[str]:
+    """Beat the held jobs' heartbeat; returns those of them that were cancelled (their runs stop
+    now, not at their next block, which a busy cluster may hold up for long)."""
     try:
         with session_for(settings) as session:
             beat_jobs(session=session, worker=name, job_ids=list(job_ids))
+            return cancelled_jobs(session=session, job_ids=list(job_ids))
     except SQLAlchemyError as exc:  # the next beat, or the next block stored, tries again
         log.warning("could not beat the jobs' heartbeat: %s", exc)
+        return set()
 
 
 def main(settings: Settings) -> None:

@@ -349,14 +349,20 @@ def _fill_histories(settings: Settings, caches: Caches, bridge_id: str) -> None:
     status_code=202,
     response_model=JobPublic,
     summary="Queue the response set of a bridge and vehicle",
-    description="Returns the existing job when one for the same set is queued, running or done.",
+    description="Returns the existing job when one for the same set is queued, running or done. "
+    "A new job counts against the queue's bounds: BFD_JOB_QUEUE_PER_KEY queued jobs per key (429), "
+    "BFD_JOB_QUEUE for all keys together (503).",
+    responses={
+        429: {"model": ErrorOut, "description": "the key has as many jobs queued as it may"},
+        503: {"model": ErrorOut, "description": "all keys together have as many jobs queued as they may"},
+    },
 )
 def post_precompute(
     bridge_id: PathId,
     body: PrecomputeIn,
     session: SessionDep,
     settings: SettingsDep,
-    _: AdminKey,
+    key: AdminKey,
     response: Response,
 ) -> JobPublic:
     asked = (body.speed_kmh.min, body.speed_kmh.max) if body.speed_kmh is not None else None
@@ -372,6 +378,7 @@ def post_precompute(
         vehicle_id=body.vehicle_id,
         grid=grid,
         budget=PrecomputeBudget.from_settings(settings),
+        api_key_id=key.key_id,
     )
     response.headers["Location"] = f"/v1/jobs/{job.id}"
     return job_public(job)

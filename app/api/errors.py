@@ -17,7 +17,18 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from app.api.admission import Busy, ClientGone, TooManyWaiting
 from app.api.pool import OffloadFailed
 from app.api.schemas import ErrorOut
-from app.errors import Conflict, Forbidden, Invalid, NotFound, NotPrecomputed, ServiceError, UnsupportedMedia
+from app.errors import (
+    Conflict,
+    Finished,
+    Forbidden,
+    Invalid,
+    JobQueueFull,
+    NotFound,
+    NotPrecomputed,
+    ServiceError,
+    TooManyQueued,
+    UnsupportedMedia,
+)
 from app.json_input import too_deep
 from app.physics.response_codec import ResponseFormatError
 from app.precompute import SetTooLarge
@@ -28,11 +39,14 @@ STATUS: dict[type[Exception], int] = {
     NotFound: 404,
     NotPrecomputed: 409,
     Conflict: 409,
+    Finished: 409,
     UnsupportedMedia: 415,
     Invalid: 422,
     TooManyWaiting: 429,
+    TooManyQueued: 429,
     ClientGone: 499,  # nginx's "client closed request": nobody reads it
     Busy: 503,
+    JobQueueFull: 503,
     OffloadFailed: 503,
     SetTooLarge: 503,
     OperationalError: 503,

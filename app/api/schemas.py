@@ -176,7 +176,7 @@ class PrecomputeIn(BaseModel):
 class JobPublic(BaseModel):
     # built from a job row: its id and set_id under the contract's names
     job_id: str = Field(validation_alias=AliasChoices("job_id", "id"))
-    state: Literal["queued", "running", "done", "failed"]
+    state: Literal["queued", "running", "done", "failed", "cancelled"]
     progress: float = Field(ge=0, le=1)
     attempts: int
     error: str | None
@@ -464,6 +464,7 @@ class CampaignJobs(BaseModel):
     running: int
     done: int
     failed: int
+    cancelled: int
 
 
 class FailedJob(BaseModel):
@@ -475,10 +476,11 @@ class FailedJob(BaseModel):
 
 class CampaignOut(BaseModel):
     campaign_id: str
-    state: Literal["queued", "running", "done", "failed"] = Field(
-        description="done: every job done; failed: every job finished and some failed"
+    state: Literal["queued", "running", "done", "failed", "cancelled"] = Field(
+        description="done: every job done; failed: every job finished and some failed; cancelled: "
+        "every job finished and some were cancelled"
     )
-    progress: float = Field(description="0..1, the jobs' mean (a finished job counts 1)")
+    progress: float = Field(description="0..1, the jobs' mean (a finished or cancelled job counts 1)")
     jobs: CampaignJobs
     failed_jobs: list[FailedJob]
 
@@ -506,7 +508,7 @@ class ProfileOutline(BaseModel):
 
 class SetJob(BaseModel):
     job_id: str
-    state: Literal["queued", "running", "done", "failed"]
+    state: Literal["queued", "running", "done", "failed", "cancelled"]
     progress: float
     error: str | None
 

@@ -322,10 +322,10 @@ async function follow(jobId, bridgeId) {
   }
   if (!state.bridge || state.bridge.id !== bridgeId) return; // the person moved on
   setBar(job.state === "done" ? 1 : job.progress);
-  const text = { queued: "Queued", running: "Running", done: "Done", failed: "Failed" }[job.state];
+  const text = { queued: "Queued", running: "Running", done: "Done", failed: "Failed", cancelled: "Cancelled" }[job.state] || job.state;
   $("job-state").textContent = `${text}: ${Math.round(100 * job.progress)} % (job ${job.job_id})${job.error ? " — " + job.error : ""}`;
   $("job-state").className = job.state === "failed" ? "error" : "";
-  if (job.state === "done" || job.state === "failed") {
+  if (job.state === "done" || job.state === "failed" || job.state === "cancelled") {
     await showSets();
     return;
   }
