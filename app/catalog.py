@@ -191,8 +191,11 @@ def profile_versions(*, session: Session, bridge_id: str) -> list[ProfileRow]:
 
 
 def profile_version(*, session: Session, bridge_id: str, version: int) -> ProfileRow:
+    """One stored version; its samples (up to 8 MB) are read when ``elevation`` is first used."""
     record = session.scalars(
-        select(ProfileRow).where(ProfileRow.bridge_id == bridge_id, ProfileRow.version == version)
+        select(ProfileRow)
+        .options(defer(ProfileRow.elevation))
+        .where(ProfileRow.bridge_id == bridge_id, ProfileRow.version == version)
     ).first()
     if record is None:
         get_bridge(session=session, bridge_id=bridge_id)  # an unknown bridge says so first

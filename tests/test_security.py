@@ -125,11 +125,12 @@ def test_rate_limit_per_key_answers_429_with_retry_after(db_url):
     with _client(db_url, rate_limit_per_s=0.2, rate_limit_burst=3, rate_limit_hold_s=0) as api:
         api.app.state.rate.clock = lambda: 1000.0
         a, b = _new_key(api), _new_key(api)
-        codes = [api.get("/v1/bridges", headers={"X-API-Key": a}).status_code for _ in range(5)]
+        page = "/v1/bridges?limit=25"  # a request of one token (a page costs one per 25 rows)
+        codes = [api.get(page, headers={"X-API-Key": a}).status_code for _ in range(5)]
         assert codes[:3] == [200, 200, 200] and codes[3:] == [429, 429]
-        refused = api.get("/v1/bridges", headers={"X-API-Key": a})
+        refused = api.get(page, headers={"X-API-Key": a})
         assert refused.headers["Retry-After"] == "5" and "rate limit" in refused.json()["detail"]
-        assert api.get("/v1/bridges", headers={"X-API-Key": b}).status_code == 200  # per key
+        assert api.get(page, headers={"X-API-Key": b}).status_code == 200  # per key
     with _client(db_url, rate_limit_per_s=0.2, rate_limit_burst=3, rate_limit_hold_s=0) as api:
         api.app.state.rate.clock = lambda: 1000.0
         # guessing keys (or sending none) is throttled too, per client address

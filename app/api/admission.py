@@ -1,5 +1,5 @@
-"""Admission of compute work in one API process: a lane per kind of work (queries, full
-simulations) with a fixed number of slots, a bounded queue served round-robin between keys (a key
+"""Admission of work in one API process: a lane per kind of work (queries, full simulations,
+reads) with a fixed number of slots, a bounded queue served round-robin between keys (a key
 with a hundred requests waiting delays another key's next request by at most one request per
 other waiting key), a deadline on the wait, and requests dropped when their client has gone before
 their turn comes."""
@@ -11,8 +11,13 @@ import time
 from collections import OrderedDict, deque
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
+from typing import Annotated
 
+from fastapi import Depends, Request
+
+from app.api.deps import require_client
 from app.errors import ServiceError
+from app.keys import Principal
 
 
 class Busy(ServiceError):
@@ -154,3 +159,35 @@ class Lane:
                 granted.set_result(None)  # the slot passes to it: running stays the same
                 return
         self.running -= 1
+
+
+def fair_key(principal: Principal) -> str:
+    """The key a lane takes turns between: each API key, and the environment's admin key."""
+    return principal.key_id or "admin"
+
+
+def client_gone(request: Request) -> Callable[[], Awaitable[None]]:
+    """Returns once the client has disconnected (the body is read by now, or there is none, so
+    the next message is the disconnect, or the end of the response)."""
+
+    async def wait() -> None:
+        while (await request.receive())["type"] != "http.disconnect":
+            pass
+
+    return wait
+
+
+async def read_turn(
+    request: Request, principal: Annotated[Principal, Depends(require_client)]
+) -> AsyncIterator[None]:
+    """Holds a slot of the read lane while the route runs, its response written (FastAPI's
+    function scope).  Reads run in threads of the API process: sixteen at once, each holding the
+    GIL for a page of bridges or a long profile, took another key's query from p99 7 to 296 ms
+    (benchmarks/read_flood.py); one at a time, taken in turn between keys, they cannot."""
+    lane: Lane = request.app.state.lanes["read"]
+    async with lane.turn(fair_key(principal), client_gone(request)):
+        yield
+
+
+# a route's declaration that it reads in the read lane: `dependencies=[ReadTurn]`
+ReadTurn = Depends(read_turn, scope="function")

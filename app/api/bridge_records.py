@@ -7,10 +7,12 @@ import json
 from typing import Annotated
 
 import numpy as np
-from fastapi import APIRouter, Path, Query
+from fastapi import APIRouter, Path, Query, Request
 from fastapi.responses import Response
 
+from app.api.admission import ReadTurn
 from app.api.deps import AdminKey, ClientKey, SessionDep
+from app.api.limits import charge
 from app.api.schemas import (
     PathId,
     ProfileData,
@@ -20,19 +22,29 @@ from app.api.schemas import (
     ResponseSets,
     SetJob,
 )
+from app.cache import LruCache
 from app.catalog import profile_version, profile_versions
 from app.mapping import profile_summary
-from app.outline import outline_indices
+from app.outline import MIN_STRETCH, outline_indices, stretch_samples
 from app.precompute import SetListing, bridge_sets
 
 # a version as written, digits only ("1_0", "+1" and "1.0" are not versions)
 Version = Annotated[str, Path(pattern=r"^[1-9][0-9]{0,8}$", description="a version number, 1 or more")]
 
 router = APIRouter(prefix="/v1/bridges", tags=["bridges"])
+# an outline drawn from the samples costs a token of its key's budget per this many of them
+# (measured: 1,000,000 samples read and drawn in ~25 ms, ~11 plain queries: read_flood.py); one
+# drawn before costs the gate's token
+OUTLINE_SAMPLES_PER_TOKEN = 100_000
+# outlines kept per API process, as written (rows never change): at most ~0.45 MB each
+OUTLINES_KEPT = 64
 
 
 @router.get(
-    "/{bridge_id}/profiles", response_model=ProfileVersions, summary="The bridge's stored profile versions"
+    "/{bridge_id}/profiles",
+    response_model=ProfileVersions,
+    summary="The bridge's stored profile versions",
+    dependencies=[ReadTurn],
 )
 def get_profile_versions(bridge_id: PathId, session: SessionDep, _: ClientKey) -> ProfileVersions:
     rows = profile_versions(session=session, bridge_id=bridge_id)
@@ -44,6 +56,7 @@ def get_profile_versions(bridge_id: PathId, session: SessionDep, _: ClientKey) -
     response_model=ProfileData,
     summary="One stored profile version with all its samples (admin: the owner's measured data)",
     description="Up to 1,000,000 samples (~22 MB of JSON); `/outline` draws it in a few thousand.",
+    dependencies=[ReadTurn],
 )
 def get_profile_version(bridge_id: PathId, version: Version, session: SessionDep, _: AdminKey) -> Response:
     row = profile_version(session=session, bridge_id=bridge_id, version=int(version))
@@ -62,25 +75,41 @@ def get_profile_version(bridge_id: PathId, version: Version, session: SessionDep
     "/{bridge_id}/profiles/{version}/outline",
     response_model=ProfileOutline,
     summary="A stored profile version drawn in at most `points` samples (each stretch's extremes)",
+    description=f"Never more than a quarter of the samples: stretches of at least {MIN_STRETCH} "
+    "samples, a power of two long from the first, so that outlines at different `points` nest. "
+    f"Drawn from the samples, it costs one request per {OUTLINE_SAMPLES_PER_TOKEN:,} of them "
+    "against the key's rate limit; drawn before, one.",
+    dependencies=[ReadTurn],
 )
 def get_profile_outline(
     bridge_id: PathId,
     version: Version,
+    request: Request,
     session: SessionDep,
     _: ClientKey,
     points: Annotated[int, Query(ge=16, le=10_000)] = 2000,
-) -> ProfileOutline:
+) -> Response:
     row = profile_version(session=session, bridge_id=bridge_id, version=int(version))
-    elevation = np.frombuffer(row.elevation, dtype="<f8")
-    keep = outline_indices(elevation, points)
-    return ProfileOutline(
-        version=row.version,
-        x0_m=row.x0_m,
-        end_m=row.end_m,
-        n_samples=row.n_samples,
-        x_m=(row.x0_m + keep * row.dx_m).tolist(),
-        elevation_m=elevation[keep].tolist(),
-    )
+
+    def draw() -> bytes:
+        tokens = max(1.0, row.n_samples / OUTLINE_SAMPLES_PER_TOKEN)
+        charge(request, tokens, f"an outline of {row.n_samples} samples")
+        elevation = np.frombuffer(row.elevation, dtype="<f8")  # the samples are read here
+        keep = outline_indices(elevation, points)
+        outline = ProfileOutline(
+            version=row.version,
+            x0_m=row.x0_m,
+            end_m=row.end_m,
+            n_samples=row.n_samples,
+            x_m=(row.x0_m + keep * row.dx_m).tolist(),
+            elevation_m=elevation[keep].tolist(),
+        )
+        return outline.model_dump_json().encode()
+
+    # every `points` of one stretch length draws the same outline
+    outlines: LruCache = request.app.state.outlines
+    body = outlines.get(f"{row.id}/{stretch_samples(row.n_samples, points)}", draw)
+    return Response(body, media_type="application/json")
 
 
 def _set_public(listing: SetListing) -> ResponseSetPublic:
@@ -109,6 +138,7 @@ def _set_public(listing: SetListing) -> ResponseSetPublic:
     "/{bridge_id}/response-sets",
     response_model=ResponseSets,
     summary="The bridge's response sets: what each covers, how much is stored, its job",
+    dependencies=[ReadTurn],
 )
 def get_response_sets(bridge_id: PathId, session: SessionDep, _: ClientKey) -> ResponseSets:
     return ResponseSets(items=[_set_public(s) for s in bridge_sets(session=session, bridge_id=bridge_id)])

@@ -6,11 +6,12 @@ import logging
 from typing import Annotated
 
 import anyio.to_thread
-from fastapi import APIRouter, BackgroundTasks, Query, Request, Response
+from fastapi import APIRouter, BackgroundTasks, Depends, Query, Request, Response
 from pydantic import ValidationError
 from sqlalchemy.orm import Session
 
-from app.api.deps import AdminKey, ClientKey, LargeBody, SessionDep, SettingsDep
+from app.api.admission import ReadTurn
+from app.api.deps import AdminKey, ClientKey, LargeBody, SessionDep, SettingsDep, WeighsRows
 from app.api.pool import OffloadPool
 from app.api.schemas import (
     BridgeAhead,
@@ -72,11 +73,27 @@ def post_bridge(body: BridgeCreate, session: SessionDep, _: AdminKey) -> BridgeP
     return bridge_public(bridge, profile)
 
 
-@router.get("", response_model=Page[BridgePublic], summary="List bridges")
+# a page of bridges costs a token of its key's budget per this many rows asked for (measured: a
+# page of 500 with their profiles ~41 ms, ~18 plain queries: benchmarks/read_flood.py)
+LIST_ROWS_PER_TOKEN = 25
+PAGE_ROWS, MAX_PAGE_ROWS = 50, 500
+
+
+@router.get(
+    "",
+    response_model=Page[BridgePublic],
+    summary="List bridges",
+    description=f"A page costs one request per {LIST_ROWS_PER_TOKEN} bridges asked for (`limit`) "
+    "against the key's rate limit.",
+    dependencies=[
+        Depends(WeighsRows("limit", LIST_ROWS_PER_TOKEN, default=PAGE_ROWS, most=MAX_PAGE_ROWS)),
+        ReadTurn,
+    ],
+)
 def get_bridges(
     session: SessionDep,
     _: ClientKey,
-    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    limit: Annotated[int, Query(ge=1, le=MAX_PAGE_ROWS)] = PAGE_ROWS,
     offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
     name: Annotated[
         str | None,
@@ -87,15 +104,18 @@ def get_bridges(
             description="only bridges whose name holds this, in any case",
         ),
     ] = None,
-) -> Page[BridgePublic]:
+) -> Response:
     items, total = list_bridges(session=session, limit=limit, offset=offset, name=name)
     profiles = current_profiles(session=session, bridge_ids=[b.id for b in items])
-    return Page(
+    page = Page[BridgePublic](
         items=[bridge_public(b, profiles.get(b.id)) for b in items],
         total=total,
         limit=limit,
         offset=offset,
     )
+    # written here, in the read's thread and turn: returned as a model, it would be validated
+    # again and written on the event loop (~3 ms for 500 rows, every other request waiting)
+    return Response(page.model_dump_json(), media_type="application/json")
 
 
 IMPORT_EXAMPLE_ROW = "NL-28-0142,A28 over the Vecht,10,10,17125,0.015,6,52.5126,6.0943,52.51269,6.0943,A28\n"
@@ -194,6 +214,7 @@ async def import_inventory(
     description="Bridges whose deck has a part within 30 m of the straight line from the truck's "
     "position along its heading, up to `distance_m` (at most 10 km), nearest first; `distance_m` "
     "of each is to the deck's nearer end. Only bridges with a location are found.",
+    dependencies=[ReadTurn],
 )
 def get_ahead(
     session: SessionDep,
@@ -235,7 +256,7 @@ def put_location(bridge_id: PathId, body: BridgeLocation, session: SessionDep, _
     return bridge_public(bridge, current_profile(session=session, bridge_id=bridge_id))
 
 
-@router.get("/{bridge_id}", response_model=BridgePublic, summary="One bridge")
+@router.get("/{bridge_id}", response_model=BridgePublic, summary="One bridge", dependencies=[ReadTurn])
 def get_one(bridge_id: PathId, session: SessionDep, _: ClientKey) -> BridgePublic:
     bridge = get_bridge(session=session, bridge_id=bridge_id)
     return bridge_public(bridge, current_profile(session=session, bridge_id=bridge_id))

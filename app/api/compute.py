@@ -3,13 +3,12 @@ full time-domain simulation, all dampings in one batched run)."""
 
 from __future__ import annotations
 
-from collections.abc import Awaitable, Callable
 from functools import partial
 
 import anyio.to_thread
 from fastapi import APIRouter, Depends, Request
 
-from app.api.admission import Lane
+from app.api.admission import Lane, client_gone, fair_key
 from app.api.deps import ClientKey, SettingsDep, Weighs
 from app.api.limits import charge
 from app.api.pool import OffloadPool
@@ -42,11 +41,11 @@ VERIFY_INCLUDED_S = 5.0
 
 
 def lanes(settings: Settings) -> dict[str, Lane]:
-    """The compute lanes of one API process.  Queries run one at a time: numpy work in concurrent
-    threads of one process only shares a core and lengthens every request (measured: p50 16 ms at
-    240 requests/s with 40 threads, see benchmarks/README.md).  Verify has its own slots (the
-    simulation processes), so a simulation never holds up a query, and one request per key in
-    progress or waiting."""
+    """The lanes of one API process: compute, and the client reads.  Queries run one at a time:
+    numpy work in concurrent threads of one process only shares a core and lengthens every
+    request (measured: p50 16 ms at 240 requests/s with 40 threads, see benchmarks/README.md).
+    Verify has its own slots (the simulation processes), so a simulation never holds up a query,
+    and one request per key in progress or waiting."""
     return {
         "query": Lane(
             "optimal-damping",
@@ -63,22 +62,15 @@ def lanes(settings: Settings) -> dict[str, Lane]:
             deadline_s=settings.verify_deadline_s,
             retry_after_s=2,
         ),
+        # the client reads (app.api.admission.read_turn): one at a time, with the queries' bounds
+        "read": Lane(
+            "read",
+            slots=1,
+            max_waiting=settings.query_queue,
+            max_per_key=settings.query_queue_per_key,
+            deadline_s=settings.query_deadline_s,
+        ),
     }
-
-
-def _fair_key(principal: Principal) -> str:
-    return principal.key_id or "admin"
-
-
-def _gone(request: Request) -> Callable[[], Awaitable[None]]:
-    """Returns once the client has disconnected (the body is read by now, so the next message is
-    the disconnect, or the end of the response)."""
-
-    async def wait() -> None:
-        while (await request.receive())["type"] != "http.disconnect":
-            pass
-
-    return wait
 
 
 @router.post(
@@ -131,7 +123,7 @@ async def answer_one(
         # arithmetic on mapped blocks, never behind another bridge's database read
         prepared = await anyio.to_thread.run_sync(partial(within_session, settings, query))
     lane: Lane = request.app.state.lanes["query"]
-    async with lane.turn(_fair_key(principal), _gone(request)):
+    async with lane.turn(fair_key(principal), client_gone(request)):
         if prepared.histories is not None and not prepared.speed_uncertainty_kmh:
             # a stored profile at one speed: ~0.3 ms of arithmetic on a few rows, less than a hand-off
             answer = answer_query(prepared)
@@ -166,7 +158,7 @@ async def verify(
 ) -> VerifyOut:
     lane: Lane = request.app.state.lanes["verify"]
     pool: OffloadPool = request.app.state.pool
-    async with lane.turn(_fair_key(principal), _gone(request)):
+    async with lane.turn(fair_key(principal), client_gone(request)):
         plan = await anyio.to_thread.run_sync(
             partial(
                 within_session,

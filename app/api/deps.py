@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from typing import Annotated
+from urllib.parse import parse_qs
 
 from fastapi import Depends, HTTPException, Request
 from fastapi.security import APIKeyHeader
@@ -71,6 +72,28 @@ class Weighs:
 
     def __init__(self, tokens: float) -> None:
         self.tokens = tokens
+
+    async def __call__(self) -> None:
+        return None
+
+
+class WeighsRows:
+    """Declares that a request takes a token per ``rows_per_token`` rows it asks for in the query
+    parameter ``param`` (at least one), read by the gate from the query string: ``default`` when
+    it is absent, ``most`` when it is not a number the route accepts (the route then refuses it)."""
+
+    def __init__(self, param: str, rows_per_token: float, *, default: int, most: int) -> None:
+        self.param, self.rows_per_token, self.default, self.most = param, rows_per_token, default, most
+
+    def tokens(self, query_string: bytes) -> float:
+        sent = parse_qs(query_string.decode("latin-1"), keep_blank_values=True).get(self.param, [])
+        return max(1.0, max(map(self._rows, sent), default=self.default) / self.rows_per_token)
+
+    def _rows(self, sent: str) -> int:
+        # ASCII digits only, and short: int("²") and int("9" * 5000) raise
+        if sent.isascii() and sent.isdigit() and len(sent) <= len(str(self.most)):
+            return int(sent) if 1 <= int(sent) <= self.most else self.most
+        return self.most
 
     async def __call__(self) -> None:
         return None

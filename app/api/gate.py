@@ -4,7 +4,8 @@ parses a JSON body before any dependency runs, so a key check in a dependency co
 client with no key could make the server parse 32 MiB of nested JSON.)
 
 What a route needs is read off its own dependencies (`require_client`, `require_admin`,
-`allow_large_body`, `Weighs`), so the route declares it once and the gate enforces it first."""
+`allow_large_body`, `Weighs`, `WeighsRows`), so the route declares it once and the gate enforces it
+first."""
 
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ from starlette.exceptions import HTTPException
 from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from app.api.deps import Weighs, allow_large_body, require_admin, require_client
+from app.api.deps import Weighs, WeighsRows, allow_large_body, require_admin, require_client
 from app.api.limits import RateLimiter, retry_after_header
 from app.db import session_for
 from app.keys import Principal, authenticate, hash_key
@@ -55,6 +56,10 @@ class RoutePolicy:
     max_body_bytes: int
     cost: float  # tokens taken from the key's bucket, besides those for the body's size
     body_timeout_s: float
+    rows: WeighsRows | None = None  # instead of ``cost``: by the rows the query string asks for
+
+    def tokens(self, scope: Scope) -> float:
+        return self.cost if self.rows is None else self.rows.tokens(scope.get("query_string", b""))
 
 
 class KeyCache:
@@ -119,9 +124,15 @@ def route_policy(route: APIRoute, settings: Settings) -> RoutePolicy:
     )
     large = allow_large_body in calls
     cost = next((c.tokens for c in calls if isinstance(c, Weighs)), 1.0)
+    rows = next((c for c in calls if isinstance(c, WeighsRows)), None)
     if large:  # uploads of up to 32 MiB, over slower links
-        return RoutePolicy(access, settings.max_body_bytes, cost, 10 * settings.body_timeout_s)
-    return RoutePolicy(access, settings.max_json_body_bytes, cost, settings.body_timeout_s)
+        return RoutePolicy(access, settings.max_body_bytes, cost, 10 * settings.body_timeout_s, rows)
+    return RoutePolicy(access, settings.max_json_body_bytes, cost, settings.body_timeout_s, rows)
+
+
+def _retry_after_s(start: Message) -> float:
+    sent = dict(start.get("headers", [])).get(b"retry-after", b"0")
+    return float(sent) if sent.isdigit() else 0.0
 
 
 class BodyTimeout(HTTPException):
@@ -255,11 +266,12 @@ class Gate:
         # (a body over the route's limit is refused unread: it costs what the limit would)
         body_bytes = min(int(declared), policy.max_body_bytes) if declared.isdigit() else 0
         body_tokens = float(body_bytes // BODY_BYTES_PER_TOKEN)  # a small body costs nothing more
-        refusal = self._throttle(state.rate, digest, policy.cost + body_tokens)
+        cost = policy.tokens(scope) + body_tokens
+        refusal = self._throttle(state.rate, digest, cost)
         if refusal is not None:
             return refusal
         # what was taken, for app.api.limits.charge once the body says what the request weighs
-        charged = min(policy.cost + body_tokens, state.rate.burst)
+        charged = min(cost, state.rate.burst)
         held = self.in_flight.get(digest, 0)
         if held >= self.settings.max_in_flight_per_key:
             return Refusal(
@@ -317,7 +329,13 @@ class Gate:
 
         async def tracking_send(message: Message) -> None:
             nonlocal started
-            started = started or message["type"] == "http.response.start"
+            if message["type"] == "http.response.start":
+                started = True
+                if message["status"] == 429:
+                    # a route's own refusal (a request that weighs more than its key has left, or
+                    # a key with as many requests waiting as it may), held back as the gate's: a
+                    # flooder retrying at once made ~1200 of them a second and cost others' p99
+                    await self._hold(min(self.settings.rate_limit_hold_s, _retry_after_s(message)))
             await send(message)
 
         try:

@@ -28,6 +28,7 @@ from app.api.gate import KEY_CACHE_S, Gate, KeyCache
 from app.api.limits import RateLimiter
 from app.api.pool import offload_pool
 from app.api.schemas import HealthOut
+from app.cache import LruCache
 from app.db import get_engine
 from app.physics.dae import warm_up
 from app.queries import Caches
@@ -101,6 +102,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.parse_pool = offload_pool(1, max_tasks_per_child=1)  # uploads: a fresh process each
     app.state.keys = KeyCache(KEY_CACHE_S)
     app.state.rate = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
+    app.state.outlines = LruCache(bridge_records.OUTLINES_KEPT)
     # outermost last: proxy headers give the gate the real client, CORS answers preflights and
     # labels the gate's refusals too
     app.add_middleware(Gate, api=app, routers=[m.router for m in ROUTERS])
