@@ -163,8 +163,9 @@ def _feature(number: int, feature: Any) -> Record:
     props = feature.get("properties") or {}
     if not isinstance(props, dict):
         return Record("feature", number, {}, [("properties", "must be an object")])
-    raw = {k: v for k, v in props.items() if k not in LOCATION}
-    unknown = sorted(set(raw) - set(COLUMNS))
+    # the columns looked up, not the properties walked: a feature may carry thousands
+    raw = {k: props[k] for k in COLUMNS if k in props and k not in LOCATION}
+    unknown = sorted(set(props).difference(COLUMNS))
     geometry = feature.get("geometry")
     problems: list[tuple[str, str]] = [(u, "not a bridge field") for u in unknown]
     if geometry is not None:
@@ -183,6 +184,6 @@ def _feature(number: int, feature: Any) -> Record:
         else:
             (lon0, lat0), (lon1, lat1) = coords[0][:2], coords[-1][:2]
             raw.update(start_lat=lat0, start_lon=lon0, end_lat=lat1, end_lon=lon1)
-    rec = _record("feature", number, {k: v for k, v in raw.items() if k in COLUMNS}, False)
+    rec = _record("feature", number, raw, False)
     rec.errors[:0] = problems
     return rec

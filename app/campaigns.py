@@ -79,7 +79,8 @@ def create_campaign(
     look that writes nothing; then the campaign and its jobs are stored `CHUNK_JOBS` at a time,
     each chunk a unit of work of its own (so settings, not a session: the caller's one unit of
     work would hold the database's writer for the whole campaign).  Jobs are recorded as queued
-    by ``api_key_id``."""
+    by ``api_key_id``.  A failure part way (the database gone) leaves the campaign with the jobs
+    queued so far, as its GET shows; DELETE cancels them."""
     with session_for(settings) as session:
         pairs = _pairs(session, request)
         existing = jobs_for_keys(session, [p.key for p in pairs])
