@@ -301,9 +301,9 @@ def queue_job(*, session: Session, key: str, record: ResponseSetRecord, api_key_
 def queue_jobs(
     *, session: Session, new: list[tuple[str, ResponseSetRecord]], api_key_id: str | None
 ) -> dict[str, Job]:
-    """`queue_job` for many keys at once, by key: one insert of the sets and one of the jobs
-    (the per-row flushes cost a campaign of 2,000 jobs most of its 40 s); if another request
-    queued one of the keys meanwhile, the keys are queued one by one instead."""
+    """`queue_job` for many keys at once, by key: one insert of the sets and one of the jobs (a
+    campaign queued job by job, each with its own lookups and two flushes, took ~10 ms a job);
+    if another request queued one of the keys meanwhile, the keys are queued one by one instead."""
     try:
         with session.begin_nested():
             session.add_all([record for _, record in new])
