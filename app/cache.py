@@ -18,16 +18,26 @@ class LruCache:
         self._lock = threading.Lock()
 
     def get(self, key: str, load: Callable[[], object]) -> object:
+        value = self.peek(key)
+        if value is None:
+            value = load()
+            self.put(key, value)
+        return value
+
+    def peek(self, key: str) -> object | None:
+        """The value kept for ``key``, or None (for a load that must be awaited)."""
         with self._lock:
-            if key in self._items:
-                self._items.move_to_end(key)
-                return self._items[key]
-        value = load()
+            if key not in self._items:
+                return None
+            self._items.move_to_end(key)
+            return self._items[key]
+
+    def put(self, key: str, value: object) -> None:
         with self._lock:
             self._items[key] = value
+            self._items.move_to_end(key)
             while len(self._items) > self.max_items:
                 self._items.popitem(last=False)
-        return value
 
 
 class TtlCache:

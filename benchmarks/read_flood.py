@@ -1,9 +1,10 @@
 """Reads that cost what they weigh, against a real server on loopback:
-`.venv/bin/python benchmarks/read_flood.py [--other /tmp/before] [--seconds 12] [--database-url URL]`.
+`.venv/bin/python benchmarks/read_flood.py [--other /tmp/before] [--seconds 12] [--postgres]`.
 
-Builds a database (a fresh SQLite file by default) with the paper's bridge and a small finished
-response set (tests.support.seeding), 10,000 more bridges with a short profile each, and one
-bridge with `LONG_VERSIONS` profile versions of 1,000,000 samples.  Starts `bfd serve` (the
+Builds a database (a fresh SQLite file; with ``--postgres`` a fresh PostgreSQL database) with the
+paper's bridge and a small finished response set (tests.support.seeding), 10,000 more bridges
+with a short profile each, and one bridge with `LONG_VERSIONS` profile versions of 1,000,000
+samples.  Starts `bfd serve` (the
 default per-key rate limit: 200/s, burst 400) and measures a well-behaved key's optimal-damping on
 its stored profile (one connection, ~90 requests/s, random speeds within the set) unloaded and
 while another key floods, without pause over 16 connections (so that it always spends its whole
@@ -52,7 +53,7 @@ from app.mapping import profile_samples
 from app.models import BridgeRow, ProfileRow
 from app.physics.profile import RoadProfile
 from app.physics.synthesis import synthesize_profile
-from tests.support.databases import migrated
+from tests.support.databases import drop_postgres_database, fresh_postgres_database, migrated
 from tests.support.seeding import live_grid, seed_small_set
 from tests.support.servers import LIVE_ADMIN, LiveServer
 
@@ -262,6 +263,7 @@ def phase(
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--database-url", help="default: a fresh SQLite file")
+    parser.add_argument("--postgres", action="store_true", help="a fresh PostgreSQL database instead")
     parser.add_argument("--other", type=Path, help="another checkout, measured side by side")
     parser.add_argument("--workers", type=int, default=1, help="uvicorn worker processes")
     parser.add_argument("--seconds", type=float, default=12.0, help="per phase and revision")
@@ -272,6 +274,8 @@ def main() -> None:
     args = parser.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bfd-read-flood-"))
     url = args.database_url or f"sqlite:///{tmp / 'bfd.sqlite3'}"
+    if args.postgres:
+        url = fresh_postgres_database()
     t0 = time.perf_counter()
     ids = build_database(url, args.bridges, args.samples)
     took = time.perf_counter() - t0
@@ -304,6 +308,8 @@ def main() -> None:
         for server in servers.values():
             server.stop()
         shutil.rmtree(tmp, ignore_errors=True)
+        if args.postgres:
+            drop_postgres_database(url)
 
 
 if __name__ == "__main__":

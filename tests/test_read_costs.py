@@ -13,7 +13,7 @@ from sqlalchemy import event, text
 
 import app.api.bridges
 from app.api.main import create_app
-from app.catalog import add_profile, list_bridges
+from app.catalog import add_profile, get_bridge, list_bridges
 from app.db import session_scope
 from app.models import BridgeRow
 from app.physics.profile import RoadProfile
@@ -98,26 +98,30 @@ def test_an_outline_costs_the_samples_it_reads_and_one_drawn_before_a_plain_requ
 
 
 def test_client_reads_take_turns_one_at_a_time(db_url, monkeypatch):
-    """Reads run in threads of the API process; at once, each holding the GIL, they took another
-    key's query from p99 7 ms to 296 ms (benchmarks/read_flood.py)."""
+    """Reads run in threads of the API process (pages and outlines in its read process); at once,
+    each holding the GIL, they took another key's query from p99 7 ms to 296 ms
+    (benchmarks/read_flood.py)."""
     running, most, release = [0], [0], threading.Event()
     lock = threading.Lock()
 
-    def slow_list(**kwargs):
+    def slow_bridge(**kwargs):
         with lock:
             running[0] += 1
             most[0] = max(most[0], running[0])
         release.wait(30)
         with lock:
             running[0] -= 1
-        return list_bridges(**kwargs)
+        return get_bridge(**kwargs)
 
-    monkeypatch.setattr(app.api.bridges, "list_bridges", slow_list)
+    monkeypatch.setattr(app.api.bridges, "get_bridge", slow_bridge)
     with TestClient(create_app(Settings(database_url=db_url, admin_api_key=LIVE_ADMIN))) as api:
+        bridge_id = api.post("/v1/bridges", headers=ADMIN, json=PAPER).json()["id"]
         keys = [new_key(api) for _ in range(3)]
         answers: list[int] = []
         readers = [
-            threading.Thread(target=lambda k=k: answers.append(api.get("/v1/bridges", headers=k).status_code))
+            threading.Thread(
+                target=lambda k=k: answers.append(api.get(f"/v1/bridges/{bridge_id}", headers=k).status_code)
+            )
             for k in keys
         ]
         for t in readers:

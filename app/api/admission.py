@@ -183,7 +183,8 @@ async def read_turn(
     """Holds a slot of the read lane while the route runs, its response written (FastAPI's
     function scope).  Reads run in threads of the API process: sixteen at once, each holding the
     GIL for a page of bridges or a long profile, took another key's query from p99 7 to 296 ms
-    (benchmarks/read_flood.py); one at a time, taken in turn between keys, they cannot."""
+    (benchmarks/read_flood.py).  One at a time, taken in turn between keys, and the heavy ones
+    (pages, outlines drawn from the samples) in the read process, they cannot."""
     lane: Lane = request.app.state.lanes["read"]
     async with lane.turn(fair_key(principal), client_gone(request)):
         yield

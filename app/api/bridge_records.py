@@ -6,13 +6,16 @@ from __future__ import annotations
 import json
 from typing import Annotated
 
+import anyio.to_thread
 import numpy as np
 from fastapi import APIRouter, Path, Query, Request
 from fastapi.responses import Response
+from sqlalchemy.orm import Session
 
 from app.api.admission import ReadTurn
-from app.api.deps import AdminKey, ClientKey, SessionDep
+from app.api.deps import AdminKey, ClientKey, SessionDep, SettingsDep
 from app.api.limits import charge
+from app.api.pool import OffloadPool
 from app.api.schemas import (
     PathId,
     ProfileData,
@@ -23,10 +26,12 @@ from app.api.schemas import (
     SetJob,
 )
 from app.cache import LruCache
-from app.catalog import profile_version, profile_versions
+from app.catalog import get_profile, profile_version, profile_versions
+from app.db import within_session
 from app.mapping import profile_summary
 from app.outline import MIN_STRETCH, outline_indices, stretch_samples
 from app.precompute import SetListing, bridge_sets
+from app.settings import Settings
 
 # a version as written, digits only ("1_0", "+1" and "1.0" are not versions)
 Version = Annotated[str, Path(pattern=r"^[1-9][0-9]{0,8}$", description="a version number, 1 or more")]
@@ -81,20 +86,38 @@ def get_profile_version(bridge_id: PathId, version: Version, session: SessionDep
     "against the key's rate limit; drawn before, one.",
     dependencies=[ReadTurn],
 )
-def get_profile_outline(
+async def get_profile_outline(
     bridge_id: PathId,
     version: Version,
     request: Request,
-    session: SessionDep,
+    settings: SettingsDep,
     _: ClientKey,
     points: Annotated[int, Query(ge=16, le=10_000)] = 2000,
 ) -> Response:
-    row = profile_version(session=session, bridge_id=bridge_id, version=int(version))
+    def find(session: Session) -> tuple[str, int]:
+        row = profile_version(session=session, bridge_id=bridge_id, version=int(version))
+        return row.id, row.n_samples
 
-    def draw() -> bytes:
-        tokens = max(1.0, row.n_samples / OUTLINE_SAMPLES_PER_TOKEN)
-        charge(request, tokens, f"an outline of {row.n_samples} samples")
-        elevation = np.frombuffer(row.elevation, dtype="<f8")  # the samples are read here
+    profile_id, n_samples = await anyio.to_thread.run_sync(within_session, settings, find)
+    # every `points` of one stretch length draws the same outline
+    key = f"{profile_id}/{stretch_samples(n_samples, points)}"
+    outlines: LruCache = request.app.state.outlines
+    body = outlines.peek(key)
+    if body is None:
+        charge(request, max(1.0, n_samples / OUTLINE_SAMPLES_PER_TOKEN), f"an outline of {n_samples} samples")
+        pool: OffloadPool = request.app.state.read_pool  # as a page of bridges (app.api.bridges)
+        body = await pool.run(drawn_outline, settings, profile_id, points)
+        outlines.put(key, body)
+    assert isinstance(body, bytes)
+    return Response(body, media_type="application/json")
+
+
+def drawn_outline(settings: Settings, profile_id: str, points: int) -> bytes:
+    """A stored version's outline, as JSON."""
+
+    def draw(session: Session) -> bytes:
+        row = get_profile(session=session, profile_id=profile_id)
+        elevation = np.frombuffer(row.elevation, dtype="<f8")
         keep = outline_indices(elevation, points)
         outline = ProfileOutline(
             version=row.version,
@@ -106,10 +129,7 @@ def get_profile_outline(
         )
         return outline.model_dump_json().encode()
 
-    # every `points` of one stretch length draws the same outline
-    outlines: LruCache = request.app.state.outlines
-    body = outlines.get(f"{row.id}/{stretch_samples(row.n_samples, points)}", draw)
-    return Response(body, media_type="application/json")
+    return within_session(settings, draw)
 
 
 def _set_public(listing: SetListing) -> ResponseSetPublic:

@@ -90,8 +90,9 @@ PAGE_ROWS, MAX_PAGE_ROWS = 50, 500
         ReadTurn,
     ],
 )
-def get_bridges(
-    session: SessionDep,
+async def get_bridges(
+    request: Request,
+    settings: SettingsDep,
     _: ClientKey,
     limit: Annotated[int, Query(ge=1, le=MAX_PAGE_ROWS)] = PAGE_ROWS,
     offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
@@ -105,17 +106,25 @@ def get_bridges(
         ),
     ] = None,
 ) -> Response:
-    items, total = list_bridges(session=session, limit=limit, offset=offset, name=name)
-    profiles = current_profiles(session=session, bridge_ids=[b.id for b in items])
-    page = Page[BridgePublic](
-        items=[bridge_public(b, profiles.get(b.id)) for b in items],
-        total=total,
-        limit=limit,
-        offset=offset,
-    )
-    # written here, in the read's thread and turn: returned as a model, it would be validated
-    # again and written on the event loop (~3 ms for 500 rows, every other request waiting)
-    return Response(page.model_dump_json(), media_type="application/json")
+    # read and written in the read process: made in a thread of this one, a page of 500 holds the
+    # GIL ~45 ms, and one page after another took another key's query from p99 5.5 to 27 ms (9 in
+    # the read process; benchmarks/read_flood.py)
+    pool: OffloadPool = request.app.state.read_pool
+    body = await pool.run(bridges_page, settings, limit, offset, name)
+    return Response(body, media_type="application/json")
+
+
+def bridges_page(settings: Settings, limit: int, offset: int, name: str | None) -> bytes:
+    """A page of bridges with their newest profile versions, as JSON."""
+
+    def page(session: Session) -> bytes:
+        items, total = list_bridges(session=session, limit=limit, offset=offset, name=name)
+        profiles = current_profiles(session=session, bridge_ids=[b.id for b in items])
+        public = [bridge_public(b, profiles.get(b.id)) for b in items]
+        page = Page[BridgePublic](items=public, total=total, limit=limit, offset=offset)
+        return page.model_dump_json().encode()
+
+    return within_session(settings, page)
 
 
 IMPORT_EXAMPLE_ROW = "NL-28-0142,A28 over the Vecht,10,10,17125,0.015,6,52.5126,6.0943,52.51269,6.0943,A28\n"

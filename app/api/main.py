@@ -71,10 +71,12 @@ def create_supervised_app() -> FastAPI:
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
     pool = offload_pool(settings.verify_processes)
+    read_pool = offload_pool(1, kind="read")  # pages of bridges, outlines: app.api.admission
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
         pool.warm()  # its processes import numpy and the physics while the server starts
+        read_pool.warm()
         warm_up()  # the query's compiled loops, before the first query waits for them
         # everything imported so far lives as long as the process: out of the collector's sight,
         # so parsing a request's JSON no longer makes it walk them (a 1 MiB body of nested lists
@@ -99,6 +101,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.caches = Caches.for_settings(settings)
     app.state.lanes = lanes(settings)
     app.state.pool = pool
+    app.state.read_pool = read_pool
     app.state.parse_pool = offload_pool(1, max_tasks_per_child=1)  # uploads: a fresh process each
     app.state.keys = KeyCache(KEY_CACHE_S)
     app.state.rate = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)

@@ -104,10 +104,11 @@ class OffloadPool:
                 ) from None
 
 
-_pools: dict[tuple[int, int | None], OffloadPool] = {}
+_pools: dict[tuple[str, int, int | None], OffloadPool] = {}
 
 
-def offload_pool(processes: int, max_tasks_per_child: int | None = None) -> OffloadPool:
-    """One pool of each kind per API process (apps made in one process, as in the tests, share it)."""
-    key = (processes, max_tasks_per_child)
+def offload_pool(processes: int, max_tasks_per_child: int | None = None, kind: str = "work") -> OffloadPool:
+    """One pool of each kind per API process (apps made in one process, as in the tests, share it);
+    ``kind`` keeps pools of the same shape apart (verify's and the reads' are each 1 process)."""
+    key = (kind, processes, max_tasks_per_child)
     return _pools.setdefault(key, OffloadPool(processes, max_tasks_per_child))
