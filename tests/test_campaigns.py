@@ -7,7 +7,7 @@ import pytest
 from sqlalchemy import select, update
 
 from app.db import session_scope
-from app.models import CampaignRow, Job, utcnow
+from app.models import CampaignJobRow, CampaignRow, Job, utcnow
 from app.settings import Settings
 from tests.support.seeding import run_jobs
 from tests.support.servers import LIVE_ADMIN
@@ -269,7 +269,6 @@ def test_other_requests_write_and_read_while_a_large_campaign_is_queued(api, db_
     from sqlalchemy.orm import Session
 
     from app.campaigns import CHUNK_JOBS
-    from app.models import CampaignJobRow
     from tests.test_import import HEADER
 
     n = CHUNK_JOBS + 50
@@ -325,3 +324,34 @@ def test_other_requests_write_and_read_while_a_large_campaign_is_queued(api, db_
     assert r.status_code == 202 and r.json()["jobs"] == n, r.text
     assert [status for status, _ in answers] == [201, 200], "no commit left the campaign half queued"
     assert max(s for _, s in answers) < 2.5, answers  # the busy timeout is 5 s
+
+
+def test_a_set_another_request_queued_while_the_campaign_was_stored_is_that_jobs(api, db_url, monkeypatch):
+    """Between the campaign's look and its insert a single precompute queues one of its sets: the
+    partial unique index refuses the campaign's duplicate, and the campaign links the job queued
+    meanwhile (one job per set, as ever), the others as its own."""
+    import app.campaigns as campaigns
+    from app.precompute import precompute_grid, request_precompute
+
+    ids = _bridges(api, 3)
+    look = campaigns.jobs_for_keys
+    meanwhile: list[str] = []
+
+    def looked(session, keys):
+        found = look(session, keys)
+        with session_scope(db_url) as other:
+            grid = precompute_grid(
+                speed_kmh=(80.0, 82.0), damping_kns_m=(5.0, 45.0), approach_m=5.0, n_speeds=2
+            )
+            meanwhile.append(
+                request_precompute(session=other, bridge_id=ids[1], vehicle_id=TRUCK, grid=grid).id
+            )
+        return found
+
+    monkeypatch.setattr(campaigns, "jobs_for_keys", looked)
+    r = api.post("/v1/campaigns", headers=H, json={"vehicle_ids": [TRUCK], "bridge_ids": ids, **SMALL})
+    assert r.status_code == 202 and r.json()["jobs"] == 3, r.text
+    with session_scope(db_url) as session:
+        assert len(session.scalars(select(Job)).all()) == 3
+        linked = {row.bridge_id: row.job_id for row in session.scalars(select(CampaignJobRow))}
+    assert linked[ids[1]] == meanwhile[0] and len(set(linked.values())) == 3
