@@ -7,7 +7,15 @@ import math
 from typing import Annotated, Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from app.geo import distance_m
 from app.physics.beam import Bridge
@@ -30,11 +38,48 @@ ID_PATTERN = r"^[A-Za-z0-9_.:-]{1,100}$"
 Identifier = Annotated[str, Field(pattern=ID_PATTERN)]
 
 
+# unknown fields in one body beyond which they are one error, not one each: pydantic makes an error
+# per unknown field, and 95,000 of them in a 1 MiB body held the event loop 0.5 s
+MAX_UNKNOWN_FIELDS = 16
+
+
+class Body(BaseModel):
+    """What a client sends: strict types and no field but the model's own; many unknown fields
+    are one error naming a few of them."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _not_many_unknown(cls, data: Any) -> Any:
+        if isinstance(data, dict) and len(data) > MAX_UNKNOWN_FIELDS:
+            known = set(cls.model_fields) | {f.alias for f in cls.model_fields.values() if f.alias}
+            unknown = [k for k in data if k not in known]
+            if len(unknown) > MAX_UNKNOWN_FIELDS:
+                shown = ", ".join(repr(k)[:40] for k in unknown[:3])
+                raise ValueError(
+                    f"{len(unknown)} unknown fields (e.g. {shown}); the known ones: {sorted(known)}"
+                )
+        return data
+
+
+def _numbers(values: Any) -> Any:
+    """A list of finite numbers as is, else one error for the first item that is not: pydantic
+    makes an error per bad item, and 200,000 of them in a 1 MiB body held the event loop 1.4 s."""
+    if isinstance(values, list):
+        for i, v in enumerate(values):
+            kind = type(v)
+            if kind is int or (kind is float and math.isfinite(v)):
+                continue  # an int too large for a float is pydantic's own error, one per such item
+            raise ValueError(f"sample {i} must be a finite number, got {str(v)[:40]!r}")
+    return values
+
+
 # the speeds a response set may cover (app.precompute.SPEED_RANGE_KMH)
 Speed = Annotated[float, Field(ge=10, le=200, allow_inf_nan=False)]
 
 
-class Range(BaseModel):
+class Range(Body):
     model_config = ConfigDict(extra="forbid", strict=True)
 
     min: float
@@ -61,7 +106,7 @@ Latitude = Annotated[float, Field(ge=-90, le=90, allow_inf_nan=False)]
 Longitude = Annotated[float, Field(ge=-180, le=180, allow_inf_nan=False)]
 
 
-class BridgeLocation(BaseModel):
+class BridgeLocation(Body):
     """Where the deck is: WGS84 degrees of its two ends, start first (the direction of travel a
     response set assumes), and the road it carries."""
 
@@ -101,7 +146,7 @@ class BridgeLocation(BaseModel):
         )
 
 
-class BridgeIn(BaseModel):
+class BridgeIn(Body):
     """A simply supported beam bridge (physics notes §2), with an owner's inventory number and its
     place if known."""
 
@@ -133,7 +178,7 @@ class BridgeIn(BaseModel):
         return Bridge.from_attributes(self)
 
 
-class VehicleIn(BaseModel):
+class VehicleIn(Body):
     """A preset with any of its parameters overridden (SI units, names as the preset defines)."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
@@ -156,14 +201,16 @@ def vehicle_from_json(value: str | VehicleIn) -> VehicleModel:
     return build_vehicle(value) if isinstance(value, str) else value.to_physics()
 
 
-class ProfileIn(BaseModel):
+class ProfileIn(Body):
     """Road elevation (up positive) at ``x0_m + k*dx_m``; any spacing, resampled to 0.1 m knots."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
 
     x0_m: float = Field(allow_inf_nan=False, examples=[-50.0])
     dx_m: float = Field(gt=0, le=MAX_PROFILE_SPACING_M, allow_inf_nan=False, examples=[0.1])
-    elevation_m: list[FiniteFloat] = Field(min_length=2, max_length=MAX_PROFILE_SAMPLES)
+    elevation_m: Annotated[list[FiniteFloat], BeforeValidator(_numbers)] = Field(
+        min_length=2, max_length=MAX_PROFILE_SAMPLES
+    )
 
     @field_validator("elevation_m")
     @classmethod
@@ -185,7 +232,7 @@ class ProfileIn(BaseModel):
         return prepare_profile(raw, dx_m=KNOT_SPACING_M, filter_base_m=filter_base_m)
 
 
-class SimulateIn(BaseModel):
+class SimulateIn(Body):
     """The input of ``bfd simulate``."""
 
     model_config = ConfigDict(extra="forbid", strict=True)

@@ -76,8 +76,14 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
+def _text(value: Any) -> str:
+    """``value`` as text that UTF-8 can write: a lone surrogate of the client's JSON (``"\\udc00"``)
+    made the answer itself fail, a 500 with a traceback in the log per request."""
+    return str(value).encode("utf-8", "backslashreplace").decode("utf-8")
+
+
 def _field(loc: tuple[Any, ...]) -> str:
-    parts = [str(p) for p in loc]
+    parts = [_text(p) for p in loc]
     return ".".join(parts) if parts else "body"
 
 
@@ -87,8 +93,8 @@ def _validation_message(exc: RequestValidationError) -> str:
         reason = (err.get("ctx") or {}).get("error", "")
         return f"body: not valid JSON at character {err['loc'][-1]}" + (f": {reason}" if reason else "")
     got = err.get("input")
-    shown = "" if got is None or isinstance(got, dict | list) else f" (got {str(got)[:60]})"
-    return f"{_field(tuple(err['loc']))}: {err['msg']}{shown}"
+    shown = "" if got is None or isinstance(got, dict | list) else f" (got {_text(got)[:60]})"
+    return f"{_field(tuple(err['loc']))}: {_text(err['msg'])}{shown}"
 
 
 def _allowed_methods(app: FastAPI, path: str) -> str:
@@ -139,7 +145,14 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()[:20]]
+        errors = [
+            {
+                "loc": [p if isinstance(p, int) else _text(p) for p in e["loc"]],
+                "msg": _text(e["msg"]),
+                "type": e["type"],
+            }
+            for e in exc.errors()[:20]
+        ]
         return JSONResponse({"detail": _validation_message(exc), "errors": errors}, status_code=422)
 
     @app.exception_handler(OperationalError)

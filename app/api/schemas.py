@@ -12,6 +12,7 @@ from pydantic import AliasChoices, BaseModel, BeforeValidator, ConfigDict, Field
 
 from app.inputs import (
     ID_PATTERN,
+    Body,
     BridgeIn,
     BridgeLocation,
     Identifier,
@@ -118,7 +119,7 @@ class BridgesAhead(BaseModel):
     items: list[BridgeAhead] = Field(description="nearest first")
 
 
-class VehicleCreate(BaseModel):
+class VehicleCreate(Body):
     model_config = ConfigDict(
         extra="forbid",
         strict=True,  # JSON true is not a number, "5" is not a float
@@ -146,7 +147,7 @@ class DampingRange(Range):
     max: Damping
 
 
-class PrecomputeIn(BaseModel):
+class PrecomputeIn(Body):
     model_config = ConfigDict(
         extra="forbid",
         strict=True,  # JSON true is not a number, "5" is not a float
@@ -186,7 +187,7 @@ class JobPublic(BaseModel):
     finished_at: Timestamp | None
 
 
-class OptimalDampingIn(BaseModel):
+class OptimalDampingIn(Body):
     model_config = ConfigDict(
         extra="forbid",
         strict=True,  # JSON true is not a number, "5" is not a float
@@ -225,7 +226,7 @@ class OptimalDampingOut(BaseModel):
     )
 
 
-class VerifyIn(BaseModel):
+class VerifyIn(Body):
     model_config = ConfigDict(
         extra="forbid",
         strict=True,  # JSON true is not a number, "5" is not a float
@@ -276,7 +277,7 @@ def _rfc3339_text(value: Any) -> Any:
     return value
 
 
-class ApiKeyCreate(BaseModel):
+class ApiKeyCreate(Body):
     model_config = ConfigDict(
         extra="forbid",
         strict=True,
@@ -378,7 +379,7 @@ class BlockStoreOut(BaseModel):
 MAX_BATCH_ITEMS = 50
 
 
-class BatchItemIn(BaseModel):
+class BatchItemIn(Body):
     """One bridge of a batch: its values are checked per item (a bad one is that item's 422)."""
 
     model_config = ConfigDict(extra="forbid", strict=True)
@@ -388,7 +389,7 @@ class BatchItemIn(BaseModel):
     speed_uncertainty_kmh: float = Field(0.0, allow_inf_nan=False)
 
 
-class OptimalDampingBatchIn(BaseModel):
+class OptimalDampingBatchIn(Body):
     model_config = ConfigDict(
         extra="forbid",
         strict=True,
@@ -430,7 +431,7 @@ class ImportOut(BaseModel):
     error_count: int = Field(0, description="the errors in all, of which `errors` lists the first 100")
 
 
-class CampaignIn(BaseModel):
+class CampaignIn(Body):
     model_config = ConfigDict(
         extra="forbid",
         strict=True,
