@@ -88,6 +88,8 @@ class Settings(BaseSettings):
     # arrive within body_timeout_s (profile uploads: ten times as long), else 408
     head_timeout_s: float = Field(default=10.0, gt=0, le=600)
     max_connections: int = Field(default=2048, ge=16, le=1_000_000)
+    # of those, from one client address (BFD_TRUSTED_PROXIES' are not counted: app.api.protocol)
+    max_connections_per_address: int = Field(default=128, ge=1, le=1_000_000)
     max_in_flight_per_key: int = Field(default=32, ge=1, le=100_000)
     body_timeout_s: float = Field(default=30.0, gt=0, le=3600)
 

@@ -23,6 +23,7 @@ def server(tmp_path_factory):
         BFD_HEAD_TIMEOUT_S="1",
         BFD_BODY_TIMEOUT_S="1",
         BFD_MAX_CONNECTIONS="24",
+        BFD_MAX_CONNECTIONS_PER_ADDRESS="8",
         BFD_MAX_IN_FLIGHT_PER_KEY="2",
         BFD_RATE_LIMIT_PER_S="0",
     ).start()
@@ -33,9 +34,9 @@ def server(tmp_path_factory):
         live.stop()
 
 
-def _connect(live) -> socket.socket:
-    s = socket.create_connection(("127.0.0.1", live.port), timeout=10)
-    return s
+def _connect(live, source: str = "127.0.0.1") -> socket.socket:
+    """A connection from ``source``, an address of the loopback network (all of 127/8 is)."""
+    return socket.create_connection(("127.0.0.1", live.port), timeout=10, source_address=(source, 0))
 
 
 def _closed_within(s: socket.socket, seconds: float) -> tuple[bool, bytes]:
@@ -89,10 +90,10 @@ def test_a_head_that_does_not_arrive_in_time_ends_the_connection(server):
 
 def test_open_connections_are_capped_per_process(server):
     live, _ = server
-    idle = [_connect(live) for _ in range(24)]
+    idle = [_connect(live, f"127.0.0.{1 + k // 8}") for k in range(24)]  # 8 from each of three
     try:
         time.sleep(0.2)
-        with _connect(live) as extra:
+        with _connect(live, "127.0.0.9") as extra:
             closed, got = _closed_within(extra, 2)
         assert closed and got == b""  # closed at once, no answer
     finally:
@@ -100,6 +101,30 @@ def test_open_connections_are_capped_per_process(server):
             s.close()
     deadline = time.monotonic() + 10
     while not _healthy(live):  # the idle ones are gone: room again
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+
+
+def test_one_address_cannot_take_every_connection(server):
+    """2,100 half heads from one client shut everyone else out; now it has its share only."""
+    live, _ = server
+    held = [_connect(live) for _ in range(8)]
+    for s in held:
+        s.sendall(b"GET /healthz HTTP/1.1\r\n")  # half a head each, as the attacker's
+    try:
+        time.sleep(0.2)
+        with _connect(live) as ninth:
+            closed, got = _closed_within(ninth, 2)
+        assert closed and got == b""
+        with _connect(live, "127.0.0.5") as other:  # another client is served
+            other.sendall(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+            other.settimeout(5)
+            assert other.recv(65536).startswith(b"HTTP/1.1 200")
+    finally:
+        for s in held:
+            s.close()
+    deadline = time.monotonic() + 10
+    while not _healthy(live):  # this client's own connections are gone: it is served again
         assert time.monotonic() < deadline
         time.sleep(0.1)
 
