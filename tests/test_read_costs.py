@@ -82,17 +82,17 @@ def long_profile(db_url: str, bridge_id: str, n_samples: int) -> None:
 
 
 def test_an_outline_costs_the_samples_it_reads_and_one_drawn_before_a_plain_request(db_url):
-    with frozen(db_url, burst=12) as api:
+    with frozen(db_url, burst=20) as api:
         bridge_id = api.post("/v1/bridges", headers=ADMIN, json=PAPER).json()["id"]
-        long_profile(db_url, bridge_id, 400_000)  # 4 tokens to draw
+        long_profile(db_url, bridge_id, 400_000)  # 8 tokens to draw
         key = new_key(api)
         path = f"/v1/bridges/{bridge_id}/profiles/1/outline"
         first = api.get(path, headers=key, params={"points": 3000})
-        assert first.status_code == 200 and len(first.json()["x_m"]) <= 3000  # 4: 8 left
+        assert first.status_code == 200 and len(first.json()["x_m"]) <= 3000  # 8: 12 left
         # stretches of 512 samples from 1,562 to 3,123 points: the same outline, drawn before
         for points in (3000, 2500, 2000):
             assert api.get(path, headers=key, params={"points": points}).content == first.content
-        assert api.get(path, headers=key, params={"points": 1000}).status_code == 200  # 1024: 4, 1 left
+        assert api.get(path, headers=key, params={"points": 1000}).status_code == 200  # 1024: 8, 1 left
         refused = api.get(path, headers=key, params={"points": 100})
         assert refused.status_code == 429 and "outline of 400000 samples" in refused.json()["detail"]
 

@@ -38,9 +38,9 @@ Version = Annotated[str, Path(pattern=r"^[1-9][0-9]{0,8}$", description="a versi
 
 router = APIRouter(prefix="/v1/bridges", tags=["bridges"])
 # an outline drawn from the samples costs a token of its key's budget per this many of them
-# (measured: 1,000,000 samples read and drawn in ~25 ms, ~11 plain queries: read_flood.py); one
-# drawn before costs the gate's token
-OUTLINE_SAMPLES_PER_TOKEN = 100_000
+# (measured: 1,000,000 samples read and drawn in 22-67 ms on SQLite, 110-190 ms on PostgreSQL,
+# 6-67 plain queries: benchmarks/read_flood.py); one drawn before costs the gate's token
+OUTLINE_SAMPLES_PER_TOKEN = 50_000
 # outlines kept per API process, as written (rows never change): at most ~0.45 MB each
 OUTLINES_KEPT = 64
 

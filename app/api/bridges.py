@@ -74,7 +74,7 @@ def post_bridge(body: BridgeCreate, session: SessionDep, _: AdminKey) -> BridgeP
 
 
 # a page of bridges costs a token of its key's budget per this many rows asked for (measured: a
-# page of 500 with their profiles ~41 ms, ~18 plain queries: benchmarks/read_flood.py)
+# page of 500 with their profiles 41-100 ms, 13-35 plain queries: benchmarks/read_flood.py)
 LIST_ROWS_PER_TOKEN = 25
 PAGE_ROWS, MAX_PAGE_ROWS = 50, 500
 
