@@ -384,3 +384,26 @@ def test_a_verify_too_costly_to_run_is_refused_before_it_runs(db_url):
             json={"vehicle_id": "harris2007-5axle", "speed_kmh": 80.0, "profile": near},
         )
         assert ok.status_code == 200, ok.text
+
+
+def test_a_robust_query_costs_in_proportion_to_its_speed_band(db_url, client_key):
+    """A band of +/-30 km/h reads every node of a set and ~240 band speeds: it costs six times a
+    +/-5 one (10 tokens per 5 km/h), alone or as a batch item; a flat 10 let one key's flood of
+    wide bands take another key's p99 from 8 to 186 ms."""
+    app = create_app(
+        Settings(database_url=db_url, admin_api_key=ADMIN, rate_limit_per_s=1, rate_limit_burst=60)
+    )
+    app.state.rate.clock = lambda: 1000.0
+    headers = {"X-API-Key": client_key}
+    ask = {"vehicle_id": "harris2007-5axle", "speed_kmh": 81.0}
+    with TestClient(app) as api:
+        wide = {**ask, "speed_uncertainty_kmh": 30.0}
+        assert api.post("/v1/bridges/br_0123/optimal-damping", headers=headers, json=wide).status_code == 404
+        after = api.post("/v1/bridges/br_0123/optimal-damping", headers=headers, json=ask)
+        assert after.status_code == 429  # the 60 tokens of the bucket were the wide band's
+    app.state.rate.clock = lambda: 2000.0  # full again
+    with TestClient(app) as api:
+        items = [{"bridge_id": "br_0123", "speed_kmh": 81.0, "speed_uncertainty_kmh": 15.0}]  # 30 tokens
+        batch = {"vehicle_id": "harris2007-5axle", "items": items * 2}
+        assert api.post("/v1/optimal-damping", headers=headers, json=batch).status_code == 200
+        assert api.post("/v1/bridges/br_0123/optimal-damping", headers=headers, json=ask).status_code == 429

@@ -34,6 +34,10 @@ router = APIRouter(prefix="/v1/bridges", tags=["compute"])
 # what a request takes from its key's rate bucket, in plain-query units of CPU (measured: a plain
 # query ~3 ms, a robust one ~40 ms, a verify 0.6-2.3 s on 2 cores)
 ROBUST_QUERY_TOKENS = 10.0
+# the band (+/- km/h) that ROBUST_QUERY_TOKENS pays for; a wider one costs in proportion: the band's
+# speeds and the nodes they read grow with it (measured: +/-1 km/h 3-21 ms, +/-30 km/h 46-192 ms,
+# and a key flooding +/-30 at a flat 10 tokens took another key's p99 from 8 to 186 ms)
+ROBUST_INCLUDED_KMH = 5.0
 VERIFY_TOKENS = 50.0
 # the seconds of simulation that VERIFY_TOKENS pays for (the default sweep at 83 km/h: ~4.5 s
 # estimated)
@@ -88,8 +92,16 @@ async def optimal_damping(
     bridge_id: PathId, body: OptimalDampingIn, request: Request, settings: SettingsDep, principal: ClientKey
 ) -> OptimalDampingOut:
     if body.speed_uncertainty_kmh > 0:
-        charge(request, ROBUST_QUERY_TOKENS, "a robust query")
+        charge(request, query_tokens(body.speed_uncertainty_kmh), "a robust query")
     return await answer_one(request, settings, principal, bridge_id, body)
+
+
+def query_tokens(speed_uncertainty_kmh: float) -> float:
+    """What an optimal-damping query takes from its key's budget: 1, or for a robust one
+    `ROBUST_QUERY_TOKENS` per `ROBUST_INCLUDED_KMH` of its band (at least that)."""
+    if speed_uncertainty_kmh <= 0:
+        return 1.0
+    return ROBUST_QUERY_TOKENS * max(1.0, speed_uncertainty_kmh / ROBUST_INCLUDED_KMH)
 
 
 async def answer_one(

@@ -11,7 +11,7 @@ from fastapi import APIRouter, Request
 from pydantic import ValidationError
 from sqlalchemy.exc import OperationalError
 
-from app.api.compute import ROBUST_QUERY_TOKENS, answer_one
+from app.api.compute import answer_one, query_tokens
 from app.api.deps import ClientKey, SettingsDep
 from app.api.errors import error_body, status_of
 from app.api.limits import charge
@@ -37,13 +37,12 @@ _ID = re.compile(ID_PATTERN)
     description="1 to 50 items, answered in order; each item's `status` is what "
     "`POST /v1/bridges/{id}/optimal-damping` would have answered (a missing set is that item's "
     "409, with the precompute that would cover it). The call counts as one request per item "
-    "(a robust item as 10) against the key's rate limit.",
+    "(a robust item as 10 per 5 km/h of its band, at least 10) against the key's rate limit.",
 )
 async def optimal_damping_batch(
     body: OptimalDampingBatchIn, request: Request, settings: SettingsDep, principal: ClientKey
 ) -> OptimalDampingBatchOut:
-    robust = sum(1 for item in body.items if item.speed_uncertainty_kmh > 0)
-    tokens = len(body.items) + robust * (ROBUST_QUERY_TOKENS - 1)
+    tokens = sum(query_tokens(item.speed_uncertainty_kmh) for item in body.items)
     charge(request, tokens, f"a batch of {len(body.items)} items")
     out = []
     for i, item in enumerate(body.items):
