@@ -41,10 +41,17 @@ def set_location(*, session: Session, bridge_id: str, location: BridgeLocation) 
 
 
 def bridges_ahead(
-    *, session: Session, lat: float, lon: float, heading_deg: float, distance_m: float
+    *,
+    session: Session,
+    lat: float,
+    lon: float,
+    heading_deg: float,
+    distance_m: float,
+    limit: int | None = None,
 ) -> list[Ahead]:
     """The bridges whose deck has a part within `CORRIDOR_HALF_WIDTH_M` of the straight line from
-    (lat, lon) along the heading, up to ``distance_m`` (at most `MAX_AHEAD_M`), nearest first.
+    (lat, lon) along the heading, up to ``distance_m`` (at most `MAX_AHEAD_M`), nearest first; the
+    nearest ``limit`` of them only, when given (their rows alone are read).
     The index on the deck's start serves the bounding box; the corridor test is `app.geo`'s."""
     if not 0 < distance_m <= MAX_AHEAD_M:
         raise Invalid("distance_m", f"must be in (0, {MAX_AHEAD_M:g}] m, got {distance_m:g}")
@@ -72,6 +79,8 @@ def bridges_ahead(
     }
     if not hits:
         return []
+    if limit is not None:
+        hits = dict(sorted(hits.items(), key=lambda h: (h[1][0], h[0]))[:limit])
     rows = session.scalars(select(BridgeRow).where(BridgeRow.id.in_(hits)))
     found = [Ahead(b, *hits[b.id]) for b in rows]
     return sorted(found, key=lambda a: (a.distance_m, a.bridge.id))

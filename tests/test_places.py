@@ -173,3 +173,28 @@ def test_bad_ahead_queries_are_422s_naming_the_parameter(api, params, field):
     r = api.get("/v1/bridges/ahead", headers=H, params=params)
     assert r.status_code == 422, r.text
     assert r.json()["detail"].startswith(f"query.{field}")
+
+
+def test_the_bridges_ahead_are_at_most_limit_the_nearest_and_say_there_are_more(api):
+    """A dense inventory's corridor returned every bridge in it for one token: now `limit` of
+    them (default 50, at most 500, costing as a page), the nearest, and `more` when cut."""
+    h = 30.0
+    for k in range(7):
+        bridge(api, f"b{k}", at(TRUCK, h, 100 + 100 * k, 0), at(TRUCK, h, 112 + 100 * k, 0))
+
+    def ask(**params):
+        return api.get(
+            "/v1/bridges/ahead",
+            headers=H,
+            params={"lat": TRUCK[0], "lon": TRUCK[1], "heading_deg": h, "distance_m": 2000.0, **params},
+        )
+
+    everything = ask().json()
+    assert [i["bridge"]["name"] for i in everything["items"]] == [f"b{k}" for k in range(7)]
+    assert everything["more"] is False
+    cut = ask(limit=3).json()
+    assert [i["bridge"]["name"] for i in cut["items"]] == ["b0", "b1", "b2"] and cut["more"] is True
+    assert ask(limit=7).json()["more"] is False
+    for bad in (0, 501, "x"):
+        r = ask(limit=bad)
+        assert r.status_code == 422 and "limit" in r.json()["detail"], r.text

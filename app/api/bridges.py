@@ -222,8 +222,12 @@ async def import_inventory(
     summary="The bridges ahead of a truck",
     description="Bridges whose deck has a part within 30 m of the straight line from the truck's "
     "position along its heading, up to `distance_m` (at most 10 km), nearest first; `distance_m` "
-    "of each is to the deck's nearer end. Only bridges with a location are found.",
-    dependencies=[ReadTurn],
+    "of each is to the deck's nearer end. Only bridges with a location are found. At most `limit`, "
+    f"which costs one request per {LIST_ROWS_PER_TOKEN} bridges against the key's rate limit, as a page.",
+    dependencies=[
+        Depends(WeighsRows("limit", LIST_ROWS_PER_TOKEN, default=PAGE_ROWS, most=MAX_PAGE_ROWS)),
+        ReadTurn,
+    ],
 )
 def get_ahead(
     session: SessionDep,
@@ -240,8 +244,14 @@ def get_ahead(
     distance_m: Annotated[
         float, Query(gt=0, le=MAX_AHEAD_M, allow_inf_nan=False, examples=[2000.0])
     ] = 2000.0,
+    limit: Annotated[int, Query(ge=1, le=MAX_PAGE_ROWS)] = PAGE_ROWS,
 ) -> BridgesAhead:
-    found = bridges_ahead(session=session, lat=lat, lon=lon, heading_deg=heading_deg, distance_m=distance_m)
+    # one more than asked for says whether there are more (a dense inventory's 10 km corridor
+    # returned every bridge in it, whatever their number, for one token)
+    found = bridges_ahead(
+        session=session, lat=lat, lon=lon, heading_deg=heading_deg, distance_m=distance_m, limit=limit + 1
+    )
+    more, found = len(found) > limit, found[:limit]
     profiles = current_profiles(session=session, bridge_ids=[a.bridge.id for a in found])
     return BridgesAhead(
         items=[
@@ -251,7 +261,8 @@ def get_ahead(
                 along_deck=a.along_deck,
             )
             for a in found
-        ]
+        ],
+        more=more,
     )
 
 

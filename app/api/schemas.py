@@ -116,7 +116,8 @@ class BridgeAhead(BaseModel):
 
 
 class BridgesAhead(BaseModel):
-    items: list[BridgeAhead] = Field(description="nearest first")
+    items: list[BridgeAhead] = Field(description="nearest first, at most `limit`")
+    more: bool = Field(False, description="more bridges lie ahead within distance_m than limit")
 
 
 class VehicleCreate(Body):
