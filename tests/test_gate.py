@@ -407,3 +407,22 @@ def test_a_robust_query_costs_in_proportion_to_its_speed_band(db_url, client_key
         batch = {"vehicle_id": "harris2007-5axle", "items": items * 2}
         assert api.post("/v1/optimal-damping", headers=headers, json=batch).status_code == 200
         assert api.post("/v1/bridges/br_0123/optimal-damping", headers=headers, json=ask).status_code == 429
+
+
+def test_routes_without_a_key_are_throttled_per_client_address(db_url):
+    """The schema, the docs and /healthz need no key; a flood of them from one address took a
+    client's query from p99 8 to 35 ms, so they share the address's budget with key guesses."""
+    app = create_app(
+        Settings(database_url=db_url, admin_api_key=ADMIN, rate_limit_per_s=1, rate_limit_burst=2)
+    )
+    app.state.rate.clock = lambda: 1000.0
+    with (
+        TestClient(app, client=("198.51.100.1", 5000)) as one,
+        TestClient(app, client=("198.51.100.2", 5000)) as two,
+    ):
+        assert [one.get(path).status_code for path in ("/healthz", "/openapi.json", "/healthz")] == [
+            200,
+            200,
+            429,
+        ]
+        assert two.get("/healthz").status_code == 200  # another address has its own

@@ -199,6 +199,14 @@ class Gate:
             return
         policy = self._policy(scope)
         if policy.access == "public":
+            # per client address, as key lookups are: a flood of the schema (92 KB written each
+            # time) or of /healthz (a database round trip) from 16 connections, with no key, took
+            # a client's query from p99 8 to 35 ms
+            refusal = self._throttle(self.api.state.rate, f"address:{_address(scope)}", 1.0)
+            if refusal is not None:
+                await self._hold(refusal.hold_s)
+                await _answer(send, refusal.status, refusal.detail, refusal.headers)
+                return
             await self._limited(scope, receive, send, policy)
             return
         refusal = await self._admit(scope, policy)
@@ -245,8 +253,7 @@ class Gate:
         if principal is None:
             # a key not remembered costs a query: such lookups are limited per client address,
             # so guessing keys is throttled like using one
-            address = scope["client"][0] if scope.get("client") else "?"
-            refusal = self._throttle(state.rate, f"address:{address}", 1.0)
+            refusal = self._throttle(state.rate, f"address:{_address(scope)}", 1.0)
             if refusal is not None:
                 return refusal
             settings = self.settings
@@ -348,3 +355,8 @@ class Gate:
             if started:
                 raise
             await _answer(send, 408, str(exc.detail))
+
+
+def _address(scope: Scope) -> str:
+    """The client's address, for the budgets of requests that carry no known key."""
+    return str(scope["client"][0]) if scope.get("client") else "?"
