@@ -69,9 +69,10 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
         "BFD_MAX_BODY_BYTES)",
         415: "a profile upload in an unknown format",
         422: "invalid input: `detail` names the field and the reason",
-        429: "over the key's rate limit, or the key has as many requests waiting as it may: see Retry-After",
-        503: "the database is unreachable, or the compute queue is full or its wait over the deadline "
-        "(see Retry-After), or a stored response set failed its checks",
+        429: "over the key's rate limit, or the key has as many requests waiting (or precompute jobs "
+        "queued) as it may: see Retry-After",
+        503: "the database is unreachable, or the compute or job queue is full or its wait over the "
+        "deadline (see Retry-After), or a stored response set failed its checks",
     }.items()
 }
 
