@@ -35,7 +35,7 @@ as_root = pytest.mark.skipif(os.geteuid() != 0, reason="another account's direct
 
 def _as_nobody(*command: str) -> None:
     """``command`` run as another account of the host (the attacker)."""
-    subprocess.run(list(command), user=NOBODY, group=NOBODY, extra_groups=[], cwd="/", check=True)
+    subprocess.run(list(command), user=NOBODY, group=NOBODY, extra_groups=[], cwd="/", check=True, timeout=60)
 
 
 @pytest.fixture
@@ -44,7 +44,7 @@ def sticky(tmp_path):
     path = Path(tempfile.mkdtemp(prefix="bfd-test-sticky-", dir="/tmp"))
     path.chmod(0o1777)
     yield path
-    subprocess.run(["rm", "-rf", str(path)], check=False)
+    subprocess.run(["rm", "-rf", str(path)], check=False, timeout=60)
 
 
 def _forge(db_url: str, target: Path) -> None:
@@ -321,13 +321,13 @@ def test_a_lost_directory_is_made_again_and_a_replaced_one_is_checked(db_url, tm
     with _app(db_url, host) as api:
         store = api.app.state.caches.blocks
         good = _ask(api, bridge_id, 81.3)
-        subprocess.run(["rm", "-rf", str(host)], check=True)
+        subprocess.run(["rm", "-rf", str(host)], check=True, timeout=60)
         host.mkdir(mode=0o777)  # made again meanwhile, open to anyone
         host.chmod(0o777)
         store.forget()
         assert _ask(api, bridge_id, 81.3) == good
         assert store.counts.files_unwritten == 3 and not _files(host)  # not written there
-        subprocess.run(["rm", "-rf", str(host)], check=True)
+        subprocess.run(["rm", "-rf", str(host)], check=True, timeout=60)
         store.forget()
         assert _ask(api, bridge_id, 81.3) == good
         assert len(_files(host)) == 3 and stat.S_IMODE(host.stat().st_mode) == 0o700
@@ -382,7 +382,7 @@ def test_the_shared_place_of_earlier_builds_is_removed_when_it_is_ours_only(stic
     assert not (sticky / "bfd-blocks" / "mine").exists()
     assert (sticky / "theirs").is_dir() and (sticky / "bfd-blocks" / "link").is_symlink()
     # the shared directory itself another account's link to this user's live cache: left alone
-    subprocess.run(["rm", "-rf", str(sticky / "bfd-blocks")], check=True)
+    subprocess.run(["rm", "-rf", str(sticky / "bfd-blocks")], check=True, timeout=60)
     live = sticky / "bfd-blocks-0" / "db1"
     live.mkdir(parents=True)
     (live / "00000-x.blk").write_bytes(b"live")
