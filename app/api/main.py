@@ -3,6 +3,7 @@ in front, the routers, health."""
 
 from __future__ import annotations
 
+import asyncio
 import gc
 import multiprocessing
 import os
@@ -33,6 +34,9 @@ from app.db import get_engine
 from app.physics.dae import warm_up
 from app.queries import Caches
 from app.settings import Settings, get_settings
+
+# the longest a starting API process waits for its read process's imports (app.api.pool)
+READ_READY_S = 60.0
 
 ROUTERS = (bridges, bridge_records, compute, fleet, vehicles, jobs, campaigns, keys, store)
 DESCRIPTION = """Bridge-Friendly Damping: the drive-axle damping a heavy truck should set before a
@@ -78,6 +82,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         pool.warm()  # its processes import numpy and the physics while the server starts
         read_pool.warm()
         warm_up()  # the query's compiled loops, before the first query waits for them
+        # a client's first page waited ~8 s for the read process's imports (low priority, on a
+        # loaded machine): served once it has them, or after READ_READY_S whatever happens
+        await asyncio.to_thread(read_pool.wait_ready, READ_READY_S)
         # everything imported so far lives as long as the process: out of the collector's sight,
         # so parsing a request's JSON no longer makes it walk them (a 1 MiB body of nested lists
         # took 0.74 s, nearly all of it garbage collection; 28 ms after the freeze).  Once per

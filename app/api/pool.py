@@ -14,7 +14,7 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
 
@@ -63,6 +63,7 @@ class OffloadPool:
         self.processes = processes
         self.max_tasks_per_child = max_tasks_per_child
         self._executor: ProcessPoolExecutor | None = None
+        self._readying: list[Future[int]] = []
         self._lock = threading.Lock()
 
     def _pool(self) -> ProcessPoolExecutor:
@@ -77,12 +78,16 @@ class OffloadPool:
                     max_tasks_per_child=self.max_tasks_per_child,
                 )
                 if self.max_tasks_per_child is None:
-                    for _ in range(self.processes):
-                        self._executor.submit(_ready)
+                    self._readying = [self._executor.submit(_ready) for _ in range(self.processes)]
             return self._executor
 
     def warm(self) -> None:
         self._pool()
+
+    def wait_ready(self, timeout_s: float) -> None:
+        """Until the processes `warm` started have imported what their tasks need (at most
+        ``timeout_s``): a read's first task in a process still importing waited ~8 s for it."""
+        wait(self._readying, timeout=timeout_s)
 
     async def run(self, fn: Callable[..., T], *args: Any) -> T:
         executor = self._pool()
