@@ -159,7 +159,8 @@ def test_non_finite_elevation_is_refused(tmp_path, literal):
     text = json.dumps(payload).replace("[0.0, 0.0, 0.0,", f"[0.0, {literal}, 0.0,", 1)
     done = run(tmp_path, text)
     assert done.returncode != 0
-    assert "profile.elevation_m.1" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert "profile.elevation_m: sample 1 must be a finite number" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
 
 
 def test_unreadable_and_invalid_json(tmp_path):
