@@ -23,6 +23,7 @@ from app.models import BridgeRow, Job, ResponseBlockRecord, ResponseSetRecord
 from app.physics.presets import build_vehicle
 from app.physics.response_codec import encode_block
 from app.physics.responses import ResponseGrid, compute_block
+from app.settings import Settings
 from tests.support.servers import free_port, wait_until
 
 BIN = Path(sys.executable).parent
@@ -60,8 +61,8 @@ def test_a_campaign_survives_a_killed_dask_worker_with_identical_blocks(db_url, 
                     name=f"b{k}", span_m=span, first_frequency_hz=10.0, mass_per_length_kg_m=17125.0
                 ),
             )
-        request = CampaignRequest(["harris2007-5axle"], None, SPEEDS, (5.0, 45.0), 10.0, n_speeds=3)
-        campaign_id = create_campaign(session=session, request=request, budget=None).id
+    request = CampaignRequest(["harris2007-5axle"], None, SPEEDS, (5.0, 45.0), 10.0, n_speeds=3)
+    campaign_id = create_campaign(settings=Settings(database_url=db_url), request=request, budget=None)
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     scheduler = _start(
