@@ -23,10 +23,6 @@ T = TypeVar("T")
 log = logging.getLogger(__name__)
 
 
-def _unicode_lower(text: str | None) -> str | None:
-    return None if text is None else text.lower()
-
-
 @lru_cache(maxsize=8)
 def get_engine(url: str, timeout_s: float = 5.0) -> Engine:
     """One engine per URL per process.  SQLite gets foreign keys, WAL (readers do not block the
@@ -42,8 +38,6 @@ def get_engine(url: str, timeout_s: float = 5.0) -> Engine:
             cursor.execute("PRAGMA journal_mode = WAL")
             cursor.execute(f"PRAGMA busy_timeout = {int(timeout_s * 1000)}")
             cursor.close()
-            # for the bridges' name search (app.catalog.list_bridges): SQLite's lower() folds ASCII only
-            dbapi_connection.create_function("unicode_lower", 1, _unicode_lower, deterministic=True)
 
         return engine
     return create_engine(
