@@ -7,6 +7,7 @@ the API's cache; concurrent profile uploads get consecutive versions; a failed j
 exception text; docker-compose.yml needs its secrets and keeps them from the Dask services.
 On SQLite and PostgreSQL where a database is involved."""
 
+import json
 import logging
 import re
 import threading
@@ -102,10 +103,13 @@ def test_listing_bridges_selects_no_profile_samples_and_no_query_per_bridge(api)
     r = api.put(f"/v1/bridges/{ids[0]}/profile", headers=csv, content="x,e\n" + rows)
     assert r.status_code == 200, r.text  # a second version
 
-    (listing, one), statements = _statements(
+    from app.api.bridges import bridges_page
+
+    # a page is made in the API's read process: the same function here, where the listener sees it
+    (page, one), statements = _statements(
         api,
         [
-            lambda: api.get("/v1/bridges", headers=admin(), params={"limit": 500}),
+            lambda: json.loads(bridges_page(api.settings, 500, 0, None)),
             lambda: api.get(f"/v1/bridges/{ids[0]}", headers=admin()),
         ],
     )
@@ -113,6 +117,8 @@ def test_listing_bridges_selects_no_profile_samples_and_no_query_per_bridge(api)
     assert profile_queries, statements  # the listener saw the API's queries
     assert not [s for s in profile_queries if "elevation" in s], profile_queries
     assert len(profile_queries) == 2  # one for the whole page, one for the single bridge
+    listing = api.get("/v1/bridges", headers=admin(), params={"limit": 500})
+    assert listing.status_code == 200 and listing.json() == page  # what the route answers
 
     summaries = {b["id"]: b["profile"] for b in listing.json()["items"]}
     assert summaries[ids[0]]["version"] == 2 and summaries[ids[0]]["n_samples"] == 101
