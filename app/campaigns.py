@@ -32,6 +32,9 @@ from app.settings import Settings
 MAX_CAMPAIGN_JOBS = 10_000
 # the states of a job that will not change (it counts as 1 in a campaign's progress)
 ENDED = ("done", "failed", "cancelled")
+# failed jobs a campaign's status lists (the first ones; `jobs["failed"]` counts them all): a
+# campaign of 10,000 failed jobs would otherwise answer 10,000 errors at every poll
+FAILED_JOBS_LISTED = 100
 
 
 @dataclass(frozen=True)
@@ -194,12 +197,12 @@ def campaign_status(*, session: Session, campaign_id: str) -> CampaignStatus:
         .order_by(CampaignJobRow.id)
     ).all()
     counts = dict.fromkeys(("queued", "running", "done", "failed", "cancelled"), 0)
-    failed = []
+    failed: list[dict[str, Any]] = []
     progress = 0.0
     for job_id, bridge_id, vehicle_id, state, job_progress, error in rows:
         counts[state] += 1
         progress += 1.0 if state in ENDED else float(job_progress)
-        if state == "failed":
+        if state == "failed" and len(failed) < FAILED_JOBS_LISTED:
             failed.append(
                 {"job_id": job_id, "bridge_id": bridge_id, "vehicle_id": vehicle_id, "error": error}
             )

@@ -95,6 +95,21 @@ def test_a_campaign_reports_its_failed_jobs_and_its_state(api, db_url):
     assert (only["vehicle_id"], only["error"]) == (TRUCK, "block 1 failed: boom")
 
 
+def test_a_campaign_lists_its_first_failed_jobs_and_counts_them_all(api, db_url, monkeypatch):
+    """A campaign of 10,000 failed jobs answered 10,000 errors at every poll."""
+    import app.campaigns
+
+    monkeypatch.setattr(app.campaigns, "FAILED_JOBS_LISTED", 2)
+    ids = _bridges(api, 3)
+    campaign = api.post(
+        "/v1/campaigns", headers=H, json={"vehicle_ids": [TRUCK], "bridge_ids": ids, **SMALL}
+    ).json()["campaign_id"]
+    with session_scope(db_url) as session:
+        session.execute(update(Job).values(state="failed", error="boom"))
+    status = api.get(f"/v1/campaigns/{campaign}", headers=H).json()
+    assert status["jobs"]["failed"] == 3 and len(status["failed_jobs"]) == 2
+
+
 @pytest.mark.parametrize(
     ("body", "status", "start"),
     [

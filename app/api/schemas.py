@@ -484,7 +484,9 @@ class CampaignOut(BaseModel):
     )
     progress: float = Field(description="0..1, the jobs' mean (a finished or cancelled job counts 1)")
     jobs: CampaignJobs
-    failed_jobs: list[FailedJob]
+    failed_jobs: list[FailedJob] = Field(
+        description="the first 100 failed jobs; `jobs.failed` counts them all"
+    )
 
 
 class ProfileVersions(BaseModel):
