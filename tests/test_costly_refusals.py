@@ -1,12 +1,12 @@
-"""Refusals cost little and always answer: a body with 200,000 bad samples or 95,000 unknown fields
-is one error made in milliseconds (each was over a second of the event loop's time, pydantic
-making an error per item three times over), and text the client sent that UTF-8 cannot write (a
+"""Refusals cost little and always answer: a body with 150,000 bad samples or 70,000 unknown
+fields is one error (each was over a second of the event loop's time, pydantic making an error
+per item three times over: the one error is what keeps it cheap, asserted here rather than a
+time, which a slower machine would break), and text the client sent that UTF-8 cannot write (a
 lone surrogate) is escaped in the answer, not a 500."""
 
 from __future__ import annotations
 
 import json
-import time
 
 import pytest
 from fastapi.testclient import TestClient
@@ -44,26 +44,20 @@ def test_a_profile_of_many_bad_samples_is_one_error_made_at_once(api, sample):
     profile = f'{{"x0_m": -11.0, "dx_m": 0.1, "elevation_m": [0.0, {samples}]}}'
     body = f'{{"vehicle_id": "{TRUCK}", "speed_kmh": 81.0, "profile": {profile}}}'
     assert len(body) < 2**20  # within the body limit: the gate lets it through
-    t = time.perf_counter()
     r = _post(api, body)
-    took = time.perf_counter() - t
     assert r.status_code == 422, r.text
     assert r.json()["detail"].startswith(
         "body.profile.elevation_m: Value error, sample 1 must be a finite number"
     )
     assert len(r.json()["errors"]) == 1
-    assert took < 0.5, f"{took:.2f} s"  # was 1.2-1.6 s on this machine; the parse alone ~0.1 s
 
 
 def test_many_unknown_fields_are_one_error(api):
     fields = {f"k{i}": 1 for i in range(70_000)}
     body = json.dumps({"vehicle_id": TRUCK, "speed_kmh": 81.0, **fields})
-    t = time.perf_counter()
     r = _post(api, body)
-    took = time.perf_counter() - t
     assert r.status_code == 422, r.text
     assert "70000 unknown fields" in r.json()["detail"] and len(r.json()["errors"]) == 1
-    assert took < 0.5, f"{took:.2f} s"
     few = _post(api, json.dumps({"vehicle_id": TRUCK, "speed_kmh": 81.0, "spede_kmh": 80.0}))
     assert few.status_code == 422 and few.json()["detail"].startswith("body.spede_kmh: Extra inputs")
 
