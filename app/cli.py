@@ -32,7 +32,7 @@ def simulate(path: str) -> dict[str, Any]:
     """``bfd simulate FILE.json``: the full time-domain simulation, one JSON object."""
     import numpy as np
 
-    from app.inputs import SimulateIn, first_error, vehicle_from_json
+    from app.formats.inputs import SimulateIn, first_error, vehicle_from_json
     from app.physics.beam import BridgeError
     from app.physics.crossing import Crossing, CrossingError, ProfileRoad, simulate_crossing
     from app.physics.profile import ProfileError
@@ -99,7 +99,7 @@ def reproduce(out: str, set_path: str | None, seeds: int) -> None:
     """``bfd reproduce``: write the validation report (progress on stderr)."""
     from app.physics.response_codec import ResponseFormatError
     from app.physics.responses import ResponseError
-    from app.reproduce import ReportSize, run
+    from app.service.reproduce import ReportSize, run
 
     if seeds < 1:
         raise InputError(f"--seeds must be >= 1, got {seeds}")

@@ -19,18 +19,18 @@ from pathlib import Path
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.bridge_files import parse_bridges
-from app.catalog import add_profile, create_bridge
-from app.db import session_for
-from app.imports import import_bridges
-from app.inputs import BridgeIn
-from app.keys import is_burned
-from app.models import BridgeRow
+from app.formats.bridge_files import parse_bridges
+from app.formats.inputs import BridgeIn
+from app.keyhash import is_burned
 from app.physics.responses import ResponseGrid
 from app.physics.synthesis import synthesize_profile
-from app.precompute import request_precompute
 from app.server import checked_settings, db_upgrade, run_api
+from app.service.catalog import add_profile, create_bridge
+from app.service.imports import import_bridges
+from app.service.precompute import request_precompute
 from app.settings import Settings
+from app.store.db import session_for
+from app.store.tables import BridgeRow
 
 SEED_NAME = "paper 10 m beam (Harris, OBrien & Gonzalez)"
 SEED_BRIDGE = BridgeIn.model_validate(

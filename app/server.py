@@ -26,9 +26,9 @@ def db_upgrade() -> None:
     """``bfd db upgrade``: Alembic upgrade to head, then the presets as vehicles."""
     from sqlalchemy.exc import OperationalError
 
-    from app.catalog import ensure_presets
-    from app.db import session_for
-    from app.migrate import current_revision, upgrade
+    from app.service.catalog import ensure_presets
+    from app.store.db import session_for
+    from app.store.migrate import current_revision, upgrade
 
     s = checked_settings()
     try:

@@ -9,7 +9,7 @@ from typing import Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from app.keys import is_burned
+from app.keyhash import is_burned
 
 
 class Settings(BaseSettings):
@@ -34,18 +34,18 @@ class Settings(BaseSettings):
     # job's blocks fill (benchmarks/fleet.py --only campaign measures it)
     worker_jobs: int = Field(default=2, ge=1, le=64)
     # the response blocks a host keeps for its queries: the block files of cache_dir, all
-    # API processes together (and, apart, what each process maps); see app/blockstore.py.  The
+    # API processes together (and, apart, what each process maps); see app/store/blockstore.py.  The
     # directory defaults to one per database and user, in memory where it has room for
     # cache_bytes, else under the system's temporary directory; it is used only when no other
-    # account can write or read it (app/cachedir.py)
+    # account can write or read it (app/store/cachedir.py)
     cache_bytes: int = Field(default=2 * 2**30, ge=0)
     cache_dir: str | None = None
     # what each API process keeps mapped of those files (its PSS share of the page cache)
     cache_mapped_bytes: int = Field(default=512 * 2**20, ge=0)
-    # the stored profiles' histories each API process keeps (app/histories.py): 25.7 KB per speed
+    # the stored profiles' histories each API process keeps (app/store/histories.py): 25.7 KB per speed
     # node of a default-grid set, so the default holds ~5000 nodes (130 bridges' 60-90 km/h sets)
     history_bytes: int = Field(default=128 * 2**20, ge=0)
-    # a precompute request is refused (422) when its estimate exceeds these (app.precompute
+    # a precompute request is refused (422) when its estimate exceeds these (app.service.precompute
     # check_budget) or the cache: the decoded set (the default grid's is 347 MiB), the memory of
     # computing one block (the default's 130 MiB) and the whole set on one core (the default's ~100 s)
     precompute_max_set_bytes: int = Field(default=2**30, ge=0)
@@ -95,7 +95,7 @@ class Settings(BaseSettings):
 
     @property
     def cache_name(self) -> str:
-        """The default block-cache directory's name: one per database (app.cachedir)."""
+        """The default block-cache directory's name: one per database (app.store.cachedir)."""
         return hashlib.sha256(self.database_url.encode()).hexdigest()[:16]
 
     @property

@@ -36,14 +36,14 @@ from typing import Any
 
 import httpx
 
-from app.catalog import add_profile, create_bridge, ensure_presets
-from app.db import session_scope
 from app.local import SEED_BRIDGE
-from app.migrate import upgrade
 from app.physics.response_codec import decode_set, encode_block
 from app.physics.responses import ResponseGrid
 from app.physics.synthesis import synthesize_profile
-from app.precompute import finish_job, request_precompute, store_block
+from app.service.catalog import add_profile, create_bridge, ensure_presets
+from app.service.precompute import finish_job, request_precompute, store_block
+from app.store.db import session_scope
+from app.store.migrate import upgrade
 from tests.support.servers import free_port
 
 ADMIN = "benchmark-admin-key-0123456789"

@@ -1,6 +1,6 @@
 """What checking a cold block file costs: `.venv/bin/python benchmarks/block_digest.py`.
 
-A process that maps a block file it did not write checks the file once (app.blockstore).  It used
+A process that maps a block file it did not write checks the file once (app.store.blockstore).  It used
 to check a CRC-32 that the file carried in its own header (anyone who could write the file could
 write a matching CRC); it now checks the SHA-256 of the whole file against the digest the database
 keeps.  Both read the file with read(), not through the mapping (the check must not make the
@@ -11,7 +11,7 @@ warm (the file was just written, as a second process of the host finds it), medi
 ``--calls`` calls, prints:
 
 * the old check: zlib's CRC-32 of the payload, in 1 MiB reads (the code it replaced, restated);
-* the new check: `app.blockstore._file_sha256` of the whole file (pread, 1 MiB at a time);
+* the new check: `app.store.blockstore._file_sha256` of the whole file (pread, 1 MiB at a time);
 * `map_block_file` whole with the check, and without it (a file this process has checked before).
 """
 
@@ -31,15 +31,15 @@ from pathlib import Path
 
 import numpy as np
 
-from app.blockstore import _LENGTH, MAGIC, _align, _file_sha256, map_block_file, write_block_file
-from app.cachedir import SHM
 from app.physics.responses import SplitBlock
+from app.store.blockstore import _LENGTH, MAGIC, _align, _file_sha256, map_block_file, write_block_file
+from app.store.cachedir import SHM
 
 P, ROWS, COLUMNS, RAMPS, STATES, N_COARSE = 7, 919, 221, 500, 16, 204
 
 
 def old_crc(path: Path, offset: int) -> int:
-    """The CRC-32 check as it was (app/blockstore.py before the database's digest)."""
+    """The CRC-32 check as it was (app/store/blockstore.py before the database's digest)."""
     crc = 0
     with open(path, "rb") as f:
         f.seek(offset)

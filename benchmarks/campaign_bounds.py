@@ -36,7 +36,7 @@ from typing import Any
 
 import httpx
 
-from app.bridge_files import COLUMNS
+from app.formats.bridge_files import COLUMNS
 from tests.support.databases import drop_postgres_database, fresh_postgres_database
 from tests.support.servers import free_port, healthy_within
 

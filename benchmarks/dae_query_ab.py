@@ -122,8 +122,8 @@ def fresh(profile):
 def mapped_set(whole, folder: Path):
     """``whole`` (a set decoded whole) with its blocks as the block store holds them: block files
     of the int16 codec in ``folder``, mapped."""
-    from app.blockstore import map_block_file, write_block_file
     from app.physics.response_codec import decode_split_block, encode_block
+    from app.store.blockstore import map_block_file, write_block_file
 
     blocks = []
     for b in whole.blocks:

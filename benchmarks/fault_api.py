@@ -42,9 +42,9 @@ from _common import percentile
 from api_load import build_database
 from sqlalchemy import select
 
-from app.db import session_scope
-from app.models import ProfileRow
 from app.physics.synthesis import synthesize_profile
+from app.store.db import session_scope
+from app.store.tables import ProfileRow
 from tests.support.servers import LiveServer, healthy_within
 
 RESTART_EVERY_S = 15.0

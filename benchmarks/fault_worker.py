@@ -25,14 +25,14 @@ from pathlib import Path
 from _common import CACHE
 from sqlalchemy import select
 
-from app.catalog import create_bridge, ensure_presets
-from app.db import session_scope
 from app.local import SEED_BRIDGE
-from app.migrate import upgrade
-from app.models import Job, ResponseBlockRecord, ResponseSetRecord
 from app.physics.response_codec import decode_set, encode_block
 from app.physics.responses import ResponseGrid
-from app.precompute import block_tasks, request_precompute
+from app.service.catalog import create_bridge, ensure_presets
+from app.service.precompute import block_tasks, request_precompute
+from app.store.db import session_scope
+from app.store.migrate import upgrade
+from app.store.tables import Job, ResponseBlockRecord, ResponseSetRecord
 from workers.tasks import compute_block_bytes
 
 KILL_AT_BLOCKS = (10, 25, 45)

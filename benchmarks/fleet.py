@@ -5,7 +5,7 @@ fresh database dropped afterwards): 200 straight roads across the Netherlands' b
 3.4-7.2 E), 50 bridges on each 1 km apart, spans 8-30 m, their decks along the road; a truck on a
 random road at a random point, heading along it, asks for the bridges within 10 km (about 10 on
 its road, and the crossings of other roads).  Prints per database the median and p99 of
-`app.places.bridges_ahead` (the lookup: the index's bounding box, then the corridor in numpy) and
+`app.service.places.bridges_ahead` (the lookup: the index's bounding box, then the corridor in numpy) and
 of GET /v1/bridges/ahead in process (FastAPI's TestClient: routing, the key, serialisation), and
 the same lookup with the index on the deck's start dropped; and how the database plans the box.
 
@@ -35,12 +35,12 @@ from fastapi.testclient import TestClient
 from sqlalchemy import insert, text
 
 from app.api.main import create_app
-from app.db import get_engine, session_scope
-from app.geo import destination
-from app.migrate import upgrade
-from app.models import BridgeRow, new_id, utcnow
-from app.places import bridges_ahead
+from app.formats.geo import destination
+from app.service.places import bridges_ahead
 from app.settings import Settings
+from app.store.db import get_engine, session_scope
+from app.store.migrate import upgrade
+from app.store.tables import BridgeRow, new_id, utcnow
 from tests.support.databases import drop_postgres_database, fresh_postgres_database
 
 ADMIN = "benchmark-admin-key-0123456789"
@@ -210,7 +210,7 @@ def batch_timings(calls: int) -> None:
 
 def import_timings(url: str, label: str, n: int) -> None:
     """POST /v1/bridges:import of an n-row CSV (in process), then the same file again (updates)."""
-    from app.bridge_files import COLUMNS
+    from app.formats.bridge_files import COLUMNS
 
     upgrade(url)
     rng = random.Random(4)
@@ -240,9 +240,9 @@ def campaign_timing(n_bridges: int, worker_jobs: int, n_speeds: int | None = Non
     """A campaign of n bridges (spans 8-30 m, the paper truck, 80-90 km/h: 10 speed nodes each,
     or ``n_speeds``) on SQLite, run by `bfd worker`'s loop on a LocalCluster of 2 single-threaded
     workers, with ``worker_jobs`` jobs at once."""
-    from app.campaigns import CampaignRequest, campaign_status, create_campaign
-    from app.catalog import create_bridge, ensure_presets
-    from app.inputs import BridgeIn
+    from app.formats.inputs import BridgeIn
+    from app.service.campaigns import CampaignRequest, campaign_status, create_campaign
+    from app.service.catalog import create_bridge, ensure_presets
     from workers.runner import run as run_worker
 
     rng = random.Random(20)

@@ -50,15 +50,15 @@ from api_load import ADMIN, figures, start_server, wrk
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
-from app.cachedir import default_candidates, trusted_directory
-from app.catalog import add_profile, create_bridge, ensure_presets
-from app.db import get_engine, session_scope
-from app.inputs import BridgeIn, SpeedRange
-from app.migrate import upgrade
-from app.models import new_id
+from app.formats.inputs import BridgeIn, SpeedRange
 from app.physics.synthesis import synthesize_profile
-from app.precompute import DEFAULT_SPEED_RANGE_KMH, precompute_grid, request_precompute
+from app.service.catalog import add_profile, create_bridge, ensure_presets
+from app.service.precompute import DEFAULT_SPEED_RANGE_KMH, precompute_grid, request_precompute
 from app.settings import Settings
+from app.store.cachedir import default_candidates, trusted_directory
+from app.store.db import get_engine, session_scope
+from app.store.migrate import upgrade
+from app.store.tables import new_id
 from tests.support.databases import PG_URL
 from workers.runner import run as run_worker
 
@@ -344,8 +344,8 @@ def stop(server: subprocess.Popen) -> None:
 def histories(url: str, ids: list[str], made: bool, work: Path) -> None:
     """No stored histories (``made`` False: the first queries of each node read its block, as on
     the day after a bulk import), or every bridge's made ahead as the product makes them (the
-    worker when a set finishes, the API after an upload: `app.queries.fill_histories`), timed."""
-    from app.queries import Caches, fill_histories
+    worker when a set finishes, the API after an upload: `app.service.queries.fill_histories`), timed."""
+    from app.service.queries import Caches, fill_histories
 
     engine = get_engine(url)
     if not made:
@@ -476,11 +476,11 @@ def _mapped_set(url: str, bridge: str, directory: Path):
 
 
 def _mapped_set_and_histories(url: str, bridge: str, directory: Path):
-    """`_mapped_set`, and the stored profile's histories at every node (app.histories)."""
-    from app.blockstore import BlockStore
-    from app.catalog import current_profile
-    from app.histories import HistoryStore
-    from app.mapping import profile_physics
+    """`_mapped_set`, and the stored profile's histories at every node (app.store.histories)."""
+    from app.service.catalog import current_profile
+    from app.store.blockstore import BlockStore
+    from app.store.histories import HistoryStore
+    from app.store.rows import profile_physics
 
     with session_scope(url) as session:
         set_id = session.execute(
@@ -501,7 +501,7 @@ def warm_in_process(url: str, ids: list[str], work: Path) -> None:
     import numpy as np
 
     from app.physics.dae import dae_curve, stencil_nodes
-    from app.precompute import load_response_set
+    from app.store.sets import load_response_set
 
     set_id, profile, stored, kept = _mapped_set_and_histories(url, ids[0], work / "cache-warm")
     with session_scope(url) as session:
@@ -550,11 +550,11 @@ AGAINST = """
 import json, sys, time
 import numpy as np
 from sqlalchemy import text
-from app.catalog import current_profile
-from app.db import session_scope
-from app.mapping import profile_physics
+from app.service.catalog import current_profile
+from app.store.db import session_scope
+from app.store.rows import profile_physics
 from app.physics.dae import dae_curve
-from app.precompute import load_response_set
+from app.store.sets import load_response_set
 url, bridge, speeds = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
 with session_scope(url) as session:
     set_id = session.execute(
@@ -630,8 +630,8 @@ def simulate_traffic(url: str, n_bridges: int, rate: int, seconds: int, cache_gi
 
     import numpy as np
 
-    from app.blockstore import planned_file_bytes
     from app.physics.response_codec import response_set_from_header
+    from app.store.blockstore import planned_file_bytes
 
     with get_engine(url).connect() as connection:
         header = connection.execute(
@@ -688,9 +688,15 @@ def _cold_profile(url: str, ids: list[str], work: Path, where: str, n_sets: int)
     """(Wall time, this process alone; the database server's share of the fetch included.)"""
     import numpy as np
 
-    from app.blockstore import BlockStore, _file_sha256, _stored_blocks, map_block_file, write_block_file
     from app.physics.response_codec import decode_split_block
-    from app.precompute import intact
+    from app.store.blockstore import (
+        BlockStore,
+        _file_sha256,
+        _stored_blocks,
+        map_block_file,
+        write_block_file,
+    )
+    from app.store.sets import intact
 
     steps: dict[str, list[float]] = {
         k: []

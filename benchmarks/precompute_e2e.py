@@ -17,14 +17,14 @@ from pathlib import Path
 
 from sqlalchemy import select
 
-from app.catalog import create_bridge, ensure_presets
-from app.db import session_scope
 from app.local import SEED_BRIDGE
-from app.migrate import upgrade
-from app.models import ResponseBlockRecord
 from app.physics.responses import ResponseGrid
-from app.precompute import get_job, request_precompute
+from app.service.catalog import create_bridge, ensure_presets
+from app.service.precompute import get_job, request_precompute
 from app.settings import Settings
+from app.store.db import session_scope
+from app.store.migrate import upgrade
+from app.store.tables import ResponseBlockRecord
 from workers.runner import run
 
 

@@ -47,12 +47,12 @@ from typing import Any
 import numpy as np
 
 import app
-from app.catalog import add_profile
-from app.db import session_scope
-from app.mapping import profile_samples
-from app.models import BridgeRow, ProfileRow
 from app.physics.profile import RoadProfile
 from app.physics.synthesis import synthesize_profile
+from app.service.catalog import add_profile
+from app.store.db import session_scope
+from app.store.rows import profile_samples
+from app.store.tables import BridgeRow, ProfileRow
 from tests.support.databases import drop_postgres_database, fresh_postgres_database, migrated
 from tests.support.seeding import live_grid, seed_small_set
 from tests.support.servers import LIVE_ADMIN, LiveServer

@@ -31,7 +31,7 @@ from app.physics.dae import dae_curve, simulation_inputs
 from app.physics.presets import build_vehicle
 from app.physics.response_codec import decode_set
 from app.physics.verify import sweep_daf
-from app.queries import DEFAULT_SWEEP_KNS_M
+from app.service.queries import DEFAULT_SWEEP_KNS_M
 
 
 def main() -> None:

@@ -1,1 +1,1 @@
-"""Alembic migrations of the service database; `app.migrate` runs them (`bfd db upgrade`)."""
+"""Alembic migrations of the service database; `app.store.migrate` runs them (`bfd db upgrade`)."""

@@ -1,11 +1,11 @@
-"""Alembic environment: the URL comes from the config (set by app.migrate), the metadata from
-app.models, so autogenerate compares against the models."""
+"""Alembic environment: the URL comes from the config (set by app.store.migrate), the metadata from
+app.store.tables, so autogenerate compares against the models."""
 
 from alembic import context
 from sqlalchemy import Connection, pool
 
-from app.db import get_engine
-from app.models import Base
+from app.store.db import get_engine
+from app.store.tables import Base
 
 config = context.config
 url = config.get_main_option("sqlalchemy.url")

@@ -8,15 +8,15 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.api.main import create_app
-from app.db import session_for
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
 from app.physics.dae import dae_curve, stencil_nodes
 from app.physics.presets import build_vehicle
 from app.physics.profile import RoadProfile
 from app.physics.synthesis import synthesize_profile
-from app.precompute import load_response_set
 from app.settings import Settings
+from app.store.db import session_for
+from app.store.sets import load_response_set
 from workers.runner import run
 
 ADMIN = "admin-key-for-tests-0123456789"

@@ -227,7 +227,7 @@ numbers = st.one_of(
     st.text(max_size=5),
 )
 
-# the rules (app/inputs.py, app/physics/profile.py, app/api/schemas.py), written out again
+# the rules (app/formats/inputs.py, app/physics/profile.py, app/api/schemas.py), written out again
 MAX_OFFSET_M = 10_000  # the first sample within 10 km of the deck
 MAX_LENGTH_M = 10_000  # at most 10 km long
 MAX_SPACING_M = 10  # samples at most 10 m apart (and more than 0)
@@ -324,8 +324,8 @@ def _query_outcome(speed, passive, band) -> tuple[int, str | None]:
 def _newest_version(api) -> int:
     from sqlalchemy import func, select
 
-    from app.db import session_scope
-    from app.models import ProfileRow
+    from app.store.db import session_scope
+    from app.store.tables import ProfileRow
 
     with session_scope(api.db_url) as session:
         query = select(func.max(ProfileRow.version)).where(ProfileRow.bridge_id == api.bridge_id)
@@ -517,11 +517,11 @@ def _check_query(api, outcomes, expected_answer, query):
 
 
 def test_generated_queries_are_answered_exactly_when_valid(api):
-    from app.catalog import current_profile_ref, get_profile
-    from app.db import session_scope
-    from app.mapping import profile_physics
     from app.physics.dae import dae_curve
-    from app.precompute import load_response_set
+    from app.service.catalog import current_profile_ref, get_profile
+    from app.store.db import session_scope
+    from app.store.rows import profile_physics
+    from app.store.sets import load_response_set
     from tests.support.queries import set_for_speed
 
     with session_scope(api.db_url) as session:  # the answer computed offline, from the stored data

@@ -1,4 +1,4 @@
-"""The block store (app.blockstore): a query reads only its speed stencil's blocks; processes of a
+"""The block store (app.store.blockstore): a query reads only its speed stencil's blocks; processes of a
 host share the block files; a damaged, foreign or lost file is made again from the database and
 never served; two requests for one missing block read it once; a cold read does not hold up a
 query whose blocks are mapped."""
@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-import app.blockstore as blockstore
+import app.store.blockstore as blockstore
 from app.api.main import create_app
-from app.blockstore import SUFFIX, map_block_file, write_block_file
-from app.db import session_for
 from app.physics.response_codec import ResponseFormatError, decode_block, decode_split_block, encode_block
 from app.physics.responses import ResponseBlock, SplitBlock
-from app.precompute import load_response_set
 from app.settings import Settings
+from app.store.blockstore import SUFFIX, map_block_file, write_block_file
+from app.store.db import session_for
+from app.store.sets import load_response_set
 from tests.support.seeding import live_grid, seed_small_set, seeded_profile_body
 from tests.support.servers import LIVE_ADMIN
 
@@ -45,7 +45,7 @@ def _app(db_url: str, cache_dir: Path, **settings) -> TestClient:
 
 
 # the profile seed_small_set stores, sent in the body: a sent profile's query reads blocks (a
-# stored profile's reads its histories, app.histories: tests/test_histories.py)
+# stored profile's reads its histories, app.store.histories: tests/test_histories.py)
 SENT_BODY = seeded_profile_body()
 
 
@@ -152,7 +152,7 @@ def test_a_query_reads_its_stencil_only_and_the_answer_is_the_whole_sets(db_url,
         assert shown["mapped_bytes"] == store.mapped_bytes and shown["directory"] == str(tmp_path / "host")
     # the same numbers as the engine on the set decoded whole, apart from the store
     from app.physics.dae import dae_curve
-    from app.queries import road_profile
+    from app.service.queries import road_profile
 
     with session_for(api.app.state.settings) as session:
         rs = load_response_set(session=session, set_id=at_node["response_set_id"])
@@ -212,7 +212,7 @@ def _digests_of(api: TestClient, path: Path) -> tuple[str, str]:
     """The database's SHA-256 of the stored block whose file ``path`` is, and of the file."""
     from sqlalchemy import select
 
-    from app.models import ResponseBlockRecord
+    from app.store.tables import ResponseBlockRecord
 
     with session_for(api.app.state.settings) as session:
         sha, file_sha = session.execute(
@@ -325,7 +325,7 @@ def test_a_process_maps_at_most_its_bound_and_maps_a_file_again_without_the_data
 
 def test_a_query_reads_the_blocks_it_was_given_even_once_the_process_let_them_go(db_url, tmp_path):
     from app.physics.dae import dae_curve
-    from app.queries import response_set, road_profile
+    from app.service.queries import response_set, road_profile
 
     bridge_id = seed_small_set(db_url)
     with _app(db_url, tmp_path / "host") as api:
@@ -352,7 +352,7 @@ def test_a_request_waiting_for_its_loads_holds_no_connection_they_need(db_url, t
     from sqlalchemy import create_engine, select
     from sqlalchemy.orm import sessionmaker
 
-    from app.models import ResponseSetRecord
+    from app.store.tables import ResponseSetRecord
 
     seed_small_set(db_url)
     engine = create_engine(db_url, pool_size=1, max_overflow=0, pool_timeout=3)
@@ -407,7 +407,7 @@ def test_two_processes_of_a_host_read_a_missing_block_once(db_url, tmp_path, mon
 
 
 def test_a_full_cache_is_not_scanned_again_at_every_block_written(tmp_path):
-    from app.blockstore import EVICT_TO, BlockStore
+    from app.store.blockstore import EVICT_TO, BlockStore
 
     rng = np.random.default_rng(4)
 

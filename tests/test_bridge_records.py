@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from sqlalchemy import select
 
-from app.db import session_scope
-from app.models import Job, ProfileRow, ResponseBlockRecord, utcnow
-from app.precompute import claim_job
+from app.service.precompute import claim_job
+from app.store.db import session_scope
+from app.store.tables import Job, ProfileRow, ResponseBlockRecord, utcnow
 from tests.support.seeding import seed_small_set
 from tests.support.servers import LIVE_ADMIN
 

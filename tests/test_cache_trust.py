@@ -1,4 +1,4 @@
-"""The host's block cache trusts nothing it did not make (app.cachedir, app.blockstore): a
+"""The host's block cache trusts nothing it did not make (app.store.cachedir, app.store.blockstore): a
 directory another account planted or can write is never used; files are private and never opened
 through a symbolic link; a block file is checked against the database's digest of it, never one it
 carries, so a forged file is neither served nor turned into stored histories."""
@@ -17,14 +17,14 @@ import numpy as np
 import pytest
 from sqlalchemy import select, update
 
-import app.blockstore as blockstore
-import app.cachedir as cachedir
-from app.cachedir import UntrustedDirectory, cache_directory, default_candidates, trusted_directory
-from app.db import session_for
-from app.models import ProfileHistoryRecord, ResponseBlockRecord, ResponseSetRecord
+import app.store.blockstore as blockstore
+import app.store.cachedir as cachedir
 from app.physics.response_codec import decode_split_block, response_set_from_header
 from app.physics.responses import SplitBlock
 from app.settings import Settings
+from app.store.cachedir import UntrustedDirectory, cache_directory, default_candidates, trusted_directory
+from app.store.db import session_for
+from app.store.tables import ProfileHistoryRecord, ResponseBlockRecord, ResponseSetRecord
 from tests.support.seeding import seed_small_set
 from tests.test_blockstore import NODES, TRUCK, H, _app, _ask, _files
 
@@ -199,7 +199,7 @@ def test_a_planted_default_directory_is_refused_and_the_next_place_taken(
     else:  # the per-user directory itself a link to a place of the attacker's choosing
         (tmp_path / "elsewhere").mkdir(mode=0o700)
         _link(tmp_path / "elsewhere", place.parent)
-    with caplog.at_level(logging.WARNING, logger="app.cachedir"):
+    with caplog.at_level(logging.WARNING, logger="app.store.cachedir"):
         chosen = cache_directory(None, "db1", 1)
     assert chosen is not None and chosen.path == tmp_path / "cache-home" / "bfd-blocks" / "db1"
     assert f"not using {place}" in caplog.text
@@ -367,7 +367,7 @@ def test_the_default_places_are_per_user_and_a_runtime_directory_comes_first(mon
 
 @as_root
 def test_the_shared_place_of_earlier_builds_is_removed_when_it_is_ours_only(sticky, monkeypatch):
-    from app.cachedir import retire_shared_default
+    from app.store.cachedir import retire_shared_default
 
     def retire(name: str) -> None:
         monkeypatch.setattr(cachedir, "_retired", False)  # once per process, so: a process each
@@ -416,7 +416,7 @@ def _set_id(db_url: str) -> str:
 
 
 def test_half_written_files_of_a_killed_writer_are_counted_and_removed(tmp_path):
-    from app.blockstore import BlockStore
+    from app.store.blockstore import BlockStore
 
     store = BlockStore(tmp_path / "host", 2**30, lambda: None)  # type: ignore[arg-type,return-value]
     (tmp_path / "host" / "s").mkdir(mode=0o700)
@@ -431,7 +431,7 @@ def test_half_written_files_of_a_killed_writer_are_counted_and_removed(tmp_path)
 
 
 def test_a_new_sqlite_database_is_readable_by_its_owner_alone(tmp_path):
-    from app.migrate import upgrade
+    from app.store.migrate import upgrade
 
     upgrade(f"sqlite:///{tmp_path / 'bfd.sqlite3'}")
     made = [p for p in tmp_path.iterdir() if p.name.startswith("bfd.sqlite3")]

@@ -6,9 +6,9 @@ from __future__ import annotations
 import pytest
 from sqlalchemy import select, update
 
-from app.db import session_scope
-from app.models import CampaignJobRow, CampaignRow, Job, utcnow
 from app.settings import Settings
+from app.store.db import session_scope
+from app.store.tables import CampaignJobRow, CampaignRow, Job, utcnow
 from tests.support.seeding import run_jobs
 from tests.support.servers import LIVE_ADMIN
 from workers.runner import run
@@ -97,9 +97,9 @@ def test_a_campaign_reports_its_failed_jobs_and_its_state(api, db_url):
 
 def test_a_campaign_lists_its_first_failed_jobs_and_counts_them_all(api, db_url, monkeypatch):
     """A campaign of 10,000 failed jobs answered 10,000 errors at every poll."""
-    import app.campaigns
+    import app.service.campaigns
 
-    monkeypatch.setattr(app.campaigns, "FAILED_JOBS_LISTED", 2)
+    monkeypatch.setattr(app.service.campaigns, "FAILED_JOBS_LISTED", 2)
     ids = _bridges(api, 3)
     campaign = api.post(
         "/v1/campaigns", headers=H, json={"vehicle_ids": [TRUCK], "bridge_ids": ids, **SMALL}
@@ -272,7 +272,7 @@ def test_a_finished_campaign_or_job_is_not_cancelled_and_unknown_ids_are_404s(ap
 
 
 def test_other_requests_write_and_read_while_a_large_campaign_is_queued(api, db_url):
-    """A campaign of more jobs than one chunk (app.campaigns.CHUNK_JOBS): as soon as a unit of work
+    """A campaign of more jobs than one chunk (app.service.campaigns.CHUNK_JOBS): as soon as a unit of work
     has committed some but not all of its jobs, another request writes (a new bridge) and reads
     (with a client key) and is answered at once.  Queued in one transaction, the campaign held
     SQLite's writer throughout: the other write waited out the busy timeout (5 s) for a 503, and
@@ -283,7 +283,7 @@ def test_other_requests_write_and_read_while_a_large_campaign_is_queued(api, db_
     from sqlalchemy import event, func
     from sqlalchemy.orm import Session
 
-    from app.campaigns import CHUNK_JOBS
+    from app.service.campaigns import CHUNK_JOBS
     from tests.test_import import HEADER
 
     n = CHUNK_JOBS + 50
@@ -345,8 +345,8 @@ def test_a_set_another_request_queued_while_the_campaign_was_stored_is_that_jobs
     """Between the campaign's look and its insert a single precompute queues one of its sets: the
     partial unique index refuses the campaign's duplicate, and the campaign links the job queued
     meanwhile (one job per set, as ever), the others as its own."""
-    import app.campaigns as campaigns
-    from app.precompute import precompute_grid, request_precompute
+    import app.service.campaigns as campaigns
+    from app.service.precompute import precompute_grid, request_precompute
 
     ids = _bridges(api, 3)
     look = campaigns.jobs_for_keys

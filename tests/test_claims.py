@@ -16,22 +16,21 @@ from functools import cache
 import pytest
 from sqlalchemy import event, func, select, text, update
 
-from app.catalog import create_bridge
-from app.db import session_scope
-from app.inputs import BridgeIn
-from app.models import Job, ResponseBlockRecord, ResponseSetRecord, utcnow
+from app.formats.inputs import BridgeIn
 from app.physics.response_codec import decode_block, encode_block
 from app.physics.responses import ResponseGrid
-from app.precompute import (
+from app.service.catalog import create_bridge
+from app.service.precompute import (
     BlockTask,
     block_tasks,
     claim_job,
     finish_job,
-    load_response_set,
     request_precompute,
     store_block,
-    withdraw_set,
 )
+from app.store.db import session_scope
+from app.store.sets import load_response_set, withdraw_set
+from app.store.tables import Job, ResponseBlockRecord, ResponseSetRecord, utcnow
 from tests.support.queries import set_for_speed
 from tests.support.servers import wait_until
 from workers.tasks import compute_block_bytes

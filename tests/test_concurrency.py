@@ -17,17 +17,18 @@ from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
 from app.api.main import create_app
-from app.cache import TtlCache
-from app.catalog import add_profile
-from app.db import session_scope
-from app.mapping import profile_physics
-from app.models import Job, ProfileRow
 from app.physics.dae import dae_curve
 from app.physics.responses import ResponseGrid
 from app.physics.synthesis import synthesize_profile
-from app.precompute import load_response_set, request_precompute
-from app.queries import LOOKUP_TTL_S
+from app.service.catalog import add_profile
+from app.service.precompute import request_precompute
+from app.service.queries import LOOKUP_TTL_S
 from app.settings import Settings
+from app.store.cache import TtlCache
+from app.store.db import session_scope
+from app.store.rows import profile_physics
+from app.store.sets import load_response_set
+from app.store.tables import Job, ProfileRow
 from tests.support.seeding import run_jobs, seed_small_set
 from tests.support.servers import LIVE_ADMIN, LiveServer, wait_until
 from workers.runner import run

@@ -17,11 +17,11 @@ import httpx
 import numpy as np
 import pytest
 
-from app.db import session_scope
 from app.local import SEED_NAME, seed_bridge
-from app.models import Job, ResponseBlockRecord
 from app.physics.synthesis import synthesize_profile
-from app.precompute import request_precompute
+from app.service.precompute import request_precompute
+from app.store.db import session_scope
+from app.store.tables import Job, ResponseBlockRecord
 from tests.support.databases import migrated
 from tests.support.seeding import live_grid
 from tests.support.servers import LIVE_ADMIN, LiveServer

@@ -517,7 +517,7 @@ def test_warm_up_compiles_every_loop_a_query_meets(small_set, tmp_path):
     child = f"""
 import numpy as np
 from pathlib import Path
-from app.blockstore import map_block_file, write_block_file
+from app.store.blockstore import map_block_file, write_block_file
 from app.physics import peaks, rowdot
 from app.physics.dae import dae_curve, node_histories, ramp_scale_factors, warm_up
 from app.physics.response_codec import decode_set, decode_split_block, encode_block
@@ -679,8 +679,8 @@ def test_hot_ranges_follow_the_stated_rule():
 def test_the_planned_block_file_is_the_written_ones_size(small_set):
     """`planned_file_bytes` (a set's cache budget, before any block is read) against the payload
     of a block file written from one of its int16 blocks."""
-    from app.blockstore import block_file_bytes, planned_file_bytes
     from app.physics.response_codec import decode_split_block
+    from app.store.blockstore import block_file_bytes, planned_file_bytes
 
     lay = small_set.layout
     split = decode_split_block(encode_block(small_set.blocks[0], "int16"), lay.n_coarse)

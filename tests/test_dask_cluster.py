@@ -14,16 +14,16 @@ from pathlib import Path
 
 from sqlalchemy import func, select
 
-from app.campaigns import CampaignRequest, campaign_status, create_campaign
-from app.catalog import create_bridge
-from app.db import session_scope
-from app.inputs import BridgeIn
-from app.mapping import beam
-from app.models import BridgeRow, Job, ResponseBlockRecord, ResponseSetRecord
+from app.formats.inputs import BridgeIn
 from app.physics.presets import build_vehicle
 from app.physics.response_codec import encode_block
 from app.physics.responses import ResponseGrid, compute_block
+from app.service.campaigns import CampaignRequest, campaign_status, create_campaign
+from app.service.catalog import create_bridge
 from app.settings import Settings
+from app.store.db import session_scope
+from app.store.rows import beam
+from app.store.tables import BridgeRow, Job, ResponseBlockRecord, ResponseSetRecord
 from tests.support.servers import free_port, wait_until
 
 BIN = Path(sys.executable).parent

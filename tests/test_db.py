@@ -12,16 +12,16 @@ from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import select, update
 
-from app.catalog import add_profile, create_bridge, create_vehicle, current_profile
-from app.db import get_engine, session_scope
 from app.errors import Invalid, NotFound, NotPrecomputed
-from app.inputs import BridgeIn
-from app.mapping import profile_physics
-from app.migrate import current_revision, head_revision, upgrade
-from app.models import Base, Job, ProfileRow, utcnow
+from app.formats.inputs import BridgeIn
 from app.physics.profile import RoadProfile as PhysicsProfile
 from app.physics.responses import ResponseGrid
-from app.precompute import claim_job, request_precompute
+from app.service.catalog import add_profile, create_bridge, create_vehicle, current_profile
+from app.service.precompute import claim_job, request_precompute
+from app.store.db import get_engine, session_scope
+from app.store.migrate import current_revision, head_revision, upgrade
+from app.store.rows import profile_physics
+from app.store.tables import Base, Job, ProfileRow, utcnow
 from tests.support.queries import set_for_speed
 
 PAPER = BridgeIn(name="paper", span_m=10.0, first_frequency_hz=10.0, mass_per_length_kg_m=17125.0)

@@ -9,7 +9,7 @@ import json
 import pytest
 
 from app.errors import Invalid
-from app.json_input import MAX_JSON_DEPTH, read_json
+from app.formats.json_input import MAX_JSON_DEPTH, read_json
 from tests.support.servers import LIVE_ADMIN
 
 H = {"X-API-Key": LIVE_ADMIN}

@@ -20,17 +20,17 @@ from fastapi.testclient import TestClient
 from sqlalchemy import func, select, update
 
 from app.api.main import create_app
-from app.catalog import create_bridge
-from app.db import session_scope
-from app.inputs import BridgeIn
-from app.models import BridgeRow, Job, ProfileRow, ResponseBlockRecord, ResponseSetRecord
+from app.formats.inputs import BridgeIn
 from app.physics.beam import Bridge
 from app.physics.presets import build_vehicle
 from app.physics.response_codec import encode_block
 from app.physics.responses import ResponseGrid, compute_block
 from app.physics.synthesis import synthesize_profile
-from app.precompute import request_precompute
+from app.service.catalog import create_bridge
+from app.service.precompute import request_precompute
 from app.settings import Settings
+from app.store.db import session_scope
+from app.store.tables import BridgeRow, Job, ProfileRow, ResponseBlockRecord, ResponseSetRecord
 from tests.support.databases import drop_postgres_database, fresh_postgres_database, migrated
 from tests.support.seeding import live_grid, seed_small_set, seeded_profile_body
 from tests.support.servers import LIVE_ADMIN, LiveServer, wait_until

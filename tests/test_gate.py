@@ -344,7 +344,7 @@ def test_an_upload_cut_off_mid_body_is_dropped_quietly(app, caplog):
 
 def test_a_revoked_key_is_not_remembered_by_a_lookup_that_began_before(app):
     from app.api.gate import KeyCache
-    from app.keys import Principal
+    from app.service.keys import Principal
 
     cache = KeyCache(10.0, clock=lambda: 1000.0)
     cache.forget_key("key_1")  # revoked here ...

@@ -1,4 +1,4 @@
-"""A stored profile's histories (app.histories): a query of the bridge's own profile gives the
+"""A stored profile's histories (app.store.histories): a query of the bridge's own profile gives the
 answer the blocks give, makes each node's histories once for all processes (stored in the
 database), reads no block once they are stored, and never serves a damaged or stale row."""
 
@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from sqlalchemy import delete, select, update
 
-from app.db import session_for
-from app.histories import HistoryStore
-from app.models import ProfileHistoryRecord, ResponseSetRecord
 from app.physics.dae import node_histories, ramp_scale_factors, speed_weights
 from app.physics.synthesis import synthesize_profile
-from app.precompute import load_response_set
+from app.store.db import session_for
+from app.store.histories import HistoryStore
+from app.store.sets import load_response_set
+from app.store.tables import ProfileHistoryRecord, ResponseSetRecord
 from tests.support.seeding import seed_small_set
 from tests.test_blockstore import NODES, TRUCK, H, _app, _ask
 
@@ -198,8 +198,8 @@ def test_fill_makes_every_node_and_a_store_keeps_at_most_its_bound(db_url, tmp_p
         with session_for(api.app.state.settings) as session:
             set_id = session.scalars(select(ResponseSetRecord.id)).one()
             rs = caches.blocks.response_set(session, set_id)
-            from app.catalog import current_profile
-            from app.mapping import profile_physics
+            from app.service.catalog import current_profile
+            from app.store.rows import profile_physics
 
             row = current_profile(session=session, bridge_id=bridge_id)
             profile = profile_physics(row)
@@ -258,8 +258,8 @@ def test_a_warm_stored_profile_query_runs_without_a_thread_hop_and_answers_the_s
 
 
 def test_memory_only_work_stops_before_the_database_and_leaves_no_trace(db_url, tmp_path):
-    from app.db import MEMORY_ONLY, NeedsDatabase
-    from app.queries import prepare_optimal_damping
+    from app.service.queries import prepare_optimal_damping
+    from app.store.db import MEMORY_ONLY, NeedsDatabase
 
     bridge_id = seed_small_set(db_url)
     with pytest.raises(NeedsDatabase):

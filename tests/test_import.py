@@ -10,7 +10,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.api.main import create_app
-from app.bridge_files import COLUMNS
+from app.formats.bridge_files import COLUMNS
 from app.settings import Settings
 from tests.support.servers import LIVE_ADMIN
 from tests.test_places import destination
@@ -145,9 +145,9 @@ def test_a_geojson_inventory_takes_the_deck_from_its_linestring(api):
 
 
 def test_a_bridge_with_response_sets_keeps_its_physics(api, db_url):
-    from app.db import session_scope
     from app.physics.responses import ResponseGrid
-    from app.precompute import request_precompute
+    from app.service.precompute import request_precompute
+    from app.store.db import session_scope
 
     assert send(api, "\n".join([HEADER, ROWS[0]])).status_code == 200
     bridge_id = bridges(api)["NL-1"]["id"]
@@ -239,7 +239,7 @@ def test_the_example_inventory_imports_and_the_fleet_client_plans_a_trip(db_url,
 
 
 def test_an_inventory_of_more_than_the_limit_is_refused_whole(api, monkeypatch):
-    import app.bridge_files as bridge_files
+    import app.formats.bridge_files as bridge_files
 
     monkeypatch.setattr(bridge_files, "MAX_RECORDS", 2)
     r = send(api, "\n".join([HEADER, *ROWS]))
@@ -254,9 +254,9 @@ def test_make_run_seeds_the_example_inventory_once(db_url, tmp_path):
 
     from sqlalchemy import func, select
 
-    from app.db import session_scope
     from app.local import EXAMPLE_INVENTORY, seed_inventory
-    from app.models import BridgeRow, Job
+    from app.store.db import session_scope
+    from app.store.tables import BridgeRow, Job
 
     rows = list(csv.DictReader(EXAMPLE_INVENTORY.read_text().splitlines()))
     assert len(rows) == 36
@@ -331,7 +331,7 @@ def test_an_inventory_with_thousands_of_unknown_properties_answers_a_small_body(
 
 
 def test_the_csv_reader_keeps_the_details_of_the_first_errors_and_counts_the_rest():
-    from app.bridge_files import MAX_ERRORS, parse_bridges
+    from app.formats.bridge_files import MAX_ERRORS, parse_bridges
 
     bad = "NL-{k},b,ten,eleven,17125,,,,,,,"  # two reading errors a row
     records = parse_bridges("text/csv", "\n".join([HEADER, *(bad.format(k=k) for k in range(200))]))
@@ -342,9 +342,9 @@ def test_the_csv_reader_keeps_the_details_of_the_first_errors_and_counts_the_res
 
 def _add_elsewhere(db_url: str, external_id: str) -> None:
     """A bridge stored and committed by another unit of work, as a concurrent import would."""
-    from app.catalog import create_bridge
-    from app.db import session_scope
-    from app.inputs import BridgeIn
+    from app.formats.inputs import BridgeIn
+    from app.service.catalog import create_bridge
+    from app.store.db import session_scope
 
     with session_scope(db_url) as session:
         create_bridge(
@@ -362,7 +362,7 @@ def _add_elsewhere(db_url: str, external_id: str) -> None:
 def _after_planning(monkeypatch, then) -> None:
     """``then(attempt)`` after each of an import's looks at which external_ids exist (the moment
     another import's insert can slip in), before it stores."""
-    import app.imports as imports
+    import app.service.imports as imports
 
     plan, attempts = imports._plan, []
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from app.migrate import head_revision
+from app.store.migrate import head_revision
 
 ROOT = Path(__file__).resolve().parents[1]
 UV = ROOT / ".tools" / "bin" / "uv"

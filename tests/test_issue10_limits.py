@@ -20,10 +20,8 @@ from fastapi.testclient import TestClient
 from sqlalchemy import event, func, select
 
 from app.api.main import create_app
-from app.catalog import add_profile, create_bridge
-from app.db import get_engine, session_scope
-from app.inputs import BridgeIn
-from app.models import Job, ProfileRow
+from app.formats.inputs import BridgeIn
+from app.formats.profile_files import parse_csv_profile, parse_erd_profile
 from app.physics.beam import Bridge
 from app.physics.presets import build_vehicle
 from app.physics.profile import MAX_PROFILE_SAMPLES, ProfileError
@@ -31,9 +29,11 @@ from app.physics.resample import resample
 from app.physics.response_codec import encode_block
 from app.physics.responses import ResponseGrid, compute_block, empty_response_set
 from app.physics.synthesis import synthesize_profile
-from app.precompute import BlockTask, estimate_set, request_precompute
-from app.profile_files import parse_csv_profile, parse_erd_profile
+from app.service.catalog import add_profile, create_bridge
+from app.service.precompute import BlockTask, estimate_set, request_precompute
 from app.settings import Settings
+from app.store.db import get_engine, session_scope
+from app.store.tables import Job, ProfileRow
 from workers.runner import run
 from workers.tasks import compute_block_bytes
 
@@ -413,7 +413,7 @@ def test_compose_keeps_the_key_and_the_database_from_the_dask_services():
 
 def test_a_stored_set_larger_than_the_cache_is_never_loaded(db_url, monkeypatch):
     """A set stored before the budget (or with a larger cache) is refused, not decoded."""
-    import app.precompute as precompute
+    import app.service.precompute as precompute
     from tests.support.seeding import seed_small_set, seeded_profile_body
 
     bridge_id = seed_small_set(db_url)

@@ -10,11 +10,11 @@ from sqlalchemy import insert, select, update
 
 from app.api.gate import KEY_CACHE_S
 from app.api.main import create_app
-from app.db import session_scope
-from app.keys import hash_key
-from app.migrate import upgrade
-from app.models import ApiKey
+from app.keyhash import hash_key
 from app.settings import Settings
+from app.store.db import session_scope
+from app.store.migrate import upgrade
+from app.store.tables import ApiKey
 
 ADMIN = "admin-key-for-key-tests-0123456"
 OTHER_ADMIN = "rotated-admin-key-for-key-tests-0123"

@@ -7,8 +7,8 @@ from datetime import UTC, datetime
 
 import sqlalchemy as sa
 
-from app.db import get_engine
-from app.migrate import upgrade
+from app.store.db import get_engine
+from app.store.migrate import upgrade
 
 
 def test_bridges_stored_before_get_their_folded_name_indexed(empty_db_url):

@@ -14,18 +14,18 @@ from fastapi.testclient import TestClient
 from sqlalchemy import select, update
 
 from app.api.main import create_app
-from app.catalog import add_profile, create_bridge
-from app.db import session_scope
-from app.inputs import BridgeIn
-from app.models import Job, ResponseBlockRecord, ResponseSetRecord
+from app.formats.inputs import BridgeIn
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
 from app.physics.presets import build_vehicle
 from app.physics.resample import prepare_profile
 from app.physics.responses import ResponseGrid
 from app.physics.synthesis import synthesize_profile
-from app.precompute import request_precompute
+from app.service.catalog import add_profile, create_bridge
+from app.service.precompute import request_precompute
 from app.settings import Settings
+from app.store.db import session_scope
+from app.store.tables import Job, ResponseBlockRecord, ResponseSetRecord
 from workers.runner import run
 
 ADMIN = "admin-key-for-path-tests-0123456"
@@ -40,7 +40,7 @@ def _stored_road() -> dict:
 
 
 # the stored profile sent in the body: the query reads the set's blocks, not the stored
-# profile's histories (app.histories)
+# profile's histories (app.store.histories)
 _p = _stored_road()
 SENT_ASK = {**ASK, "profile": {"x0_m": _p.x0_m, "dx_m": _p.dx_m, "elevation_m": _p.elevation_m.tolist()}}
 

@@ -1,5 +1,5 @@
 """Tests of the road modules (app.physics.road, profile, resample, synthesis, ramps) and the file
-parsers of app.profile_files, against closed forms and independent computations."""
+parsers of app.formats.profile_files, against closed forms and independent computations."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
+from app.formats.profile_files import parse_csv_profile, parse_erd_profile
 from app.physics.profile import ProfileError, RoadProfile
 from app.physics.ramps import H_UNIT_M, profile_from_ramps, unit_ramp_coefficients, unit_ramp_elevation_m
 from app.physics.resample import (
@@ -30,7 +31,6 @@ from app.physics.synthesis import (
     roughness_m3,
     synthesize_profile,
 )
-from app.profile_files import parse_csv_profile, parse_erd_profile
 
 # --- shared helpers ---------------------------------------------------------------------------
 

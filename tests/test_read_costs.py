@@ -13,11 +13,11 @@ from sqlalchemy import event, text
 
 import app.api.bridges
 from app.api.main import create_app
-from app.catalog import add_profile, get_bridge, list_bridges
-from app.db import session_scope
-from app.models import BridgeRow
 from app.physics.profile import RoadProfile
+from app.service.catalog import add_profile, get_bridge, list_bridges
 from app.settings import Settings
+from app.store.db import session_scope
+from app.store.tables import BridgeRow
 from tests.support.servers import LIVE_ADMIN, wait_until
 
 ADMIN = {"X-API-Key": LIVE_ADMIN}

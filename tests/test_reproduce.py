@@ -14,7 +14,7 @@ from app.physics.dae import dae_curve, simulation_inputs
 from app.physics.presets import build_vehicle
 from app.physics.response_codec import decode_set, encode_set
 from app.physics.responses import ResponseGrid, compute_response_set
-from app.reproduce import ReportSize, profiles, run
+from app.service.reproduce import ReportSize, profiles, run
 
 
 @pytest.fixture(scope="module")
@@ -140,7 +140,7 @@ def test_an_unusable_set_is_refused_before_any_work(truck, paper_bridge):
     from app.physics.beam import Bridge
     from app.physics.presets import build_vehicle
     from app.physics.responses import ResponseError, empty_response_set
-    from app.reproduce import check_usable
+    from app.service.reproduce import check_usable
 
     grid = ResponseGrid(speed_min_kmh=70.0, speed_max_kmh=74.0, n_speeds=3)
     with pytest.raises(ResponseError, match="not for the paper's bridge and truck"):
@@ -150,7 +150,7 @@ def test_an_unusable_set_is_refused_before_any_work(truck, paper_bridge):
 
 
 def test_ride_sentence_follows_the_numbers():
-    from app.reproduce import SpeedSweep, _ride_sentence
+    from app.service.reproduce import SpeedSweep, _ride_sentence
 
     sweep = SpeedSweep(*[np.array([60.0, 62.0])] * 9)
     rows = [
@@ -170,7 +170,7 @@ def test_passive_ensemble_is_each_road_simulated_on_its_own(truck, paper_bridge)
     """The batched columns against one crossing per road, and the maximum over speeds."""
     from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
     from app.physics.synthesis import synthesize_profile
-    from app.reproduce import passive_ensemble
+    from app.service.reproduce import passive_ensemble
 
     speeds = np.array([70.0, 90.0])
     batched = passive_ensemble(32e-6, 3, speeds, first_seed=77)
@@ -192,7 +192,7 @@ def test_passive_ensemble_is_each_road_simulated_on_its_own(truck, paper_bridge)
 
 def test_ar2_roads_are_not_scaled_copies_of_ar1():
     """A seed fixes the phases: the same seed at twice the spectrum is sqrt(2) times the same road."""
-    from app.reproduce import profiles
+    from app.service.reproduce import profiles
 
     items = profiles(ReportSize(seeds=2))
     for s in (1, 2):
@@ -201,7 +201,7 @@ def test_ar2_roads_are_not_scaled_copies_of_ar1():
 
 
 def test_ensemble_wording_follows_where_the_paper_falls():
-    from app.reproduce import ensemble_lines
+    from app.service.reproduce import ensemble_lines
 
     around = {"AR1": np.linspace(1.0, 1.2, 101), "AR2": np.linspace(1.5, 2.0, 101)}
     text = "\n".join(ensemble_lines(around, 1.10))

@@ -161,7 +161,7 @@ def test_a_stencil_reads_each_block_as_the_block_alone_would(codec, n_blocks):
 def test_a_block_file_of_either_codec_maps_back_as_written(tmp_path, codec):
     """A split block of either codec (a float32 set's blocks are cached as files too) written and
     mapped back: the same arrays, of the same dtypes."""
-    from app.blockstore import map_block_file, write_block_file
+    from app.store.blockstore import map_block_file, write_block_file
 
     rng = np.random.default_rng(12)
     moment = rng.normal(size=(3, 37, 14)).astype(np.float32)
@@ -179,10 +179,10 @@ def test_a_block_file_of_either_codec_maps_back_as_written(tmp_path, codec):
 def test_the_planned_block_file_is_the_written_ones_size_for_any_vehicle(tmp_path, preset):
     """Every array of a block file is padded to 64 bytes, the entry states too: a quarter car's
     (4 states) were 16 bytes short in the plan."""
-    from app.blockstore import block_file_bytes, planned_file_bytes, write_block_file
     from app.physics.beam import Bridge
     from app.physics.presets import build_vehicle
     from app.physics.responses import ResponseGrid, SplitBlock, response_layout
+    from app.store.blockstore import block_file_bytes, planned_file_bytes, write_block_file
 
     grid = ResponseGrid(n_speeds=3, n_dampings=3, approach_m=50.3)  # 603 ramps: entry bytes not 64-aligned
     lay = response_layout(build_vehicle(preset), Bridge(), grid)

@@ -12,8 +12,9 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.api.main import create_app
-from app.keys import BURNED_KEY_SHA256, authenticate, hash_key, new_key
+from app.keyhash import BURNED_KEY_SHA256, hash_key
 from app.local import KeyFileError, admin_key
+from app.service.keys import authenticate, new_key
 from app.settings import Settings
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -14,8 +14,8 @@ from fastapi.testclient import TestClient
 from sqlalchemy import MetaData, select
 
 from app.api.main import create_app
-from app.db import get_engine
 from app.settings import Settings
+from app.store.db import get_engine
 
 ADMIN = "admin-key-for-security-tests-0123"
 PAPER = {"name": "paper", "span_m": 10.0, "first_frequency_hz": 10.0, "mass_per_length_kg_m": 17125.0}

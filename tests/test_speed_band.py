@@ -9,10 +9,10 @@ from fastapi.testclient import TestClient
 from sqlalchemy import select
 
 from app.api.main import create_app
-from app.db import session_scope
-from app.models import ResponseSetRecord
 from app.physics.responses import ResponseGrid
 from app.settings import Settings
+from app.store.db import session_scope
+from app.store.tables import ResponseSetRecord
 from tests.support.servers import LIVE_ADMIN
 
 H = {"X-API-Key": LIVE_ADMIN}

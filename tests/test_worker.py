@@ -13,15 +13,13 @@ import numpy as np
 import pytest
 from sqlalchemy import func, select, update
 
-from app.catalog import create_bridge
-from app.db import session_scope
-from app.inputs import BridgeIn
-from app.models import Job, ResponseBlockRecord, ResponseSetRecord, utcnow
+from app.formats.inputs import BridgeIn
 from app.physics.beam import Bridge
 from app.physics.presets import build_vehicle
 from app.physics.response_codec import encode_block
 from app.physics.responses import ResponseGrid, compute_block
-from app.precompute import (
+from app.service.catalog import create_bridge
+from app.service.precompute import (
     BlockTask,
     beat_jobs,
     block_tasks,
@@ -29,10 +27,12 @@ from app.precompute import (
     claim_job,
     covering_ranges,
     get_job,
-    load_response_set,
     request_precompute,
 )
 from app.settings import Settings
+from app.store.db import session_scope
+from app.store.sets import load_response_set
+from app.store.tables import Job, ResponseBlockRecord, ResponseSetRecord, utcnow
 from tests.support.seeding import in_process_dask
 from workers.runner import run
 from workers.tasks import compute_block_bytes

@@ -23,9 +23,8 @@ from typing import Any
 from sqlalchemy.exc import OperationalError, SQLAlchemyError
 
 from app.blas import one_blas_thread
-from app.db import session_for, session_scope
 from app.physics.response_codec import ResponseFormatError
-from app.precompute import (
+from app.service.precompute import (
     BlockTask,
     JobCancelled,
     beat_jobs,
@@ -39,6 +38,7 @@ from app.precompute import (
     store_block,
 )
 from app.settings import Settings
+from app.store.db import session_for, session_scope
 
 log = logging.getLogger("bfd.worker")
 # Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, so glibc hands freed memory back to
@@ -208,11 +208,11 @@ def run_job(
 
 
 def _fill_histories(settings: Settings, job_id: str) -> None:
-    """The finished set's histories for its bridge's stored profile (app.histories), so that the
+    """The finished set's histories for its bridge's stored profile (app.store.histories), so that the
     first queries of that profile read no block.  Best effort: the job is done whatever happens
     here, and the queries make what is missing."""
-    from app.models import ResponseSetRecord
-    from app.queries import Caches, fill_histories
+    from app.service.queries import Caches, fill_histories
+    from app.store.tables import ResponseSetRecord
 
     try:
         caches = Caches.for_settings(settings)

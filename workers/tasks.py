@@ -12,7 +12,7 @@ from app.physics.beam import Bridge
 from app.physics.presets import build_vehicle
 from app.physics.response_codec import encode_block
 from app.physics.responses import ResponseGrid, compute_block
-from app.precompute import BlockTask
+from app.service.precompute import BlockTask
 
 
 def compute_block_bytes(task: BlockTask) -> bytes:

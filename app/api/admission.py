@@ -17,7 +17,7 @@ from fastapi import Depends, Request
 
 from app.api.deps import require_client
 from app.errors import ServiceError
-from app.keys import Principal
+from app.service.keys import Principal
 
 
 class Busy(ServiceError):

@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 from app.api.admission import ReadTurn
 from app.api.deps import AdminKey, ClientKey, SessionDep, SettingsDep
 from app.api.limits import charge
+from app.api.mapping import profile_summary
 from app.api.pool import OffloadPool
 from app.api.schemas import (
     PathId,
@@ -25,13 +26,12 @@ from app.api.schemas import (
     ResponseSets,
     SetJob,
 )
-from app.cache import LruCache
-from app.catalog import get_profile, profile_version, profile_versions
-from app.db import within_session
-from app.mapping import profile_summary
-from app.outline import MIN_STRETCH, outline_indices, stretch_samples
-from app.precompute import SetListing, bridge_sets
+from app.formats.outline import MIN_STRETCH, outline_indices, stretch_samples
+from app.service.catalog import get_profile, profile_version, profile_versions
+from app.service.precompute import SetListing, bridge_sets
 from app.settings import Settings
+from app.store.cache import LruCache
+from app.store.db import within_session
 
 # a version as written, digits only ("1_0", "+1" and "1.0" are not versions)
 Version = Annotated[str, Path(pattern=r"^[1-9][0-9]{0,8}$", description="a version number, 1 or more")]

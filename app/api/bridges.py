@@ -12,6 +12,7 @@ from sqlalchemy.orm import Session
 
 from app.api.admission import ReadTurn
 from app.api.deps import AdminKey, ClientKey, LargeBody, SessionDep, SettingsDep, WeighsRows
+from app.api.mapping import bridge_public, job_public, profile_summary
 from app.api.pool import OffloadPool
 from app.api.schemas import (
     BridgeAhead,
@@ -27,8 +28,13 @@ from app.api.schemas import (
     ProfileSummary,
 )
 from app.api.uploads import MULTIPART_SCHEMA, upload_body
-from app.bridge_files import COLUMNS, Record, parse_bridges
-from app.catalog import (
+from app.errors import Invalid, UnsupportedMedia
+from app.formats.bridge_files import COLUMNS, Record, parse_bridges
+from app.formats.inputs import BridgeIn, BridgeLocation, ProfileIn, error_field
+from app.formats.json_input import read_json
+from app.formats.profile_files import parse_csv_profile, parse_erd_profile
+from app.physics.profile import MAX_PROFILE_OFFSET_M, ProfileError, RoadProfile, check_extent
+from app.service.catalog import (
     add_profile,
     create_bridge,
     current_profile,
@@ -36,18 +42,12 @@ from app.catalog import (
     get_bridge,
     list_bridges,
 )
-from app.db import within_session
-from app.errors import Invalid, UnsupportedMedia
-from app.imports import import_bridges
-from app.inputs import BridgeIn, BridgeLocation, ProfileIn, error_field
-from app.json_input import read_json
-from app.mapping import bridge_public, job_public, profile_summary
-from app.physics.profile import MAX_PROFILE_OFFSET_M, ProfileError, RoadProfile, check_extent
-from app.places import MAX_AHEAD_M, bridges_ahead, set_location
-from app.precompute import PrecomputeBudget, precompute_grid, request_precompute, request_speeds
-from app.profile_files import parse_csv_profile, parse_erd_profile
-from app.queries import Caches, fill_histories
+from app.service.imports import import_bridges
+from app.service.places import MAX_AHEAD_M, bridges_ahead, set_location
+from app.service.precompute import PrecomputeBudget, precompute_grid, request_precompute, request_speeds
+from app.service.queries import Caches, fill_histories
 from app.settings import Settings
+from app.store.db import within_session
 
 log = logging.getLogger(__name__)
 router = APIRouter(prefix="/v1/bridges", tags=["bridges"])

@@ -1,4 +1,4 @@
-"""/v1/campaigns: bulk precompute over bridges and vehicles (app.campaigns), for a road authority's
+"""/v1/campaigns: bulk precompute over bridges and vehicles (app.service.campaigns), for a road authority's
 inventory; the jobs run on the Dask cluster through `bfd worker` as any precompute does."""
 
 from __future__ import annotations
@@ -15,9 +15,15 @@ from app.api.schemas import (
     FailedJob,
     PathId,
 )
-from app.campaigns import CampaignRequest, CampaignStatus, campaign_status, cancel_campaign, create_campaign
-from app.db import session_for
-from app.precompute import PrecomputeBudget
+from app.service.campaigns import (
+    CampaignRequest,
+    CampaignStatus,
+    campaign_status,
+    cancel_campaign,
+    create_campaign,
+)
+from app.service.precompute import PrecomputeBudget
+from app.store.db import session_for
 
 router = APIRouter(prefix="/v1/campaigns", tags=["jobs"])
 

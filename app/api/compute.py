@@ -23,12 +23,12 @@ from app.api.schemas import (
     VerifyOut,
     VerifyResult,
 )
-from app.db import MEMORY_ONLY, NeedsDatabase, within_session
-from app.keys import Principal
 from app.physics.verify import sweep_daf
-from app.queries import answer as answer_query
-from app.queries import prepare_optimal_damping, verify_plan
+from app.service.keys import Principal
+from app.service.queries import answer as answer_query
+from app.service.queries import prepare_optimal_damping, verify_plan
 from app.settings import Settings
+from app.store.db import MEMORY_ONLY, NeedsDatabase, within_session
 
 router = APIRouter(prefix="/v1/bridges", tags=["compute"])
 # what a request takes from its key's rate bucket, in plain-query units of CPU (measured: a plain

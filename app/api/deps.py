@@ -13,9 +13,9 @@ from fastapi import Depends, HTTPException, Request
 from fastapi.security import APIKeyHeader
 from sqlalchemy.orm import Session
 
-from app.db import session_for
-from app.keys import Principal
+from app.service.keys import Principal
 from app.settings import Settings
+from app.store.db import session_for
 
 
 async def get_app_settings(request: Request) -> Settings:

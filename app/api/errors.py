@@ -29,9 +29,9 @@ from app.errors import (
     TooManyQueued,
     UnsupportedMedia,
 )
-from app.json_input import too_deep
+from app.formats.json_input import too_deep
 from app.physics.response_codec import ResponseFormatError
-from app.precompute import SetTooLarge
+from app.store.sets import SetTooLarge
 
 # the status of each error type (a subclass takes its nearest listed base's)
 STATUS: dict[type[Exception], int] = {
@@ -134,7 +134,7 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
         if exc.status_code == 400 and exc.detail == "There was an error parsing the body":
-            if isinstance(exc.__cause__, RecursionError):  # FastAPI's json.loads, as app.json_input's
+            if isinstance(exc.__cause__, RecursionError):  # FastAPI's json.loads, as app.formats.json_input's
                 return JSONResponse({"detail": too_deep().message}, status_code=status_of(too_deep()))
             # bytes that are not text: invalid input like any other, named as the body
             return JSONResponse({"detail": "body: not readable as JSON or text (UTF-8)"}, status_code=422)

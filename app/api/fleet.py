@@ -23,7 +23,7 @@ from app.api.schemas import (
     OptimalDampingIn,
 )
 from app.errors import Invalid, ServiceError
-from app.inputs import ID_PATTERN, error_field
+from app.formats.inputs import ID_PATTERN, error_field
 from app.physics.response_codec import ResponseFormatError
 
 router = APIRouter(prefix="/v1", tags=["compute"])

@@ -29,9 +29,10 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api.deps import Weighs, WeighsRows, allow_large_body, require_admin, require_client
 from app.api.limits import RateLimiter, retry_after_header
-from app.db import session_for
-from app.keys import Principal, authenticate, hash_key
+from app.keyhash import hash_key
+from app.service.keys import Principal, authenticate
 from app.settings import Settings
+from app.store.db import session_for
 
 # a key's principal is remembered this long, so a hot client costs no query per request; a revoked
 # key is refused at once by the process that revoked it and within this time by every other one

@@ -5,9 +5,9 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from app.api.deps import AdminKey, ClientKey, SessionDep
+from app.api.mapping import job_public
 from app.api.schemas import ErrorOut, JobPublic, PathId
-from app.mapping import job_public
-from app.precompute import cancel_job, get_job
+from app.service.precompute import cancel_job, get_job
 
 router = APIRouter(tags=["jobs"])
 

@@ -7,10 +7,10 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Request, Response
 
 from app.api.deps import AdminKey, ClientKey, SessionDep, SettingsDep
+from app.api.mapping import key_public
 from app.api.schemas import ApiKeyCreate, ApiKeyCreated, ApiKeyPublic, Page, PathId, WhoAmI
 from app.errors import Forbidden, NotFound
-from app.keys import create_key, list_keys, revoke_key
-from app.mapping import key_public
+from app.service.keys import create_key, list_keys, revoke_key
 
 router = APIRouter(tags=["keys"])
 

@@ -29,11 +29,11 @@ from app.api.gate import KEY_CACHE_S, Gate, KeyCache
 from app.api.limits import RateLimiter
 from app.api.pool import offload_pool
 from app.api.schemas import HealthOut
-from app.cache import LruCache
-from app.db import get_engine
 from app.physics.dae import warm_up
-from app.queries import Caches
+from app.service.queries import Caches
 from app.settings import Settings, get_settings
+from app.store.cache import LruCache
+from app.store.db import get_engine
 
 # the longest a starting API process waits for its read process's imports (app.api.pool)
 READ_READY_S = 60.0
@@ -72,10 +72,16 @@ def create_supervised_app() -> FastAPI:
     return create_app()
 
 
+# what a pool process imports before its first task: the modules the offloaded functions live in,
+# and numpy and scipy for the first verify
+POOL_PRELOAD = ("app.api.bridges", "app.api.bridge_records", "app.physics.verify")
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
-    pool = offload_pool(settings.verify_processes)
-    read_pool = offload_pool(1, kind="read")  # pages of bridges, outlines: app.api.admission
+    pool = offload_pool(settings.verify_processes, preload=POOL_PRELOAD)
+    # pages of bridges, outlines: app.api.admission
+    read_pool = offload_pool(1, kind="read", preload=POOL_PRELOAD)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:

@@ -8,6 +8,7 @@ its own at a lower scheduling priority it takes only the CPU that queries leave
 from __future__ import annotations
 
 import asyncio
+import importlib
 import logging
 import multiprocessing
 import os
@@ -43,10 +44,9 @@ def _start_worker(parent: int) -> None:
     threading.Thread(target=watch, name="bfd-parent-watch", daemon=True).start()
 
 
-def _ready() -> int:
-    import app.api.bridges
-    import app.physics.verify  # noqa: F401  (numpy and scipy, before the first verify)
-
+def _ready(modules: tuple[str, ...]) -> int:
+    for name in modules:
+        importlib.import_module(name)
     return os.getpid()
 
 
@@ -59,8 +59,11 @@ class OffloadPool:
     ``max_tasks_per_child`` 1 gives each task a fresh process (a 32 MiB upload's parse leaves a
     process at 1.2 GB resident)."""
 
-    def __init__(self, processes: int, max_tasks_per_child: int | None = None) -> None:
+    def __init__(
+        self, processes: int, max_tasks_per_child: int | None = None, preload: tuple[str, ...] = ()
+    ) -> None:
         self.processes = processes
+        self.preload = preload
         self.max_tasks_per_child = max_tasks_per_child
         self._executor: ProcessPoolExecutor | None = None
         self._readying: list[Future[int]] = []
@@ -78,7 +81,9 @@ class OffloadPool:
                     max_tasks_per_child=self.max_tasks_per_child,
                 )
                 if self.max_tasks_per_child is None:
-                    self._readying = [self._executor.submit(_ready) for _ in range(self.processes)]
+                    self._readying = [
+                        self._executor.submit(_ready, self.preload) for _ in range(self.processes)
+                    ]
             return self._executor
 
     def warm(self) -> None:
@@ -112,8 +117,15 @@ class OffloadPool:
 _pools: dict[tuple[str, int, int | None], OffloadPool] = {}
 
 
-def offload_pool(processes: int, max_tasks_per_child: int | None = None, kind: str = "work") -> OffloadPool:
+def offload_pool(
+    processes: int,
+    max_tasks_per_child: int | None = None,
+    kind: str = "work",
+    preload: tuple[str, ...] = (),
+) -> OffloadPool:
     """One pool of each kind per API process (apps made in one process, as in the tests, share it);
-    ``kind`` keeps pools of the same shape apart (verify's and the reads' are each 1 process)."""
+    ``kind`` keeps pools of the same shape apart (verify's and the reads' are each 1 process).
+    ``preload`` names the modules a process imports as it starts, before its first task (the
+    modules its tasks come from: the wiring names them, so this module imports none of them)."""
     key = (kind, processes, max_tasks_per_child)
-    return _pools.setdefault(key, OffloadPool(processes, max_tasks_per_child))
+    return _pools.setdefault(key, OffloadPool(processes, max_tasks_per_child, preload))

@@ -1,5 +1,5 @@
 """Request and response bodies of the HTTP API (names fixed by ../shared/api-contract.md; fields
-added, never renamed).  Separate from the tables in app.models."""
+added, never renamed).  Separate from the tables in app.store.tables."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 from fastapi import Path
 from pydantic import AliasChoices, BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
-from app.inputs import (
+from app.formats.inputs import (
     ID_PATTERN,
     Body,
     BridgeIn,

@@ -11,7 +11,7 @@ from fastapi import APIRouter, Request
 
 from app.api.deps import AdminKey
 from app.api.schemas import BlockStoreOut
-from app.blockstore import BlockStore
+from app.store.blockstore import BlockStore
 
 router = APIRouter(tags=["admin"])
 

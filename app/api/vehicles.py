@@ -7,11 +7,11 @@ from typing import Annotated
 from fastapi import APIRouter, Query
 
 from app.api.deps import AdminKey, ClientKey, SessionDep
+from app.api.mapping import vehicle_public
 from app.api.schemas import Page, PathId, VehicleCreate, VehiclePublic
-from app.catalog import create_vehicle, get_vehicle, list_vehicles
 from app.errors import Invalid
-from app.mapping import vehicle_public
 from app.physics.presets import PRESETS
+from app.service.catalog import create_vehicle, get_vehicle, list_vehicles
 
 router = APIRouter(tags=["vehicles"])
 

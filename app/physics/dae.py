@@ -94,7 +94,7 @@ def ramp_scale_factors(rs: ResponseSet, profile: RoadProfile) -> np.ndarray:
     The profile is interpolated linearly at the knots (no filtering here: see
     `app.physics.resample.prepare_profile`).  Computed in every call (microseconds): a sent
     profile is new in every query, and a stored one's queries read its histories instead
-    (app.histories), so a cache per profile object cost a sent profile's query more than it saved.
+    (app.store.histories), so a cache per profile object cost a sent profile's query more than it saved.
     """
     lay = rs.layout
     start, end = float(lay.ramp_x_m[0]), lay.profile_end_m
@@ -401,7 +401,7 @@ def dae_curve(
         (`stencil_nodes`).  Given, the query reads no block: every row of (18) is already summed
         over the columns, so the DAE is the max over all rows (no `peak_rows` selection), and a
         query costs the interpolation alone.  A stored profile's histories are kept for this
-        (app.histories): they do not depend on the speed or damping asked.
+        (app.store.histories): they do not depend on the speed or damping asked.
     """
     g = rs.grid
     if not (

@@ -383,7 +383,7 @@ class ResponseBlock:
 
 @dataclass(frozen=True, eq=False)
 class SplitBlock:
-    """A block as a host's cache file holds it (app.blockstore): the ``coarse`` rows (n_coarse, P,
+    """A block as a host's cache file holds it (app.store.blockstore): the ``coarse`` rows (n_coarse, P,
     columns), which every query reads whole, and the ``fine`` rows (rows - n_coarse, P, columns),
     of which a query reads ~80 of ~700, both row-major (as `ResponseBlock.by_row`) with the
     database's values: int16 with a float32 ``scale`` (P, columns) per damping node and column
@@ -687,7 +687,7 @@ def fingerprint(vehicle: VehicleModel, bridge: Bridge) -> str:
 class BlockSource(Sequence[AnyBlock], ABC):
     """The blocks of a complete set, each fetched when first read (a query reads the 1-4 of its
     speed stencil, not all of them): what a store outside the physics provides
-    (app.blockstore).  ``source[i]`` is speed node i's block."""
+    (app.store.blockstore).  ``source[i]`` is speed node i's block."""
 
     @abstractmethod
     def block(self, speed_index: int) -> AnyBlock: ...

@@ -1,4 +1,4 @@
-"""profile histories: a stored profile's moment histories per set and speed node (app.histories)
+"""profile histories: a stored profile's moment histories per set and speed node (app.store.histories)
 
 Revision ID: 0005
 Revises: 0004

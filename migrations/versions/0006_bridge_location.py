@@ -6,7 +6,7 @@ Create Date: 2026-12-18 12:30:00
 
 The ends are four floats, not a geometry type: SQLite has none, and an index on the start's
 (latitude, longitude) is all `bridges ahead` needs to prefilter a 10 km corridor
-(app.catalog.bridges_ahead; benchmarks/fleet.py measures it on 10,000 bridges).
+(app.service.catalog.bridges_ahead; benchmarks/fleet.py measures it on 10,000 bridges).
 """
 
 import sqlalchemy as sa

@@ -5,7 +5,7 @@ Revises: 0007
 Create Date: 2026-12-24 12:20:00
 
 * ``response_blocks.file_sha256``: the SHA-256 of a block's file payload in the host cache
-  (app.blockstore).  A process checks a mapped file against this digest, which comes from the
+  (app.store.blockstore).  A process checks a mapped file against this digest, which comes from the
   database, never against one written in the file; rows stored before it have none until a
   process has read the block's checked bytes from the database once (then it is filled in).
 * ``bridges.name_folded``: the name case-folded, so that a name search reads an index, not
@@ -51,7 +51,7 @@ def upgrade() -> None:
 
 
 def _fold_names() -> None:
-    """Python's casefold, the rule the service applies (app.catalog), not the database's lower()."""
+    """Python's casefold, the rule the service applies (app.service.catalog), not the database's lower()."""
     bind = op.get_bind()
     bridges = sa.table(
         "bridges",

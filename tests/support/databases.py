@@ -26,7 +26,7 @@ def drop_postgres_database(url: str) -> None:
     from sqlalchemy import create_engine, text
     from sqlalchemy.engine import make_url
 
-    from app.db import get_engine
+    from app.store.db import get_engine
 
     get_engine(url).dispose()
     admin = create_engine(PG_URL, isolation_level="AUTOCOMMIT")
@@ -37,9 +37,9 @@ def drop_postgres_database(url: str) -> None:
 
 def migrated(url: str) -> str:
     """Migrate the database at ``url`` to the newest schema and seed the presets; returns ``url``."""
-    from app.catalog import ensure_presets
-    from app.db import session_scope
-    from app.migrate import upgrade
+    from app.service.catalog import ensure_presets
+    from app.store.db import session_scope
+    from app.store.migrate import upgrade
 
     upgrade(url)
     with session_scope(url) as session:
@@ -51,7 +51,7 @@ def db_snapshot(url: str) -> str:
     """Every row of every table, as text: equal snapshots mean nothing was stored or changed."""
     from sqlalchemy import MetaData, select
 
-    from app.db import get_engine
+    from app.store.db import get_engine
 
     engine = get_engine(url)
     meta = MetaData()

@@ -47,11 +47,11 @@ def seeded_profile_body() -> dict[str, Any]:
 
 def seed_small_set(db_url: str, grid: Any = None) -> str:
     """The paper bridge with a class-B profile and a finished small response set; its id."""
-    from app.catalog import add_profile, create_bridge
-    from app.db import session_scope
-    from app.inputs import BridgeIn
+    from app.formats.inputs import BridgeIn
     from app.physics.synthesis import synthesize_profile
-    from app.precompute import request_precompute
+    from app.service.catalog import add_profile, create_bridge
+    from app.service.precompute import request_precompute
+    from app.store.db import session_scope
 
     with session_scope(db_url) as session:
         bridge = create_bridge(

@@ -11,13 +11,10 @@ from typing import Any
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
-from app.catalog import get_vehicle
-from app.db import session_for
 from app.errors import Finished, Invalid, NotFound
-from app.mapping import vehicle_model
-from app.models import BridgeRow, CampaignJobRow, CampaignRow, Job, ResponseSetRecord, utcnow
 from app.physics.responses import ResponseGrid
-from app.precompute import (
+from app.service.catalog import get_vehicle
+from app.service.precompute import (
     PrecomputeBudget,
     check_queue,
     jobs_for_keys,
@@ -28,6 +25,9 @@ from app.precompute import (
     request_speeds,
 )
 from app.settings import Settings
+from app.store.db import session_for
+from app.store.rows import vehicle_model
+from app.store.tables import BridgeRow, CampaignJobRow, CampaignRow, Job, ResponseSetRecord, utcnow
 
 MAX_CAMPAIGN_JOBS = 10_000
 # the states of a job that will not change (it counts as 1 in a campaign's progress)
@@ -67,7 +67,7 @@ class _Pair:
     bridge: BridgeRow
     vehicle_id: str
     grid: ResponseGrid
-    key: str  # the request key of its set (app.precompute.request_key)
+    key: str  # the request key of its set (app.service.precompute.request_key)
 
 
 def create_campaign(

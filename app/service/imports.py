@@ -18,12 +18,12 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.bridge_files import MAX_ERRORS, Record
-from app.catalog import location_columns
 from app.errors import Conflict, Invalid
-from app.inputs import BridgeIn, error_field
-from app.models import BridgeRow, ResponseSetRecord
+from app.formats.bridge_files import MAX_ERRORS, Record
+from app.formats.inputs import BridgeIn, error_field
 from app.physics.beam import BridgeError
+from app.service.catalog import location_columns
+from app.store.tables import BridgeRow, ResponseSetRecord
 
 PHYSICS = (
     "span_m",

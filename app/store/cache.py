@@ -1,5 +1,5 @@
 """Small in-process caches of one API process: rows that never change (`LruCache`) and lookups
-that may be a moment late (`TtlCache`).  Response blocks have their own store (app.blockstore)."""
+that may be a moment late (`TtlCache`).  Response blocks have their own store (app.store.blockstore)."""
 
 from __future__ import annotations
 

@@ -10,13 +10,13 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, defer
 
 from app.errors import Conflict, Invalid, NotFound
-from app.inputs import BridgeIn, BridgeLocation
-from app.mapping import profile_samples
-from app.models import BridgeRow, ProfileRow, VehicleRow
+from app.formats.inputs import BridgeIn, BridgeLocation
 from app.physics.beam import BridgeError
 from app.physics.presets import PRESET_DESCRIPTIONS, PRESETS, build_vehicle
 from app.physics.profile import RoadProfile
 from app.physics.vehicle import VehicleError
+from app.store.rows import profile_samples
+from app.store.tables import BridgeRow, ProfileRow, VehicleRow
 
 
 def create_bridge(*, session: Session, data: BridgeIn) -> BridgeRow:

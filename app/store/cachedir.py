@@ -1,7 +1,7 @@
 """The host's block-cache directory, and whether this process may trust it.
 
 Queries read the block files of this directory without checking them against the database
-every time (app.blockstore), so no other account of the host may put bytes there, replace a name,
+every time (app.store.blockstore), so no other account of the host may put bytes there, replace a name,
 or read what is there.  A directory is trusted only when:
 
 * it is a real directory (``lstat``: no symbolic link) owned by this process's user, and neither

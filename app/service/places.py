@@ -1,6 +1,6 @@
 """Bridges by place (issue 15): a bridge's location, and the bridges ahead of a truck.  Service
 functions (keyword-only session; the caller's unit of work commits); the geometry is
-`app.geo`'s."""
+`app.formats.geo`'s."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ import numpy as np
 from sqlalchemy import and_, or_, select
 from sqlalchemy.orm import Session
 
-from app.catalog import get_bridge, location_columns
 from app.errors import Invalid
-from app.geo import CORRIDOR_HALF_WIDTH_M, corridor_box, decks_ahead
-from app.inputs import BridgeLocation
-from app.models import BridgeRow
+from app.formats.geo import CORRIDOR_HALF_WIDTH_M, corridor_box, decks_ahead
+from app.formats.inputs import BridgeLocation
+from app.service.catalog import get_bridge, location_columns
+from app.store.tables import BridgeRow
 
 MAX_AHEAD_M = 10_000.0
 # the longest deck BridgeIn admits (span_m <= 200) and a margin for surveyed ends: a deck that
@@ -52,7 +52,7 @@ def bridges_ahead(
     """The bridges whose deck has a part within `CORRIDOR_HALF_WIDTH_M` of the straight line from
     (lat, lon) along the heading, up to ``distance_m`` (at most `MAX_AHEAD_M`), nearest first; the
     nearest ``limit`` of them only, when given (their rows alone are read).
-    The index on the deck's start serves the bounding box; the corridor test is `app.geo`'s."""
+    The index on the deck's start serves the bounding box; the corridor test is `app.formats.geo`'s."""
     if not 0 < distance_m <= MAX_AHEAD_M:
         raise Invalid("distance_m", f"must be in (0, {MAX_AHEAD_M:g}] m, got {distance_m:g}")
     lat_lo, lat_hi, lon_ranges = corridor_box(

@@ -15,7 +15,7 @@ A file is written to a temporary name and renamed into place, so a reader sees a
 none.  Its name carries the stored block's digest, so a file made from other bytes (a block
 recomputed by a resumed job) is never taken for this one.
 
-Trust.  The directory is this service user's own, 0700, checked before use (app.cachedir); its
+Trust.  The directory is this service user's own, 0700, checked before use (app.store.cachedir); its
 files are made 0600 and opened with ``O_NOFOLLOW`` (blocks, locks, temporary files), and a file
 not owned by this user, or readable by others, is refused.  Nothing in a file vouches for
 itself: the SHA-256 of the whole file is kept in the database beside the block
@@ -25,7 +25,7 @@ that digest when it first maps it (read with read(), not through the mapping: th
 make the block resident in this process), and a file that fails is deleted and made again from the
 database: never served.  A block whose file digest the database does not hold yet is read from the
 database, checked, and its file made (and the digest stored) by this process.  So every block a
-query reads, and every history made from one (app.histories), comes from bytes this process
+query reads, and every history made from one (app.store.histories), comes from bytes this process
 checked against a digest from the database.  A lost directory is rebuilt under the same checks.
 
 Bounds.  ``max_bytes`` (BFD_CACHE_BYTES) bounds the block files of the directory, all processes
@@ -74,8 +74,6 @@ from sqlalchemy import select, update
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
-from app.cachedir import CacheDirectory, UntrustedDirectory, trusted_directory
-from app.models import ResponseBlockRecord, ResponseSetRecord
 from app.physics.response_codec import (
     ResponseFormatError,
     check_block_fits,
@@ -90,7 +88,9 @@ from app.physics.responses import (
     ResponseSet,
     SplitBlock,
 )
-from app.precompute import CorruptedSet, SetTooLarge, intact
+from app.store.cachedir import CacheDirectory, UntrustedDirectory, trusted_directory
+from app.store.sets import CorruptedSet, SetTooLarge, intact
+from app.store.tables import ResponseBlockRecord, ResponseSetRecord
 
 log = logging.getLogger(__name__)
 
@@ -311,7 +311,7 @@ class _Mapped:
 class BlockStore:
     """Blocks of complete sets for the queries of one process, through the host's cache directory
     (module docstring).  ``open_session`` opens a unit of work on the database (for a block read
-    outside a request's session).  ``directory`` is checked (app.cachedir) before use, and again
+    outside a request's session).  ``directory`` is checked (app.store.cachedir) before use, and again
     (an lstat) before each cold read or write of a file; one that fails is not used (logged)."""
 
     directory: Path | None  # None: no shared files, each block kept in this process's memory

@@ -15,15 +15,7 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.blockstore import BlockStore
-from app.cache import LruCache, TtlCache
-from app.cachedir import cache_directory
-from app.catalog import current_profile, current_profile_ref, get_bridge, get_profile, get_vehicle
-from app.db import session_for
 from app.errors import Invalid, NotPrecomputed
-from app.histories import HistoryStore
-from app.mapping import beam, profile_physics, vehicle_model
-from app.models import ResponseSetRecord
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, ProfileRoad
 from app.physics.dae import DaeResult, dae_at_dampings, dae_curve, simulation_inputs, stencil_nodes
@@ -32,8 +24,17 @@ from app.physics.response_codec import ResponseFormatError
 from app.physics.responses import QueryError, ResponseSet
 from app.physics.vehicle import VehicleModel
 from app.physics.verify import inputs_without_set, verify_work
-from app.precompute import CorruptedSet, covering_ranges, pick_set, withdraw_set
+from app.service.catalog import current_profile, current_profile_ref, get_bridge, get_profile, get_vehicle
+from app.service.precompute import covering_ranges, pick_set
 from app.settings import Settings
+from app.store.blockstore import BlockStore
+from app.store.cache import LruCache, TtlCache
+from app.store.cachedir import cache_directory
+from app.store.db import session_for
+from app.store.histories import HistoryStore
+from app.store.rows import beam, profile_physics, vehicle_model
+from app.store.sets import CorruptedSet, withdraw_set
+from app.store.tables import ResponseSetRecord
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +52,7 @@ VERIFY_SECONDS_PER_UNIT = 200e-6
 @dataclass(frozen=True)
 class Caches:
     """What one API process remembers between requests: the response blocks (through the host's
-    block store, app.blockstore), the stored profiles' histories (app.histories), profile samples
+    block store, app.store.blockstore), the stored profiles' histories (app.store.histories), profile samples
     by row id (rows never change: an upload is a new row), and for `LOOKUP_TTL_S` which profile
     row is newest and which sets are complete."""
 

@@ -15,12 +15,8 @@ from datetime import UTC, datetime
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from app.models import ApiKey, utcnow
-
-# SHA-256 of keys that were published and must never be accepted again, whatever the configuration.
-# The first: the admin key that commit ac22b3a put into git as .bfd/admin-key (every clone of the
-# repository served it until it was removed).
-BURNED_KEY_SHA256 = frozenset({"387704ae76adbd719fde00f9db4ea85ab9d7f4027ea2b178efea8129ec798a00"})
+from app.keyhash import hash_key, is_burned
+from app.store.tables import ApiKey, utcnow
 
 
 @dataclass(frozen=True)
@@ -34,14 +30,6 @@ class Principal:
     @property
     def is_root(self) -> bool:
         return self.role == "admin" and self.key_id is None
-
-
-def hash_key(key: str) -> str:
-    return hashlib.sha256(key.encode()).hexdigest()
-
-
-def is_burned(key: str) -> bool:
-    return hash_key(key) in BURNED_KEY_SHA256
 
 
 def issuer_of(admin_key: str) -> str:

@@ -17,7 +17,7 @@ from pydantic import (
     model_validator,
 )
 
-from app.geo import distance_m
+from app.formats.geo import distance_m
 from app.physics.beam import Bridge
 from app.physics.presets import PRESETS, build_vehicle
 from app.physics.profile import (
@@ -75,7 +75,7 @@ def _numbers(values: Any) -> Any:
     return values
 
 
-# the speeds a response set may cover (app.precompute.SPEED_RANGE_KMH)
+# the speeds a response set may cover (app.service.precompute.SPEED_RANGE_KMH)
 Speed = Annotated[float, Field(ge=10, le=200, allow_inf_nan=False)]
 
 

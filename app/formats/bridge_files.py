@@ -1,5 +1,5 @@
 """Bridge inventory files (issue 15): CSV with one bridge a row, or GeoJSON with a Feature per
-bridge, read into plain field dicts for `app.imports` to validate.  Input, not physics: each
+bridge, read into plain field dicts for `app.service.imports` to validate.  Input, not physics: each
 record keeps its number (a CSV row counts from 1 after the header; a feature from 1), and a value
 that cannot be read is that record's error, named by its field, so every error of a file is
 reported at once."""
@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from app.errors import Invalid
-from app.json_input import read_json
+from app.formats.json_input import read_json
 
 COLUMNS = (
     "external_id",

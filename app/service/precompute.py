@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import hmac
 import json
 import logging
 import math
@@ -22,24 +21,18 @@ from sqlalchemy import delete, func, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.catalog import get_bridge, get_vehicle
 from app.errors import (
     Finished,
     Invalid,
     JobQueueFull,
     NotFound,
     NotPrecomputed,
-    ServiceError,
     TooManyQueued,
 )
-from app.mapping import beam, vehicle_model
-from app.models import BridgeRow, Job, ResponseBlockRecord, ResponseSetRecord, utcnow
 from app.physics.beam import Bridge as BeamBridge
 from app.physics.response_codec import (
-    ResponseFormatError,
     check_block_fits,
     decode_block,
-    decode_split_block,
     response_set_from_header,
     set_header,
 )
@@ -53,7 +46,11 @@ from app.physics.responses import (
     empty_response_set,
 )
 from app.physics.vehicle import VehicleModel
+from app.service.catalog import get_bridge, get_vehicle
 from app.settings import Settings
+from app.store.rows import beam, vehicle_model
+from app.store.sets import intact
+from app.store.tables import BridgeRow, Job, ResponseBlockRecord, ResponseSetRecord, utcnow
 
 log = logging.getLogger(__name__)
 
@@ -127,7 +124,7 @@ class PrecomputeBudget:
     max_set_bytes: int
     max_block_bytes: int
     max_cpu_s: float
-    # the host's block cache (app.blockstore): it must hold the blocks of a few queries at once
+    # the host's block cache (app.store.blockstore): it must hold the blocks of a few queries at once
     cache_bytes: int
     max_queued_per_key: int | None = None
     max_queued: int | None = None
@@ -451,12 +448,6 @@ def claim_job(*, session: Session, worker: str, lease_s: float) -> Job | None:
     return candidate
 
 
-def intact(data: bytes, sha256: str) -> bool:
-    """The stored bytes are the bytes that were stored (the codec's own checksum then checks what
-    they decode to)."""
-    return hmac.compare_digest(hashlib.sha256(data).hexdigest(), sha256)
-
-
 def block_tasks(*, session: Session, job: Job) -> list[BlockTask]:
     """The blocks of the job's set that are not stored yet, or not intact: a resumed job computes
     a damaged stored block again rather than finishing a set that no query could use."""
@@ -650,64 +641,10 @@ def fail_job(*, session: Session, job_id: str, speed_index: int | None, reason: 
     session.expire(job)
 
 
-# the speeds a precompute request may ask for (app.inputs.Speed), and its default range when
+# the speeds a precompute request may ask for (app.formats.inputs.Speed), and its default range when
 # neither the request nor the bridge names one
 SPEED_RANGE_KMH = (10.0, 200.0)
 DEFAULT_SPEED_RANGE_KMH = (60.0, 120.0)
-
-
-class SetTooLarge(ServiceError):
-    """A stored set larger than the API may hold (made before the budget, or the budget lowered)."""
-
-
-def load_response_set(*, session: Session, set_id: str) -> ResponseSet:
-    """A whole set from its blocks, each checked against its SHA-256, its rows as stored (int16 with
-    their scale: the form the block store's files hold, so both answer alike); queries read
-    blocks one at a time instead: app.blockstore."""
-    record = session.get(ResponseSetRecord, set_id)
-    if record is None:
-        raise NotFound(f"response set {set_id!r} not found")
-    rs = response_set_from_header(json.loads(record.header))
-    for block_record in session.scalars(
-        select(ResponseBlockRecord)
-        .where(ResponseBlockRecord.set_id == set_id)
-        .order_by(ResponseBlockRecord.speed_index)
-    ):
-        try:
-            if not intact(block_record.data, block_record.sha256):
-                raise ResponseFormatError("its bytes do not match the SHA-256 stored with them")
-            block = decode_split_block(block_record.data, rs.layout.n_coarse)
-            check_block_fits(rs, block)
-        except ResponseFormatError as exc:
-            raise CorruptedSet(
-                f"response set {set_id}, speed node {block_record.speed_index}: {exc}",
-                set_id,
-                block_record.speed_index,
-            ) from None
-        rs = rs.with_block(block)
-    return rs
-
-
-def withdraw_set(*, session: Session, set_id: str, speed_index: int) -> None:
-    """Take a set that failed its checks out of service: it is no longer complete (so no query
-    uses it and a new precompute request makes a new set), and the bad block is deleted."""
-    record = session.get(ResponseSetRecord, set_id)
-    if record is None:
-        return
-    record.complete = False
-    session.execute(
-        delete(ResponseBlockRecord).where(
-            ResponseBlockRecord.set_id == set_id, ResponseBlockRecord.speed_index == speed_index
-        )
-    )
-
-
-class CorruptedSet(ResponseFormatError):
-    """A stored block failed its checks; ``speed_index`` names it."""
-
-    def __init__(self, message: str, set_id: str, speed_index: int) -> None:
-        super().__init__(message)
-        self.set_id, self.speed_index = set_id, speed_index
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ def upgrade(url: str, revision: str = "head") -> None:
 def current_revision(url: str) -> str | None:
     from alembic.runtime.migration import MigrationContext
 
-    from app.db import get_engine
+    from app.store.db import get_engine
 
     with get_engine(url).connect() as connection:
         return MigrationContext.configure(connection).get_current_revision()

@@ -51,7 +51,7 @@ class BridgeRow(Base):
 
     id: Mapped[str] = mapped_column(String(40), primary_key=True, default=lambda: new_id("br"))
     name: Mapped[str] = mapped_column(String(200))
-    # ``name.casefold()``, kept beside it (app.catalog) so a name search reads an index: a trigram
+    # ``name.casefold()``, kept beside it (app.service.catalog) so a name search reads an index: a trigram
     # one on PostgreSQL (migration 0008)
     name_folded: Mapped[str] = mapped_column(String(200))
     span_m: Mapped[float] = mapped_column(Float)
@@ -172,7 +172,7 @@ class ResponseBlockRecord(Base):
     speed_index: Mapped[int] = mapped_column(Integer)
     data: Mapped[bytes] = mapped_column(LargeBinary)
     sha256: Mapped[str] = mapped_column(String(64))
-    # SHA-256 of the block's file payload in a host's cache (app.blockstore): a mapped file is
+    # SHA-256 of the block's file payload in a host's cache (app.store.blockstore): a mapped file is
     # checked against this, never against a digest the file carries.  NULL until a process has
     # made the file from ``data`` checked against ``sha256`` (rows stored before migration 0008)
     file_sha256: Mapped[str | None] = mapped_column(String(64), nullable=True)
@@ -181,7 +181,7 @@ class ResponseBlockRecord(Base):
 
 class ProfileHistoryRecord(Base):
     """One speed node of a set summed over its columns for one stored profile: the (P, rows)
-    float32 histories a query of that profile reads (app.histories).  Derived data, made again
+    float32 histories a query of that profile reads (app.store.histories).  Derived data, made again
     from ``block_sha256``'s block whenever it is missing, damaged or made from another block."""
 
     __tablename__ = "profile_histories"
@@ -246,12 +246,12 @@ class ApiKey(Base):
     # updated when a process looks the key up, so at most every KEY_CACHE_S per process
     last_used_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     expires_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
-    # admin-role keys: `app.keys.issuer_of` the environment's admin key that created them
+    # admin-role keys: `app.service.keys.issuer_of` the environment's admin key that created them
     issuer: Mapped[str | None] = mapped_column(String(16), nullable=True)
 
 
 class CampaignRow(Base):
-    """A bulk precompute: one job per bridge and vehicle, grouped (app.campaigns)."""
+    """A bulk precompute: one job per bridge and vehicle, grouped (app.service.campaigns)."""
 
     __tablename__ = "campaigns"
 

@@ -36,11 +36,11 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
-from app.blockstore import BlockStore
-from app.models import ProfileHistoryRecord
 from app.physics.dae import node_histories, ramp_scale_factors
 from app.physics.profile import RoadProfile
 from app.physics.responses import QueryError, ResponseSet
+from app.store.blockstore import BlockStore
+from app.store.tables import ProfileHistoryRecord
 
 log = logging.getLogger(__name__)
 
