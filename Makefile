@@ -31,6 +31,7 @@ lint: install
 	$(BIN)/ruff check app workers tests benchmarks migrations examples
 	$(BIN)/ruff format --check app workers tests benchmarks migrations examples
 	$(BIN)/mypy
+	$(BIN)/lint-imports --no-cache
 
 # the browser tests (tests/test_console.py) drive Debian's Chromium through Playwright, no browser
 # download: installed here when run as root (as .ci/run is), else one line says what to install
