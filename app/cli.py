@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from pydantic import ValidationError
 
@@ -30,6 +30,11 @@ def _read_json(path: str) -> Any:
 
 def simulate(path: str) -> dict[str, Any]:
     """``bfd simulate FILE.json``: the full time-domain simulation, one JSON object."""
+    return simulate_case(_read_json(path))
+
+
+def simulate_case(data: Any) -> dict[str, Any]:
+    """One crossing from the decoded input object (the single file's or one line's)."""
     import numpy as np
 
     from app.formats.inputs import SimulateIn, first_error, vehicle_from_json
@@ -39,7 +44,7 @@ def simulate(path: str) -> dict[str, Any]:
     from app.physics.vehicle import VehicleError
 
     try:
-        request = SimulateIn.model_validate(_read_json(path))
+        request = SimulateIn.model_validate(data)
     except ValidationError as exc:
         raise InputError(first_error(exc)) from None
     try:
@@ -84,6 +89,57 @@ def simulate(path: str) -> dict[str, Any]:
     }
 
 
+def is_batch(path: str) -> bool:
+    """JSON Lines, one case a line: a ``.jsonl`` file or ``-`` (stdin)."""
+    return path == "-" or path.endswith(".jsonl")
+
+
+def _parse_line(raw: bytes) -> Any:
+    try:
+        return json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise InputError(f"not valid UTF-8 at byte {exc.start + 1}") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not valid JSON: {exc.msg} at column {exc.colno}") from None
+    except RecursionError:  # a line is one of many: it must not end the run as a traceback
+        raise InputError("not valid JSON: nested too deep") from None
+
+
+def simulate_lines(lines: Iterable[bytes], out: IO[str], err: IO[str]) -> int:
+    """``bfd simulate FILE.jsonl`` (or ``-``): each non-blank line is one case, its result (or
+    ``{"line": N, "error": ...}``) one line of ``out``, written and flushed as it is done, so a
+    study of any length holds one case at a time.  Returns the number of lines that failed.
+
+    The bridge and vehicle are built afresh for every line, not cached: building both costs
+    ~0.2 ms against ~40-60 ms for the crossing (benchmarks/README.md)."""
+    failed = 0
+    for number, raw in enumerate(lines, start=1):
+        if not raw.strip():
+            continue  # still counted: the numbers are the file's own line numbers
+        try:
+            result = simulate_case(_parse_line(raw))
+        except InputError as exc:
+            failed += 1
+            result = {"line": number, "error": str(exc)}
+            print(f"bfd simulate: line {number}: {exc}", file=err, flush=True)
+        json.dump(result, out)
+        out.write("\n")
+        out.flush()
+    return failed
+
+
+def simulate_batch(path: str) -> int:
+    """Run every line of ``path`` (``-``: stdin); 1 if any line failed, else 0."""
+    if path == "-":
+        return 1 if simulate_lines(sys.stdin.buffer, sys.stdout, sys.stderr) else 0
+    try:
+        source = open(path, "rb")  # bytes: a bad byte is its own line's error
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror}") from None
+    with source:
+        return 1 if simulate_lines(source, sys.stdout, sys.stderr) else 0
+
+
 def serve(workers: int) -> None:
     """``bfd serve``: migrate, seed the presets, then run the API."""
     from app.server import checked_settings, db_upgrade, run_api
@@ -116,8 +172,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     one_blas_thread()  # before numpy is imported
     parser = argparse.ArgumentParser(prog="bfd", description="Bridge-Friendly Damping")
     commands = parser.add_subparsers(dest="command", required=True)
-    sim = commands.add_parser("simulate", help="full time-domain simulation of one crossing")
-    sim.add_argument("file", help="JSON input: bridge, vehicle, speed_kmh, damping_kns_m, profile")
+    sim = commands.add_parser(
+        "simulate", help="full time-domain simulation of one crossing (or one per line of a .jsonl)"
+    )
+    sim.add_argument(
+        "file",
+        help="JSON input: bridge, vehicle, speed_kmh, damping_kns_m, profile; "
+        "a .jsonl file or - (stdin): one such object a line, one result a line",
+    )
     rep = commands.add_parser("reproduce", help="the paper's validation: a report folder with plots")
     rep.add_argument("--out", default="bfd-report", help="folder for report.md and the plots")
     rep.add_argument(
@@ -162,6 +224,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             from workers.runner import main as worker_main
 
             worker_main(checked_settings())
+        elif args.command == "simulate" and is_batch(args.file):
+            return simulate_batch(args.file)
         elif args.command == "simulate":
             json.dump(simulate(args.file), sys.stdout)
             sys.stdout.write("\n")
