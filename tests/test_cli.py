@@ -170,3 +170,138 @@ def test_unreadable_and_invalid_json(tmp_path):
     assert done.returncode != 0 and "cannot read" in done.stderr
     done = run(tmp_path, "{not json")
     assert done.returncode != 0 and "not valid JSON" in done.stderr
+
+
+# ---- JSON Lines: one case a line, in this process ----
+
+
+def small_case(speed_kmh, dampings_kns_m, profile=False):
+    case = base_input() | {"speed_kmh": speed_kmh, "damping_kns_m": dampings_kns_m}
+    case["bridge"] = case["bridge"] | {"n_modes": 3}
+    if profile:  # 1 m of approach, past the deck's end
+        elevation = [0.002 * math.sin(0.7 * k) for k in range(120)]
+        case["profile"] = {"x0_m": -1.0, "dx_m": 0.1, "elevation_m": elevation}
+    return case
+
+
+def single(tmp_path, capsys, case):
+    """What `bfd simulate case.json` answers for one case: (exit status, stdout object or None,
+    stderr)."""
+    from app.cli import main
+
+    path = tmp_path / "single.json"
+    path.write_text(json.dumps(case))
+    status = main(["simulate", str(path)])
+    done = capsys.readouterr()
+    return status, json.loads(done.out) if done.out else None, done.err
+
+
+def batch(capsys, argv):
+    from app.cli import main
+
+    status = main(argv)
+    done = capsys.readouterr()
+    return status, [json.loads(line) for line in done.out.splitlines()], done.err.splitlines()
+
+
+def write_lines(tmp_path, lines):
+    path = tmp_path / "cases.jsonl"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_batch_gives_each_line_the_single_forms_result_in_order(tmp_path, capsys):
+    cases = [small_case(90.0, [10.0]), small_case(120.0, [5.0, 30.0], profile=True), small_case(72.0, [45.0])]
+    path = write_lines(tmp_path, [json.dumps(c) for c in cases])
+    status, out, err = batch(capsys, ["simulate", str(path)])
+    assert (status, err) == (0, [])
+    assert [r["speed_kmh"] for r in out] == [90.0, 120.0, 72.0]
+    for case, result in zip(cases, out, strict=True):
+        assert single(tmp_path, capsys, case) == (0, result, "")
+
+
+def test_bad_lines_are_reported_in_place_and_the_others_run(tmp_path, capsys):
+    good = small_case(100.0, [10.0])
+    bad_speed = good | {"speed_kmh": -10}
+    bad_truck = good | {"vehicle": {"preset": "sprung-mass", "parameters": {"mass_kg": -5}}}
+    lines = [json.dumps(good), "{not json", json.dumps(bad_speed), json.dumps(good), json.dumps(bad_truck)]
+    status, out, err = batch(capsys, ["simulate", str(write_lines(tmp_path, lines))])
+    assert status == 1
+    assert len(out) == 5
+    _, expected, _ = single(tmp_path, capsys, good)
+    assert out[0] == out[3] == expected
+    assert out[1]["line"] == 2 and out[1]["error"].startswith("not valid JSON")
+    # the field named as the single form names it: its one stderr line, less its prefix
+    for i, case in ((2, bad_speed), (4, bad_truck)):
+        single_status, nothing, single_err = single(tmp_path, capsys, case)
+        assert (single_status, nothing) == (2, None)
+        assert out[i] == {"line": i + 1, "error": single_err.strip().removeprefix("bfd simulate: error: ")}
+    assert out[2]["error"] == "speed_kmh: Input should be greater than 0 (got -10)"
+    assert "mass_kg" in out[4]["error"]
+    assert err == [
+        f"bfd simulate: line 2: {out[1]['error']}",
+        f"bfd simulate: line 3: {out[2]['error']}",
+        f"bfd simulate: line 5: {out[4]['error']}",
+    ]
+
+
+def test_blank_lines_are_skipped_but_counted(tmp_path, capsys):
+    good = json.dumps(small_case(110.0, [10.0]))
+    lines = ["", good, "   \r", json.dumps(small_case(110.0, [-1.0])), "", good]
+    status, out, err = batch(capsys, ["simulate", str(write_lines(tmp_path, lines))])
+    assert status == 1
+    assert len(out) == 3 and out[0] == out[2] and "results" in out[0]
+    assert out[1]["line"] == 4 and out[1]["error"].startswith("damping_kns_m.0")
+    assert len(err) == 1 and err[0].startswith("bfd simulate: line 4: damping_kns_m.0")
+
+
+def test_dash_reads_json_lines_from_stdin(tmp_path, capsys, monkeypatch):
+    import io
+
+    cases = [small_case(95.0, [10.0]), small_case(105.0, [20.0])]
+    data = "\n".join(json.dumps(c) for c in cases).encode()  # no newline after the last line
+    monkeypatch.setattr("sys.stdin", io.TextIOWrapper(io.BytesIO(data), encoding="utf-8"))
+    status, out, err = batch(capsys, ["simulate", "-"])
+    assert (status, err) == (0, [])
+    assert out == [single(tmp_path, capsys, c)[1] for c in cases]
+
+
+def test_each_result_is_written_before_the_next_line_is_read(tmp_path):
+    import io
+
+    from app.cli import simulate_lines
+
+    out, err = io.StringIO(), io.StringIO()
+    seen = []
+
+    def lines():
+        for speed in (90.0, 100.0, 110.0):
+            seen.append(out.getvalue().count("\n"))  # results written before this line is read
+            yield json.dumps(small_case(speed, [10.0])).encode() + b"\n"
+        seen.append(out.getvalue().count("\n"))
+
+    assert simulate_lines(lines(), out, err) == 0
+    assert seen == [0, 1, 2, 3]
+
+
+def test_unreadable_jsonl_is_one_error(tmp_path, capsys):
+    status, out, err = batch(capsys, ["simulate", str(tmp_path / "missing.jsonl")])
+    assert (status, out) == (2, [])
+    assert len(err) == 1 and "missing.jsonl: cannot read" in err[0]
+
+
+def test_console_script_streams_stdin(tmp_path):
+    lines = [json.dumps(small_case(120.0, [10.0])), "[1, 2", json.dumps(small_case(90.0, [10.0]))]
+    done = subprocess.run(
+        [BFD, "simulate", "-"],
+        input="\n".join(lines) + "\n",
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert done.returncode == 1
+    out = [json.loads(line) for line in done.stdout.splitlines()]
+    assert [r.get("speed_kmh") for r in out] == [120.0, None, 90.0]
+    assert out[1]["line"] == 2 and "not valid JSON" in out[1]["error"]
+    assert done.stderr.startswith("bfd simulate: line 2: not valid JSON")
