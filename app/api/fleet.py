@@ -1,4 +1,4 @@
-"""/v1/optimal-damping: a truck's upcoming bridges in one call (issue 15).  Each item is answered as
+"""/v1/optimal-damping: a truck's upcoming bridges in one call.  Each item is answered as
 the single call answers it (`app.api.compute.answer_one`), one after another in this request, so
 a batch costs its items and one request's overhead; an item that fails is that item's error, with
 the status and body the single call would have given, never the batch's."""

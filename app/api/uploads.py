@@ -1,5 +1,5 @@
 """The body of a file upload (a profile, an inventory): raw with its Content-Type, or as the one
-file part of a multipart/form-data body, which generated clients send (issue 15: a client
+file part of a multipart/form-data body, which generated clients send (a client
 generated from /openapi.json cannot send a text/csv body).  The part's format comes from its
 own Content-Type, or from its file name's extension when that type is generic."""
 

@@ -1,4 +1,4 @@
-"""Bridge inventory files (issue 15): CSV with one bridge a row, or GeoJSON with a Feature per
+"""Bridge inventory files: CSV with one bridge a row, or GeoJSON with a Feature per
 bridge, read into plain field dicts for `app.service.imports` to validate.  Input, not physics: each
 record keeps its number (a CSV row counts from 1 after the header; a feature from 1), and a value
 that cannot be read is that record's error, named by its field, so every error of a file is

@@ -1,4 +1,4 @@
-"""Where bridges are: great-circle distances and the corridor ahead of a truck (issue 15).
+"""Where bridges are: great-circle distances and the corridor ahead of a truck.
 
 Pure numerics on WGS84 degrees, with the Earth as a sphere of the mean radius: over the 10 km of
 a corridor the sphere's distances differ from the ellipsoid's by at most 0.5 %, and the corridor's

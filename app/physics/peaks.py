@@ -3,7 +3,7 @@ can hold the DAE, and the DAE at a set of damping weights.
 
 Each is a handful of numpy operations on arrays of a few hundred numbers, where numpy's cost is
 its calls (a few microseconds each), not the arithmetic: together they were about half of a
-sent profile's query after its reads (a throwaway stage timing, issue 14).  The rules are stated in
+sent profile's query after its reads (a throwaway stage timing).  The rules are stated in
 `app.physics.dae` (`peak_rows`, `_rows_that_count`, `dae_curve`); these functions are their only
 implementation.
 """

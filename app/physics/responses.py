@@ -94,7 +94,7 @@ class QueryError(ResponseError):
 class ResponseGrid:
     """What a response set covers, and how finely: the choices, not the computed numbers.
 
-    The defaults are the issue's range (60-120 km/h, 5-45 kNs/m, 50 m approach) at the resolution
+    The defaults are the required range (60-120 km/h, 5-45 kNs/m, 50 m approach) at the resolution
     measured in benchmarks/README.md to meet its accuracy targets.
     """
 

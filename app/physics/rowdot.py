@@ -14,7 +14,7 @@ Each row's sum runs in float32, as the BLAS products it replaces did; the weight
 nodes in float64, as before.
 
 Why compiled: numpy has no product of int16 by float32; ``np.matmul(q, z, dtype=float32)``
-converts the rows in a buffer first, and on the 2-core machine of issue 14 it read int16 rows at
+converts the rows in a buffer first, and on the benchmarks' 2-core machine it read int16 rows at
 about the speed it read float32 ones, so storing the rows as int16 halved the bytes but not the
 time.  This loop converts in registers; `benchmarks/rowdot_kernels.py` prints each against what
 it replaced.
@@ -128,7 +128,7 @@ def add_stencil_rows(
     """`add_rows` for the four blocks of a speed stencil at once: ``out[p, k] += sum over n of
     weights[n] * (rows[n][r_k, p] @ z[n, p])``, z (4, P, columns) float32.  One loop reads the
     four blocks row by row in turn: four streams of memory in flight instead of one, measured
-    1.3x faster than four `add_rows` on rows no cache holds (benchmarks/README.md, issue 14),
+    1.3x faster than four `add_rows` on rows no cache holds (benchmarks/README.md, "Cost of a request"),
     with the same sums (`_dot`).  Pad a shorter stencil with a repeated block of weight 0."""
     if len(rows) != 4:
         raise ValueError(f"a stencil has four blocks' rows, got {len(rows)}")

@@ -22,7 +22,7 @@ REFINE_XTOL_KNS_M = 0.05
 # bounded Brent between two sweep points 5 kNs/m apart to 0.05 kNs/m: about a dozen single runs
 REFINE_RUNS = 12
 # the DAE's minimiser and this either side ride along with the sweep's batched run: the DAE is
-# within 1.5e-3 of the DAF and its choice within 2.1e-4 (benchmarks/README.md, issue 3)
+# within 1.5e-3 of the DAF and its choice within 2.1e-4 (benchmarks/README.md, "DAE engine")
 BRACKET_KNS_M = 0.25
 # a step on the rigid approach (one small matrix product) against one on the deck (its own
 # transition map): measured 1/40 or less

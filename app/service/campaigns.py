@@ -1,4 +1,4 @@
-"""Campaigns (issue 15): a bulk precompute over bridges and vehicles.  One job per bridge and
+"""Campaigns: a bulk precompute over bridges and vehicles.  One job per bridge and
 vehicle, as `POST /v1/bridges/{id}/precompute` would queue it (an existing job for the same set
 is reused), grouped under one id whose state and progress sum up its jobs'.  The jobs are the
 worker's as any other: a campaign adds no engine of its own."""

@@ -1,4 +1,4 @@
-"""Bulk import of a bridge inventory (issue 15): every record validated first, as `POST
+"""Bulk import of a bridge inventory: every record validated first, as `POST
 /v1/bridges` validates one bridge, every error reported with its row or feature number; nothing
 stored unless all pass (or, ``partial``, the valid ones); a record whose ``external_id`` is
 already a bridge's updates that bridge instead of adding another.

@@ -1,4 +1,4 @@
-"""Bridges by place (issue 15): a bridge's location, and the bridges ahead of a truck.  Service
+"""Bridges by place: a bridge's location, and the bridges ahead of a truck.  Service
 functions (keyword-only session; the caller's unit of work commits); the geometry is
 `app.formats.geo`'s."""
 

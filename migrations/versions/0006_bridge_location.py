@@ -1,4 +1,4 @@
-"""bridges: the owner's inventory number (external_id, unique) and the deck's ends (issue 15)
+"""bridges: the owner's inventory number (external_id, unique) and the deck's ends
 
 Revision ID: 0006
 Revises: 0005

@@ -1,4 +1,4 @@
-"""campaigns: bulk precomputes, one job per bridge and vehicle, grouped (issue 15)
+"""campaigns: bulk precomputes, one job per bridge and vehicle, grouped
 
 Revision ID: 0007
 Revises: 0006
