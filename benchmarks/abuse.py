@@ -1,4 +1,4 @@
-"""Floods (issue 10, items 2 and 3) against a real server on loopback:
+"""Floods against a real server on loopback:
 `.venv/bin/python benchmarks/abuse.py [--workers 2] [--seconds 20]`.
 
 Needs `wrk` and benchmarks/.cache/default-set.bfdrs (benchmarks/dae_engine.py writes it).  Builds a
@@ -12,7 +12,7 @@ offering ~50 requests/s) and /healthz:
 3. while 4 clients without a key send 30 MiB bodies of nested JSON in a loop.
 
 and the API processes' resident memory (the server and its children) before and after each flood.
-The issue's goals: under the verify flood, the other key's p99 within 3x its unloaded value;
+The goals: under the verify flood, the other key's p99 within 3x its unloaded value;
 under the body flood, /healthz and the query p99 under 200 ms and memory flat.
 """
 

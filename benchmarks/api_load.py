@@ -1,4 +1,4 @@
-"""HTTP figures (issue 4) with a real server on loopback: `.venv/bin/python benchmarks/api_load.py`.
+"""HTTP figures with a real server on loopback: `.venv/bin/python benchmarks/api_load.py`.
 
 Needs `wrk` (Debian: `apt-get install wrk`).  Builds a database (SQLite by default, or
 `--database-url`) with the paper's bridge, a class-B profile and the default response set, taken from

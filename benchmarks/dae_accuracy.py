@@ -1,4 +1,4 @@
-"""DAE accuracy against full simulations (issue 3): `.venv/bin/python benchmarks/dae_accuracy.py [SET]`.
+"""DAE accuracy against full simulations: `.venv/bin/python benchmarks/dae_accuracy.py [SET]`.
 
 SET is a response-set file (as written by benchmarks/dae_engine.py); without it the default set
 is computed first (about a minute).  Cases: fresh seeds (never used in tuning: 5000+) of ISO 8608

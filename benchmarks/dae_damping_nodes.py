@@ -1,4 +1,4 @@
-"""Damping nodes: how many, in which variable (issue 3): `.venv/bin/python benchmarks/dae_damping_nodes.py`.
+"""Damping nodes: how many, in which variable: `.venv/bin/python benchmarks/dae_damping_nodes.py`.
 
 For four roads (ISO A, C, D and G_d(n0) = 64e-6 m^3) at 61, 90 and 118 km/h, full simulations at
 41 dampings over 5-45 kNs/m are compared with the polynomial interpolation of full simulations at

@@ -1,4 +1,4 @@
-"""DAE-engine cost (issue 3): `.venv/bin/python benchmarks/dae_engine.py [--grid KEY=VALUE ...]`.
+"""DAE-engine cost: `.venv/bin/python benchmarks/dae_engine.py [--grid KEY=VALUE ...]`.
 
 Prints, for the default response set of the paper's bridge and truck (or the grid given):
 

@@ -1,4 +1,4 @@
-"""Would a low-rank form of the coarse rows let a sent profile's query read fewer bytes (issue 14)?
+"""Would a low-rank form of the coarse rows let a sent profile's query read fewer bytes?
 
 Each block's coarse rows A (dampings x coarse rows x columns) are written as A V V^T + R, with V
 the first r right singular vectors of coarse rows from every third block (one basis for the set),

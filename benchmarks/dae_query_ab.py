@@ -1,10 +1,10 @@
-"""A sent profile's in-process query, this checkout against another, in one run (issue 14, items 1
-and 4): `.venv/bin/python benchmarks/dae_query_ab.py --against /tmp/old [SET]`.
+"""A sent profile's in-process query, this checkout against another, in one run:
+`.venv/bin/python benchmarks/dae_query_ab.py --against /tmp/old [SET]`.
 
 ``/tmp/old`` is a work tree of the other revision (``git worktree add /tmp/old 0166933``); its code
 runs in a child process under this checkout's Python (``PYTHONPATH=/tmp/old``), this checkout's in
 two more, and they take turns on the same machine (``--other-mapped``: the other revision's side maps
-block files too, for one that has the block store, issue 13 on).  The set (default
+block files too, for a revision that has the block store).  The set (default
 benchmarks/.cache/default-set.bfdrs, written by dae_engine.py) is stored with the int16 codec, the
 product's, and each side holds it as its own code's service did, in a process that holds nothing
 else: the other revision decoded whole (`decode_set`), this one as the block store maps it
@@ -169,7 +169,7 @@ def main() -> None:
     parser.add_argument(
         "--other-mapped",
         action="store_true",
-        help="the other revision maps block files too (one with the block store: issue 13 on)",
+        help="the other revision maps block files too (a revision with the block store)",
     )
     args = parser.parse_args()
     from app.physics.dae import dae_curve

@@ -1,4 +1,4 @@
-"""Which rows a set keeps and a query reads (issue 3): `.venv/bin/python benchmarks/dae_rows.py [SET]`.
+"""Which rows a set keeps and a query reads: `.venv/bin/python benchmarks/dae_rows.py [SET]`.
 
 1. Full simulations on 24 roads (ISO A-D, 32e-6 and 64e-6 m^3) at 60, 75, 90 and 120 km/h and
    three dampings: how much the maximum moment changes when only every k-th time step is kept

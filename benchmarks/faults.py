@@ -1,4 +1,4 @@
-"""Faults (issue "Hardening"), each injected for real, with figures: `.venv/bin/python benchmarks/faults.py`.
+"""Faults, each injected for real, with figures: `.venv/bin/python benchmarks/faults.py`.
 
 Options: `--seconds N` (length of the API fault's load, default 60), `--only {worker,api,postgres}`, and
 `--postgres` to add the database fault.  That one STOPS the machine's PostgreSQL server for about 5 s

@@ -1,4 +1,4 @@
-"""The fleet and network API's timings (issue 15): `.venv/bin/python benchmarks/fleet.py`.
+"""The fleet and network API's timings: `.venv/bin/python benchmarks/fleet.py`.
 
 Bridges ahead on 10,000 bridges, on SQLite and on PostgreSQL (BFD_TEST_POSTGRES_URL's server, a
 fresh database dropped afterwards): 200 straight roads across the Netherlands' box (50.8-53.5 N,

@@ -1,4 +1,4 @@
-"""The road-network benchmark (issue 13): `.venv/bin/python benchmarks/network.py`.
+"""The road-network benchmark: `.venv/bin/python benchmarks/network.py`.
 
 200 bridges on PostgreSQL, each with its own rows: a bridge, a class-B profile of its own (seeded
 by its number) and a complete response set for the paper's truck over the bridge's speed band

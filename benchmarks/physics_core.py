@@ -1,4 +1,4 @@
-"""Physics-core benchmark (issue 2): run with `make bench` or `.venv/bin/python benchmarks/physics_core.py`.
+"""Physics-core benchmark: run with `make bench` or `.venv/bin/python benchmarks/physics_core.py`.
 
 Prints wall time (median of repeats, after one warm-up) and peak traced memory (tracemalloc, which
 sees numpy's buffers) for: one full crossing, the batched responses to 600 unit ramps for one and

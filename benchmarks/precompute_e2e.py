@@ -1,4 +1,4 @@
-"""Precompute end to end through the worker (issue 4): `.venv/bin/python benchmarks/precompute_e2e.py`.
+"""Precompute end to end through the worker: `.venv/bin/python benchmarks/precompute_e2e.py`.
 
 For 1 and 2 Dask worker processes (a LocalCluster, as `bfd worker` starts by default): a fresh
 SQLite database with the paper's bridge, the default precompute queued through the service

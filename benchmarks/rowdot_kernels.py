@@ -1,11 +1,11 @@
-"""The query's row sums, kernel by kernel (issue 14): `.venv/bin/python benchmarks/rowdot_kernels.py`.
+"""The query's row sums, kernel by kernel: `.venv/bin/python benchmarks/rowdot_kernels.py`.
 
 On synthetic blocks of the default grid's shapes (7 damping nodes, 204 coarse rows, 221 columns,
 500 reached ramps x 16 entry states), 400 of them (1.2 GB, far more than any cache) so that
 every read comes from memory, as a query's does on a network of bridges; medians of 400 calls on
 random blocks.  Prints, per speed node or per stencil of four:
 
-* the coarse rows: numpy's float32 product (what the issue-12 code did), numpy on the int16 rows
+* the coarse rows: numpy's float32 product (what the code of 0166933 did), numpy on the int16 rows
   (``np.matmul(q, z, dtype=float32)``: it converts the rows first), the compiled loop on int16
   rows damping-major and row-major, four blocks one after another and in one loop;
 * a query's fine rows (16 runs of 5 rows), damping-major against row-major;
@@ -104,7 +104,7 @@ def main() -> None:
 
     table = {
         "coarse rows of one block (7 x 204 x 221)": [
-            ("numpy float32 product (issue-12 code)", lambda i: np.matmul(as_float[i], zf)),
+            ("numpy float32 product (0166933 code)", lambda i: np.matmul(as_float[i], zf)),
             (
                 "numpy on int16, dtype=float32",
                 lambda i: np.matmul(by_damping[i][:, :N_COARSE], zf, dtype=np.float32),

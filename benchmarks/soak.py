@@ -1,9 +1,9 @@
-"""Soak test (issue 5) with a real server on loopback: `.venv/bin/python benchmarks/soak.py`.
+"""Soak test with a real server on loopback: `.venv/bin/python benchmarks/soak.py`.
 
 Needs `wrk` (Debian: `apt-get install wrk`) and benchmarks/.cache/default-set.bfdrs (written by
 benchmarks/dae_engine.py).  Builds the same database as benchmarks/api_load.py (paper bridge, class-B
 profile, default response set through store_block), starts `bfd serve --workers N`, warms every worker
-process up, then holds the load of issue 4 for 10 minutes: wrk with 16 connections that together offer
+process up, then holds a steady load for 10 minutes: wrk with 16 connections that together offer
 about 300 requests/s of optimal-damping at random speeds over 60-120 km/h.  It measures:
 
 * wrk's figures for the whole run: requests made, requests/s, p50/p99 latency, non-2xx responses and

@@ -1,4 +1,4 @@
-"""Verify's cost and answers, the bounded search against the DAE's bracket (issue 14), in one run:
+"""Verify's cost and answers, the bounded search against the DAE's bracket, in one run:
 `.venv/bin/python benchmarks/verify_speed.py [--cases N]`.
 
 On the paper's bridge and truck with the default set (benchmarks/.cache/default-set.bfdrs, written
