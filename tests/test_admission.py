@@ -1,4 +1,4 @@
-"""Compute admission (issue 10, item 3): a bounded queue per lane, served round-robin between keys,
+"""Compute admission: a bounded queue per lane, served round-robin between keys,
 a deadline on the wait, one verify per key, and work dropped when its client has gone."""
 
 import asyncio

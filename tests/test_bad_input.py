@@ -1,5 +1,5 @@
-"""Bad input (issue 5): schemathesis against a live server's /openapi.json, hypothesis on the
-profile parsers through the API, and the issue's named cases, each a clear 4xx that names what is
+"""Bad input: schemathesis against a live server's /openapi.json, hypothesis on the
+profile parsers through the API, and a list of named bad inputs, each a clear 4xx that names what is
 wrong and leaves the database exactly as it was."""
 
 import itertools

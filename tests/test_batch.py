@@ -1,4 +1,4 @@
-"""A truck's upcoming bridges in one call (issue 15): POST /v1/optimal-damping answers each item as
+"""A truck's upcoming bridges in one call: POST /v1/optimal-damping answers each item as
 the single call would (its result, or its status and error body), in order; a bad item is that
 item's error, a malformed request the request's."""
 

@@ -1,4 +1,4 @@
-"""What the console reads (issue 16), in-process on SQLite and PostgreSQL: bridges searched by name,
+"""What the console reads, in-process on SQLite and PostgreSQL: bridges searched by name,
 a bridge's profile versions and their samples, its response sets with what is stored of them and
 their jobs, and the role of the key a request carries."""
 

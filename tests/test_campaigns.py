@@ -1,4 +1,4 @@
-"""Campaigns (issue 15): a bulk precompute queues one job per bridge and vehicle (reusing existing
+"""Campaigns: a bulk precompute queues one job per bridge and vehicle (reusing existing
 ones), checks every id first, and sums its jobs up; the worker runs them as any other job."""
 
 from __future__ import annotations

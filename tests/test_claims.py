@@ -1,4 +1,4 @@
-"""Job claims and block stores that race (issue 11), on SQLite and PostgreSQL.
+"""Job claims and block stores that race, on SQLite and PostgreSQL.
 
 Claimers are held behind a barrier right after their candidate SELECT, so every one of them has
 looked before any of them takes: the interleaving the guards exist for happens on every run, not

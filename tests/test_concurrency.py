@@ -1,4 +1,4 @@
-"""Concurrency (issue 5), on a live server: clients query while the bridge's profile is replaced
+"""Concurrency, on a live server: clients query while the bridge's profile is replaced
 and a wider precompute of the same bridge and vehicle completes; every answer is recomputed
 offline from the profile version and the set it names, so an answer mixing two versions or a
 half-finished set would not match.  Admins racing to start one precompute get one job.

@@ -1,4 +1,4 @@
-"""The admin console (issue 16) in a real browser: Debian's Chromium driven by Playwright, against a
+"""The admin console in a real browser: Debian's Chromium driven by Playwright, against a
 live `bfd serve` and `bfd worker` over the seeded paper bridge, found by the accessible names a
 person with a screen reader would use.  Each step writes a screenshot under test-output/console/
 (BFD_TEST_OUTPUT moves it).  SQLite only: the browser drives the API that the other tests check on

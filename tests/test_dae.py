@@ -108,7 +108,7 @@ def test_dae_equals_full_simulation_at_nodes(small_set, truck, paper_bridge):
 
 
 def test_dae_between_speed_and_damping_nodes(small_set, truck, paper_bridge):
-    """Off the grid the DAE is interpolated: within the issue's 3e-3 of the full simulation."""
+    """Off the grid the DAE is interpolated: within the accuracy target, 3e-3, of the full simulation."""
     profile = with_pothole(_road(4, "C"), -2.0, 0.6, 0.02)
     dampings = np.array([6.3, 10.0, 17.7, 31.0, 44.2])
     for v in (80.4, 81.5, 83.7):

@@ -1,4 +1,4 @@
-"""The real cluster (issue 15 item 6): `dask scheduler` and two `dask worker` processes from the
+"""The real cluster: `dask scheduler` and two `dask worker` processes from the
 installed package, on loopback; `bfd worker` pointed at them with BFD_DASK_SCHEDULER runs a small
 campaign; one Dask worker is killed with SIGKILL once blocks are being stored; every job still
 finishes, with blocks byte-identical to a direct computation (what a LocalCluster stores,

@@ -1,6 +1,6 @@
 """docker-compose.yml and the Dockerfile, without a Docker engine: every service's command exists in
 the installed package (a `bfd` subcommand that parses, or a console script of a dependency), every
-path the Dockerfile copies exists, and the services the issue names are there."""
+path the Dockerfile copies exists, and the services of the deployment are there."""
 
 import re
 import subprocess
@@ -19,7 +19,7 @@ def _scripts() -> set[str]:
     return {ep.name for ep in entry_points(group="console_scripts")}
 
 
-def test_the_services_the_issue_names():
+def test_compose_has_the_services_of_the_deployment():
     services = COMPOSE["services"]
     assert {"db", "migrate", "api", "scheduler", "dask-worker", "runner"} <= set(services)
     assert services["runner"]["environment"]["BFD_DASK_SCHEDULER"] == "tcp://scheduler:8786"

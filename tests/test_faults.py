@@ -1,4 +1,4 @@
-"""Faults (issue 5), each injected for real: `kill -9` of a worker in the middle of a job, the API
+"""Faults, each injected for real: `kill -9` of a worker in the middle of a job, the API
 killed and restarted under load, the database cut off (PostgreSQL, behind a TCP proxy the test
 controls) and a stored response set corrupted.  Nothing acknowledged is lost; errors are seen only
 while something is down; a corrupted set is refused, withdrawn and never used."""

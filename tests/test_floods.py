@@ -1,4 +1,4 @@
-"""Floods against a live server (issue 10, items 2 and 3): clients without a key sending 30 MiB
+"""Floods against a live server: clients without a key sending 30 MiB
 bodies in a loop, and a key flooding verify, must not stop /healthz or another key's queries.
 The latency bound (200 ms at p99) is far above the unloaded figures (a few ms) so a slow machine
 passes; the behaviour it guards against took seconds per request (a body parsed before the key

@@ -1,4 +1,4 @@
-"""The gate (issue 10, item 2): a request is authenticated, rate-limited and held to its route's
+"""The gate: a request is authenticated, rate-limited and held to its route's
 body limit from its headers alone, before a byte of its body is read.  Called as raw ASGI, so the
 test sees exactly how often the app asked for the body."""
 

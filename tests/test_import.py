@@ -1,4 +1,4 @@
-"""Bulk import of a bridge inventory (issue 15): CSV rows and GeoJSON features validated first,
+"""Bulk import of a bridge inventory: CSV rows and GeoJSON features validated first,
 every error with its number, nothing stored unless all pass (or the valid ones with partial=true),
 re-imports updating by external_id, and a bridge with response sets keeping its physics."""
 
@@ -321,7 +321,7 @@ def test_an_import_with_many_errors_lists_the_first_100_and_counts_all(api):
 
 
 def test_an_inventory_with_thousands_of_unknown_properties_answers_a_small_body(api):
-    """The issue's shape, smaller: 2,000 features of 300 unknown properties each."""
+    """Many unknown properties, scaled down: 2,000 features of 300 unknown properties each."""
     junk = {f"p{i:03d}": i for i in range(300)}
     features = [_feature(k, **junk) for k in range(2000)]
     r = send(api, json.dumps({"type": "FeatureCollection", "features": features}), "application/geo+json")

@@ -1,4 +1,4 @@
-"""API keys (issue 10, item 5): listed without the key or its hash, revoked (401 at once in the
+"""API keys: listed without the key or its hash, revoked (401 at once in the
 revoking process, within the key cache's lifetime in every other), given an expiry; only the
 environment's admin key makes admin-role keys, and rotating it revokes them."""
 

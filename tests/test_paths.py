@@ -1,4 +1,4 @@
-"""Paths no test ran before (issue 11): every 409 body sent as is and then a 200; corrupted blocks
+"""Paths no test ran before: every 409 body sent as is and then a 200; corrupted blocks
 seen by a second API process that has the set cached and by a worker resuming a job (the stored
 SHA-256 is read); verify with no covering set; cache eviction under BFD_CACHE_BYTES; the accepted
 values of passive_damping_kns_m; every profile limit through every format.

@@ -1,4 +1,4 @@
-"""Bridges with a place (issue 15): an inventory number and the deck's ends, validated; the bridges
+"""Bridges with a place: an inventory number and the deck's ends, validated; the bridges
 ahead of a truck, against decks placed by an independent construction (the spherical
 destination-point formula, not the code's projection)."""
 

@@ -1,4 +1,4 @@
-"""The server's protocol and the gate against slow and oversized clients (issue 10, review): a
+"""The server's protocol and the gate against slow and oversized clients: a
 head over 16 KiB is refused, a head or a body that does not arrive in time ends the connection
 (408 for a body), open connections are capped per process, and one key may have only so many
 requests in progress.  A live `bfd serve` with short limits."""

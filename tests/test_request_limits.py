@@ -1,4 +1,4 @@
-"""Issue 10, items 4 and 6: small requests that asked for unbounded work, and the smaller holes.
+"""Small requests that asked for unbounded work, and the smaller holes.
 
 Listing bridges selects no profile samples; profile uploads are bounded in samples before anything
 is allocated, in every format, and share one elevation rule; a precompute request is estimated
@@ -37,7 +37,7 @@ from app.store.tables import Job, ProfileRow
 from workers.runner import run
 from workers.tasks import compute_block_bytes
 
-ADMIN = "admin-key-for-issue-10-tests-0123"
+ADMIN = "admin-key-for-request-limit-tests"
 TRUCK = "harris2007-5axle"
 PAPER = {"name": "paper", "span_m": 10.0, "first_frequency_hz": 10.0, "mass_per_length_kg_m": 17125.0}
 SMALL_GRID = ResponseGrid(speed_min_kmh=80.0, speed_max_kmh=82.0, n_speeds=3, n_dampings=3, approach_m=10.0)
@@ -165,7 +165,7 @@ def _erd(values_mm: list[float], n_records: int | None = None) -> str:
 
 
 def test_every_upload_format_is_bounded_and_named_over_the_api(api):
-    assert (len(PETABYTES_CSV.encode()), len(TEN_MILLION_CSV.encode())) == (31, 27)  # as the issue has them
+    assert (len(PETABYTES_CSV.encode()), len(TEN_MILLION_CSV.encode())) == (31, 27)  # as said above
     bridge_id = _bridge(api)
     put = f"/v1/bridges/{bridge_id}/profile"
     csv = {**admin(), "content-type": "text/csv"}

@@ -1,4 +1,4 @@
-"""No secret in git (issue 10, item 1): no tracked file holds anything shaped like a BFD key, the
+"""No secret in git: no tracked file holds anything shaped like a BFD key, the
 key published in commit ac22b3a is refused everywhere, and `bfd up` makes its key file 0600 and
 refuses one that git tracks, that others can read or that holds a burned key."""
 

@@ -1,4 +1,4 @@
-"""Security (issue 5): hashed keys compared in constant time and never logged, client keys kept
+"""Security: hashed keys compared in constant time and never logged, client keys kept
 off admin endpoints, a per-key rate limit, a body size limit, CORS off unless configured, and no
 start in production without an admin key."""
 

@@ -1,4 +1,4 @@
-"""File uploads as multipart/form-data (issue 15 item 7): a profile or an inventory sent as the one
+"""File uploads as multipart/form-data: a profile or an inventory sent as the one
 file part of a form, its format from the part's Content-Type or its file name, stored exactly as
 the raw upload of the same bytes is."""
 

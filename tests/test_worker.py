@@ -254,7 +254,7 @@ def test_a_failing_block_is_retried_then_fails_the_job(db_url, client, expected)
     run(_settings(db_url, block_retries=2), client=client, until_idle=True, compute=broken)
     state, _, error, blocks, _ = _stored(db_url, job_id)
     assert state == "failed"
-    # clients see which block failed and how often it was tried, not the exception's text (issue 10)
+    # clients see which block failed and how often it was tried, not the exception's text
     assert "block 3 of 3 failed after 3 attempts" in error and "solver blew up" not in error
     assert sorted(CALLS) == [0, 1, 2, 2, 2]  # the first try and two retries of block 2, the others once
     assert blocks == expected[:2]  # what finished before the failure is kept, byte for byte
