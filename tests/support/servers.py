@@ -1,6 +1,8 @@
 """A live server: ``bfd serve`` in its own process on loopback, and waiting for state, not for time."""
 
+import itertools
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -19,11 +21,27 @@ T = TypeVar("T")
 LIVE_ADMIN = "admin-key-for-live-tests-0123"
 
 
+# each pytest-xdist worker takes its ports from a range of its own, below the kernel's ephemeral
+# ports (32768-60999 here, what bind(0) and outgoing connections take): two workers asking the
+# kernel for a free port at once may be given the same one, and a server that then fails to bind
+# leaves its test talking to the other worker's server
+PORTS_PER_WORKER = 1000
+_WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
+_next_port = itertools.count(random.randrange(PORTS_PER_WORKER))
+
+
 def free_port() -> int:
-    """A TCP port on loopback that nothing listens on (now)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A TCP port on loopback that nothing listens on (now), from this test process's own range."""
+    first = 10000 + PORTS_PER_WORKER * _WORKER
+    for _ in range(PORTS_PER_WORKER):
+        port = first + next(_next_port) % PORTS_PER_WORKER
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    raise RuntimeError(f"no free port in {first}-{first + PORTS_PER_WORKER - 1}")
 
 
 def wait_until(
