@@ -199,19 +199,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     serve_cmd.add_argument("--workers", type=int, default=1, help="uvicorn worker processes (default 1)")
     args = parser.parse_args(argv)
-    from app.server import checked_settings, db_upgrade
+    # the service's settings only where a command runs the service: pydantic-settings is ~0.25 s
+    # of every `bfd simulate`'s start-up otherwise
 
     try:
         if args.command == "db":
+            from app.server import db_upgrade
+
             db_upgrade()
         elif args.command == "seed":
             from app.local import seed
+            from app.server import checked_settings, db_upgrade
 
             db_upgrade()
             bridge_id, job_id = seed(checked_settings())
             print(f"bridge {bridge_id}, precompute job {job_id}")
         elif args.command == "up":
             from app.local import KeyFileError, up
+            from app.server import checked_settings
 
             checked_settings()  # production without BFD_ADMIN_API_KEY stops here, before a key is made up
             try:
@@ -221,6 +226,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif args.command == "serve":
             serve(args.workers)
         elif args.command == "worker":
+            from app.server import checked_settings
             from workers.runner import main as worker_main
 
             worker_main(checked_settings())
