@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -12,7 +13,12 @@ from typing import IO, Any
 from pydantic import ValidationError
 
 from app.blas import one_blas_thread
-from app.errors import InputError
+from app.errors import InputError, Invalid
+from app.formats.json_input import read_json
+
+# what a shell reports for a process that SIGPIPE ended (128 + 13), as `yes | head -1` leaves it:
+# distinct from 1 (a line of a study failed) and 2 (bad input)
+CLOSED_STDOUT_STATUS = 141
 
 
 def _read_json(path: str) -> Any:
@@ -20,12 +26,12 @@ def _read_json(path: str) -> Any:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
         raise InputError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(
-            f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
-        ) from None
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: not valid UTF-8 at byte {exc.start + 1}") from None
+    try:  # the API's reader: JSON nested too deep is one error, not a RecursionError
+        return read_json(text, field=path)
+    except Invalid as exc:
+        raise InputError(str(exc)) from None
 
 
 def simulate(path: str) -> dict[str, Any]:
@@ -140,6 +146,35 @@ def simulate_batch(path: str) -> int:
         return 1 if simulate_lines(source, sys.stdout, sys.stderr) else 0
 
 
+def simulate_command(path: str) -> int:
+    """``bfd simulate PATH``, either form.  A stdout closed by its reader (``| head -1``) ends the
+    run at the next write, quietly, with `CLOSED_STDOUT_STATUS`; the cases after it are not run."""
+    try:
+        if is_batch(path):
+            return simulate_batch(path)
+        json.dump(simulate(path), sys.stdout)
+        sys.stdout.write("\n")
+        sys.stdout.flush()  # a closed stdout is met here, not in the interpreter's last flush
+        return 0
+    except BrokenPipeError:
+        _stdout_to_devnull()
+        return CLOSED_STDOUT_STATUS
+
+
+def _stdout_to_devnull() -> None:
+    """Python flushes stdout once more at exit, and what its buffer still holds would fail again
+    (``Exception ignored ... BrokenPipeError``): its descriptor goes to /dev/null instead."""
+    try:
+        fd = sys.stdout.fileno()
+    except (OSError, ValueError):  # no descriptor (a test's capture): no flush at exit to fail
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+    finally:
+        os.close(devnull)
+
+
 def serve(workers: int) -> None:
     """``bfd serve``: migrate, seed the presets, then run the API."""
     from app.server import checked_settings, db_upgrade, run_api
@@ -230,11 +265,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             from workers.runner import main as worker_main
 
             worker_main(checked_settings())
-        elif args.command == "simulate" and is_batch(args.file):
-            return simulate_batch(args.file)
         elif args.command == "simulate":
-            json.dump(simulate(args.file), sys.stdout)
-            sys.stdout.write("\n")
+            return simulate_command(args.file)
         elif args.command == "reproduce":
             reproduce(args.out, args.set, args.seeds)
     except InputError as exc:

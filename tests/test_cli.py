@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from app.formats.json_input import MAX_JSON_DEPTH
 from app.physics.beam import Bridge
 from app.physics.crossing import Crossing, ProfileRoad, simulate_crossing
 from app.physics.presets import build_vehicle
@@ -170,6 +171,71 @@ def test_unreadable_and_invalid_json(tmp_path):
     assert done.returncode != 0 and "cannot read" in done.stderr
     done = run(tmp_path, "{not json")
     assert done.returncode != 0 and "not valid JSON" in done.stderr
+
+
+@pytest.mark.parametrize(
+    ("content", "problem"),
+    [
+        (b"[" * 100_000, f"JSON nested more than {MAX_JSON_DEPTH} levels deep"),  # unterminated
+        (b"[" * 100_000 + b"]" * 100_000, f"JSON nested more than {MAX_JSON_DEPTH} levels deep"),
+        (b'{"a": ' * 100_000 + b"1" + b"}" * 100_000, f"JSON nested more than {MAX_JSON_DEPTH} levels deep"),
+        (b'{"speed_kmh": "\xff"}', "not valid UTF-8 at byte 16"),
+    ],
+)
+def test_json_nested_too_deep_or_not_utf8_is_one_error_line(tmp_path, capsys, content, problem):
+    from app.cli import main
+
+    path = tmp_path / "in.json"
+    path.write_bytes(content)
+    status = main(["simulate", str(path)])
+    done = capsys.readouterr()
+    assert (status, done.out) == (2, "")
+    assert done.err == f"bfd simulate: error: {path}: {problem}" + (
+        " (arrays and objects within each other)\n" if "nested" in problem else "\n"
+    )
+
+
+def test_a_closed_stdout_ends_a_study_quietly(tmp_path):
+    """`bfd simulate cases.jsonl | head -1`: the reader takes the first result and closes the pipe;
+    the next result's write meets the closed pipe.  Fed on stdin so that the second case arrives
+    only after the pipe is closed."""
+    case = (json.dumps(small_case(90.0, [10.0])) + "\n").encode()
+    proc = subprocess.Popen(
+        [BFD, "simulate", "-"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        cwd=tmp_path,
+    )
+    assert proc.stdin is not None and proc.stdout is not None and proc.stderr is not None
+    proc.stdin.write(case)
+    proc.stdin.flush()
+    first = proc.stdout.readline()
+    proc.stdout.close()
+    proc.stdin.write(case * 3)
+    proc.stdin.close()
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 141
+    assert err == b""  # no traceback, no "Exception ignored" at the interpreter's exit
+    assert json.loads(first)["speed_kmh"] == 90.0
+
+
+def test_a_closed_stdout_ends_the_single_form_quietly(tmp_path):
+    """`bfd simulate case.json | head -c 0`: the one result is written to a closed pipe.  The input
+    is /dev/stdin, sent after the pipe is closed, so the write comes after the close."""
+    proc = subprocess.Popen(
+        [BFD, "simulate", "/dev/stdin"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        cwd=tmp_path,
+    )
+    assert proc.stdin is not None and proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    proc.stdin.write(json.dumps(small_case(90.0, [10.0])).encode())
+    proc.stdin.close()
+    err = proc.stderr.read()
+    assert (proc.wait(timeout=120), err) == (141, b"")
 
 
 # ---- JSON Lines: one case a line, in this process ----
