@@ -81,6 +81,9 @@ class Settings(BaseSettings):
     verify_queue: int = Field(default=8, ge=1, le=10_000)
     # full simulations run in this many low-priority processes per API process
     verify_processes: int = Field(default=1, ge=1, le=64)
+    # how much lower than the API's the pool processes' priority is (nice(2) increment): they
+    # take only the CPU that queries leave
+    pool_niceness: int = Field(default=10, ge=0, le=19)
     # a verify estimated to take longer than this (on 2 cores) is refused with 422
     verify_max_s: float = Field(default=20.0, gt=0, le=3600)
     # a request's head must arrive within this long (app.api.protocol); open connections per

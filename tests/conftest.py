@@ -1,5 +1,7 @@
 """The tests' fixtures, built on tests/support (which the tests and the benchmarks import)."""
 
+import os
+
 from app.blas import one_blas_thread
 from tests.support.environment import drop_service_settings
 
@@ -7,8 +9,10 @@ one_blas_thread()  # before numpy loads
 # the settings come from the tests alone; their own knobs (BFD_TEST_*, read in
 # tests/support/databases.py) stay
 drop_service_settings()
-
-import os  # noqa: E402
+# the pool processes of the tests' servers at the tests' own priority: with the suite's workers
+# running at once, a process ten steps lower waits behind all of them (an outline test took 50 s
+# instead of 2 under four workers); tests/test_pool.py checks the production default, 10
+os.environ["BFD_POOL_NICENESS"] = "0"
 
 import pytest  # noqa: E402
 

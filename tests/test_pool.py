@@ -10,6 +10,7 @@ import pytest
 
 from app.api.bridges import PARSE_IN_PROCESS_BYTES
 from app.api.errors import status_of
+from app.settings import Settings
 from tests.support.databases import migrated
 from tests.support.servers import LIVE_ADMIN, LiveServer
 
@@ -39,7 +40,9 @@ def _alive(pid: int) -> bool:
 @pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
 def test_pool_processes_are_niced_and_end_with_their_server(tmp_path, how):
     url = migrated(f"sqlite:///{tmp_path / 'bfd.sqlite3'}")
-    live = LiveServer(url, tmp_path / "server.log").start()
+    # the production default (the suite runs its servers' pools at its own priority: conftest.py)
+    niceness = Settings.model_fields["pool_niceness"].default
+    live = LiveServer(url, tmp_path / "server.log", BFD_POOL_NICENESS=str(niceness)).start()
     try:
         admin = {"X-API-Key": LIVE_ADMIN}
         bridge = httpx.post(
@@ -62,7 +65,10 @@ def test_pool_processes_are_niced_and_end_with_their_server(tmp_path, how):
         ]
         assert pool, "no pool process"
         for pid in pool:
-            assert os.getpriority(os.PRIO_PROCESS, pid) > os.getpriority(os.PRIO_PROCESS, live.process.pid)
+            assert niceness > 0
+            assert os.getpriority(os.PRIO_PROCESS, pid) == niceness + os.getpriority(
+                os.PRIO_PROCESS, live.process.pid
+            )
         live.stop(signal_number=how)
         deadline = time.monotonic() + 10
         while any(map(_alive, pool)):

@@ -79,9 +79,10 @@ POOL_PRELOAD = ("app.api.bridges", "app.api.bridge_records", "app.physics.verify
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
-    pool = offload_pool(settings.verify_processes, preload=POOL_PRELOAD)
+    nice = settings.pool_niceness
+    pool = offload_pool(settings.verify_processes, preload=POOL_PRELOAD, niceness=nice)
     # pages of bridges, outlines: app.api.admission
-    read_pool = offload_pool(1, kind="read", preload=POOL_PRELOAD)
+    read_pool = offload_pool(1, kind="read", preload=POOL_PRELOAD, niceness=nice)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
@@ -115,7 +116,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.lanes = lanes(settings)
     app.state.pool = pool
     app.state.read_pool = read_pool
-    app.state.parse_pool = offload_pool(1, max_tasks_per_child=1)  # uploads: a fresh process each
+    # uploads: a fresh process each
+    app.state.parse_pool = offload_pool(1, max_tasks_per_child=1, niceness=nice)
     app.state.keys = KeyCache(KEY_CACHE_S)
     app.state.rate = RateLimiter(settings.rate_limit_per_s, settings.rate_limit_burst)
     app.state.outlines = LruCache(bridge_records.OUTLINES_KEPT)

@@ -24,15 +24,14 @@ from app.errors import ServiceError
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
-NICENESS = 10
 
 
-def _start_worker(parent: int) -> None:
+def _start_worker(parent: int, niceness: int) -> None:
     """In each pool process: a lower priority, one BLAS thread, and an end when the API process
     ends, however it ends (uvicorn re-raises SIGTERM after its shutdown, so the executor's exit
     handler never runs: seen, pool processes left running after their server had gone)."""
     one_blas_thread()
-    os.nice(NICENESS)
+    os.nice(niceness)
 
     # the parent's pid comes from the parent: a pool process still starting up when its parent
     # died would read the reaper's pid from getppid() and wait for it for ever (seen)
@@ -60,9 +59,14 @@ class OffloadPool:
     process at 1.2 GB resident)."""
 
     def __init__(
-        self, processes: int, max_tasks_per_child: int | None = None, preload: tuple[str, ...] = ()
+        self,
+        processes: int,
+        max_tasks_per_child: int | None = None,
+        preload: tuple[str, ...] = (),
+        niceness: int = 10,
     ) -> None:
         self.processes = processes
+        self.niceness = niceness
         self.preload = preload
         self.max_tasks_per_child = max_tasks_per_child
         self._executor: ProcessPoolExecutor | None = None
@@ -77,7 +81,7 @@ class OffloadPool:
                     self.processes,
                     mp_context=multiprocessing.get_context("spawn"),
                     initializer=_start_worker,
-                    initargs=(os.getpid(),),
+                    initargs=(os.getpid(), self.niceness),
                     max_tasks_per_child=self.max_tasks_per_child,
                 )
                 if self.max_tasks_per_child is None:
@@ -114,7 +118,7 @@ class OffloadPool:
                 ) from None
 
 
-_pools: dict[tuple[str, int, int | None], OffloadPool] = {}
+_pools: dict[tuple[str, int, int | None, int], OffloadPool] = {}
 
 
 def offload_pool(
@@ -122,10 +126,11 @@ def offload_pool(
     max_tasks_per_child: int | None = None,
     kind: str = "work",
     preload: tuple[str, ...] = (),
+    niceness: int = 10,
 ) -> OffloadPool:
     """One pool of each kind per API process (apps made in one process, as in the tests, share it);
     ``kind`` keeps pools of the same shape apart (verify's and the reads' are each 1 process).
     ``preload`` names the modules a process imports as it starts, before its first task (the
     modules its tasks come from: the wiring names them, so this module imports none of them)."""
-    key = (kind, processes, max_tasks_per_child)
-    return _pools.setdefault(key, OffloadPool(processes, max_tasks_per_child, preload))
+    key = (kind, processes, max_tasks_per_child, niceness)
+    return _pools.setdefault(key, OffloadPool(processes, max_tasks_per_child, preload, niceness))

@@ -116,7 +116,9 @@ class LiveServer:
                 raise
         return self
 
-    def wait_healthy(self, timeout_s: float = 30.0) -> None:
+    def wait_healthy(self, timeout_s: float = 120.0) -> None:
+        """Until the server answers /healthz: a start takes 3-5 s here (three processes import the
+        service), 30 s and more with the suite's workers beside it on two cores (seen)."""
         if healthy_within(self.base, timeout_s, self.process):
             return
         if self.process is not None and self.process.poll() is not None:
