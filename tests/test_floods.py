@@ -1,8 +1,5 @@
-"""Floods against a live server: clients without a key sending 30 MiB
-bodies in a loop, and a key flooding verify, must not stop /healthz or another key's queries.
-The latency bound (200 ms at p99) is far above the unloaded figures (a few ms) so a slow machine
-passes; the behaviour it guards against took seconds per request (a body parsed before the key
-check: ~8 s of event loop for 32 MiB of nested JSON)."""
+"""Floods against a live server: clients without a key sending 30 MiB bodies in a loop, and a key
+flooding verify, must not stop /healthz or another key's queries."""
 
 import statistics
 import threading
@@ -12,7 +9,7 @@ import httpx
 import pytest
 
 from tests.support.databases import migrated
-from tests.support.floods import flood_without_key
+from tests.support.floods import flooding
 from tests.support.seeding import seed_small_set
 from tests.support.servers import LIVE_ADMIN, LiveServer, wait_until
 
@@ -34,8 +31,8 @@ def _rss_kib(pid: int) -> int:
         return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
 
 
-def _p99_ms(times: list[float]) -> float:
-    return 1000 * statistics.quantiles(times, n=100)[98]
+def _ms(times: list[float], percent: int) -> float:
+    return 1000 * statistics.quantiles(times, n=100)[percent - 1]
 
 
 def _timed(client: httpx.Client, n: int, request) -> list[float]:
@@ -49,7 +46,22 @@ def _timed(client: httpx.Client, n: int, request) -> list[float]:
     return times
 
 
+# The bound on the probes' 90th percentile, /healthz and the queries alike.  Measured on 2 cores
+# with the flood in its own process: p90 6-18 ms, both cores also busy with two other processes
+# (p99 12-25 ms); a 5x slower machine so loaded stays far below.  What it guards against stops the
+# event loop for each body: with the body read and parsed in the event loop before the key check
+# (deliberately broken, for a check of this test) the p90 was 4.9 s for /healthz and 4.1 s for the
+# queries.  Not the p50: there most probes still fell between two parses (/healthz p50 6 ms).  Not
+# the p99 or the max: one stall of the machine (another process, the test process's own garbage
+# collection) is not the server's.
+P90_BOUND_MS = 1000
+
+
 def test_clients_without_a_key_sending_30_mib_bodies_stop_nothing(server):
+    """The senders run in a process of their own, as real clients would.  As threads of the test's
+    process they competed with its probes for its GIL: making their 30 MiB bodies stalled the
+    process for up to 1.6 s on a loaded machine while a separate process probing the server at the
+    same moments saw at most 24 ms, and the test once measured p99 1228 ms that was its own."""
     live, bridge_id = server
     key = httpx.post(
         f"{live.base}/v1/api-keys", headers={"X-API-Key": LIVE_ADMIN}, json={"name": "fleet"}
@@ -60,23 +72,18 @@ def test_clients_without_a_key_sending_30_mib_bodies_stop_nothing(server):
         assert client.post(query, json=body).status_code == 200  # loaded once
         _timed(client, 20, lambda c: c.get("/healthz"))
         before = _rss_kib(live.process.pid)
-        stop, sent = threading.Event(), [0]
-        flooders = [
-            threading.Thread(target=flood_without_key, args=(live.port, query, stop, sent)) for _ in range(4)
-        ]
-        for t in flooders:
-            t.start()
-        try:
-            wait_until(lambda: sent[0] >= 4, what="the flood")
+        with flooding(live.port, query, senders=4) as flood:
+            wait_until(lambda: flood.sent >= 4, what="the flood")
             health = _timed(client, 100, lambda c: c.get("/healthz"))
             queries = _timed(client, 100, lambda c: c.post(query, json=body))
             during = _rss_kib(live.process.pid)
-        finally:
-            stop.set()
-            for t in flooders:
-                t.join(timeout=30)
-    assert sent[0] >= 20, "the flood never got going"
-    assert _p99_ms(health) < 200 and _p99_ms(queries) < 200, (_p99_ms(health), _p99_ms(queries))
+            sent = flood.sent
+    assert sent >= 20, "the flood never got going"
+    figures = {
+        name: {p: round(_ms(times, p), 1) for p in (50, 90, 99)}
+        for name, times in (("healthz", health), ("query", queries))
+    }
+    assert all(f[90] < P90_BOUND_MS for f in figures.values()), figures
     # no body was kept: 4 x 30 MiB in flight would show as 120 MiB or more
     assert during - before < 40 * 1024, (before, during)
     assert "Traceback" not in live.log()
