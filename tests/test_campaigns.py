@@ -278,7 +278,6 @@ def test_other_requests_write_and_read_while_a_large_campaign_is_queued(api, db_
     SQLite's writer throughout: the other write waited out the busy timeout (5 s) for a 503, and
     no commit ever left a campaign half queued."""
     import threading
-    import time
 
     from sqlalchemy import event, func
     from sqlalchemy.orm import Session
@@ -294,7 +293,8 @@ def test_other_requests_write_and_read_while_a_large_campaign_is_queued(api, db_
     assert r.json()["created"] == n
     reader = {"X-API-Key": api.post("/v1/api-keys", headers=H, json={"name": "reader"}).json()["key"]}
     bridge_id = api.get("/v1/bridges", headers=H, params={"limit": 1}).json()["items"][0]["id"]
-    answers: list[tuple[int, float]] = []
+    answers: list[int] = []
+    answered_meanwhile: list[bool] = []
     local = threading.local()
 
     def others() -> None:
@@ -311,8 +311,7 @@ def test_other_requests_write_and_read_while_a_large_campaign_is_queued(api, db_
             ),
             lambda: api.get(f"/v1/bridges/{bridge_id}", headers=reader),
         ):
-            t = time.perf_counter()
-            answers.append((send().status_code, time.perf_counter() - t))
+            answers.append(send().status_code)
 
     once = threading.Lock()
 
@@ -330,6 +329,7 @@ def test_other_requests_write_and_read_while_a_large_campaign_is_queued(api, db_
             thread = threading.Thread(target=others)
             thread.start()
             thread.join(30)
+            answered_meanwhile.append(not thread.is_alive())
 
     event.listen(Session, "after_commit", after_commit)
     try:
@@ -337,8 +337,10 @@ def test_other_requests_write_and_read_while_a_large_campaign_is_queued(api, db_
     finally:
         event.remove(Session, "after_commit", after_commit)
     assert r.status_code == 202 and r.json()["jobs"] == n, r.text
-    assert [status for status, _ in answers] == [201, 200], "no commit left the campaign half queued"
-    assert max(s for _, s in answers) < 2.5, answers  # the busy timeout is 5 s
+    # Not timed: the campaign waits in its own after_commit until these are answered, so a writer
+    # it held would be held throughout (the write could only end in the busy timeout's 503), and
+    # so would anything else it held that they need (they would not be answered meanwhile)
+    assert answered_meanwhile == [True] and answers == [201, 200], "no commit left the campaign half queued"
 
 
 def test_a_set_another_request_queued_while_the_campaign_was_stored_is_that_jobs(api, db_url, monkeypatch):
