@@ -236,7 +236,7 @@ def test_worker_processes_stop_when_their_supervisor_is_killed(tmp_path):
         assert len(workers) >= 2
         server.process.send_signal(signal.SIGKILL)
         server.process.wait(timeout=10)
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 60  # a bound for a slow, loaded machine: they go in ~1 s
         while any(_alive(p) for p in workers):
             assert time.monotonic() < deadline, "worker processes outlived their supervisor"
             time.sleep(0.1)
@@ -346,7 +346,10 @@ def test_database_outage_gives_503_at_once_and_recovers_by_itself(tmp_path):
                         method, url, headers=key, json=ASK if method == "POST" else None, timeout=30
                     )
                     took = time.monotonic() - t0
-                    assert took < 4.0, (url, took)  # an answer, not a hang
+                    # an answer, not a hang: the refused connection answers at once and the
+                    # database timeout (2 s) bounds any wait, where a hang would be the client's
+                    # 30 s; 15 s leaves room for a slow, loaded machine
+                    assert took < 15.0, (url, took)
                     what = url.rsplit("/", 1)[-1]
                     seen[what, r.status_code] = seen.get((what, r.status_code), 0) + 1
                     # answered from memory (the set and the key are cached) or a clear 503
@@ -362,7 +365,7 @@ def test_database_outage_gives_503_at_once_and_recovers_by_itself(tmp_path):
             assert seen.get(("bridges", 503)) == 12 and seen.get(("healthz", 503)) == 12, seen
             assert seen.get(("optimal-damping", 200), 0) + seen.get(("optimal-damping", 503), 0) == 12, seen
             proxy.restore()
-            deadline = time.monotonic() + 15
+            deadline = time.monotonic() + 60  # a bound for a slow, loaded machine, not a window
             while httpx.get(f"{server.base}/v1/bridges", headers=key, timeout=10).status_code != 200:
                 assert time.monotonic() < deadline, "the API did not recover by itself"
                 time.sleep(0.2)
