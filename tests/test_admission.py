@@ -87,7 +87,9 @@ def test_a_full_queue_is_503_and_a_key_over_its_share_is_429():
 
 def test_a_wait_past_the_deadline_is_503_and_frees_its_place():
     async def main():
-        lane = _lane(deadline_s=0.05)
+        # the wait's expiry is asyncio's; the seconds left a turn yields are read on a clock that
+        # stands still here, so they do not depend on how fast the machine runs this
+        lane = _lane(deadline_s=0.05, clock=lambda: 1000.0)
         release = asyncio.Event()
 
         async def hold():
@@ -105,7 +107,7 @@ def test_a_wait_past_the_deadline_is_503_and_frees_its_place():
         await holder
         # the slot is free again, and the expired waiter did not take it
         async with lane.turn("b") as left_s:
-            assert left_s > 0 and lane.running == 1
+            assert left_s == 0.05 and lane.running == 1
         assert lane.running == 0
 
     asyncio.run(main())

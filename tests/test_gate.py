@@ -268,6 +268,8 @@ def test_a_429_is_held_back_but_never_past_its_retry_after(db_url, client_key):
         ex = Exchange(app, "GET", "/v1/bridges", {"x-api-key": client_key}).run()
         return ex.status, time.monotonic() - t
 
+    # a lower bound first (a slower machine only adds to it); then held 10 ms where the wrong
+    # hold would be 20 s, so 5 s is far above a slow, loaded machine's request
     status, took = timed_refusal(rate_per_s=0.1, hold_s=0.3)  # Retry-After 10 s: held 0.3 s
     assert status == 429 and took >= 0.3
     status, took = timed_refusal(rate_per_s=100.0, hold_s=20.0)  # the next token in 10 ms

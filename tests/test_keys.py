@@ -106,6 +106,7 @@ def test_keys_expire(db_url):
     with api:
         made = _create(api, ttl_s=3600)
         expires = datetime.fromisoformat(made["expires_at"])
+        # 10 s for the request that made it: a slow, loaded machine takes far less
         assert timedelta(seconds=3590) < expires - datetime.now(UTC) <= timedelta(seconds=3600)
         assert _status(api, made["key"]) == 200
         # the hour passes (in the database: the clock the key's expiry is read against)

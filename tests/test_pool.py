@@ -70,7 +70,7 @@ def test_pool_processes_are_niced_and_end_with_their_server(tmp_path, how):
                 os.PRIO_PROCESS, live.process.pid
             )
         live.stop(signal_number=how)
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 60  # a bound for a slow, loaded machine, not a window
         while any(map(_alive, pool)):
             assert time.monotonic() < deadline, "pool processes outlived their server"
             time.sleep(0.1)

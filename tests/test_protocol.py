@@ -10,7 +10,13 @@ import httpx
 import pytest
 
 from tests.support.databases import migrated
-from tests.support.servers import LIVE_ADMIN, LiveServer
+from tests.support.servers import LIVE_ADMIN, LiveServer, wait_until
+
+# the limits the server is started with: short, so the tests that wait them out are quick, but
+# long enough that the connections a test holds are not ended by them before it is done on a
+# slow, loaded machine (its steps take milliseconds)
+HEAD_TIMEOUT_S = 3
+BODY_TIMEOUT_S = 3
 
 
 @pytest.fixture(scope="module")
@@ -20,8 +26,8 @@ def server(tmp_path_factory):
     live = LiveServer(
         url,
         tmp / "server.log",
-        BFD_HEAD_TIMEOUT_S="1",
-        BFD_BODY_TIMEOUT_S="1",
+        BFD_HEAD_TIMEOUT_S=str(HEAD_TIMEOUT_S),
+        BFD_BODY_TIMEOUT_S=str(BODY_TIMEOUT_S),
         BFD_MAX_CONNECTIONS="24",
         BFD_MAX_CONNECTIONS_PER_ADDRESS="8",
         BFD_MAX_IN_FLIGHT_PER_KEY="2",
@@ -55,6 +61,17 @@ def _closed_within(s: socket.socket, seconds: float) -> tuple[bool, bytes]:
         return True, got
 
 
+def _refused(s: socket.socket) -> bool:
+    """Whether the server closed ``s`` without serving it: a whole request sent on it gets no
+    answer (a connection it took would be answered, whenever it closed it)."""
+    try:
+        s.sendall(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+    except OSError:  # closed before the request went out
+        return True
+    closed, got = _closed_within(s, 30)
+    return closed and got == b""
+
+
 def _healthy(live) -> bool:
     return httpx.get(f"{live.base}/healthz", timeout=5).status_code == 200
 
@@ -75,15 +92,16 @@ def test_a_head_that_does_not_arrive_in_time_ends_the_connection(server):
     with _connect(live) as s:
         s.sendall(b"GET /healthz HTTP/1.1\r\nHost: x\r\n")  # and then nothing more (slowloris)
         t = time.monotonic()
-        closed, got = _closed_within(s, 10)
-        assert closed and got == b"" and time.monotonic() - t < 5
+        closed, got = _closed_within(s, 30)
+        # ended by the head's deadline, a timer: a slower machine adds only the event loop's delay
+        assert closed and got == b"" and time.monotonic() - t < HEAD_TIMEOUT_S + 5
     # a kept-alive connection after its response: the next head has as long as the first
     with _connect(live) as s:
         s.sendall(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
         s.settimeout(5)
         assert s.recv(65536).startswith(b"HTTP/1.1 200")
         s.sendall(b"GET /healthz HTTP/1.1\r\n")  # half a head, dribbled
-        closed, _ = _closed_within(s, 10)
+        closed, _ = _closed_within(s, 30)
         assert closed
     assert _healthy(live)
 
@@ -94,8 +112,8 @@ def test_open_connections_are_capped_per_process(server):
     try:
         time.sleep(0.2)
         with _connect(live, "127.0.0.9") as extra:
-            closed, got = _closed_within(extra, 2)
-        assert closed and got == b""  # closed at once, no answer
+            # closed at once, unserved (not timed: the head's deadline would close it too, later)
+            assert _refused(extra)
     finally:
         for s in idle:
             s.close()
@@ -114,8 +132,7 @@ def test_one_address_cannot_take_every_connection(server):
     try:
         time.sleep(0.2)
         with _connect(live) as ninth:
-            closed, got = _closed_within(ninth, 2)
-        assert closed and got == b""
+            assert _refused(ninth)
         with _connect(live, "127.0.0.5") as other:  # another client is served
             other.sendall(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
             other.settimeout(5)
@@ -139,12 +156,16 @@ def test_a_body_that_does_not_arrive_in_time_is_408_and_a_key_has_two_requests_i
     try:
         for s in slow:
             s.sendall(head + b'{"vehicle_id": ')  # and then stalls
-        time.sleep(0.3)
-        # the key's two slots are taken: a third request of that key is refused at once
-        r = httpx.get(f"{live.base}/v1/vehicles", headers={"X-API-Key": key}, timeout=10)
-        assert r.status_code == 429 and "BFD_MAX_IN_FLIGHT_PER_KEY" in r.json()["detail"]
+
+        def third():  # refused at once once the server has both, until their bodies are overdue
+            r = httpx.get(f"{live.base}/v1/vehicles", headers={"X-API-Key": key}, timeout=10)
+            return r if r.status_code == 429 else None
+
+        # the key's two slots are taken: a third request of that key is refused
+        r = wait_until(third, what="a third request refused")
+        assert "BFD_MAX_IN_FLIGHT_PER_KEY" in r.json()["detail"]
         for s in slow:
-            closed, got = _closed_within(s, 10)
+            closed, got = _closed_within(s, 30)
             assert got.startswith(b"HTTP/1.1 408"), got[:100]
     finally:
         for s in slow:

@@ -151,6 +151,7 @@ def test_a_routes_own_429_is_held_back_as_the_gates_are(db_url):
         refused = api.post("/v1/bridges/br_0123/optimal-damping", headers=key, json=ask)
         took = time.monotonic() - t
         assert refused.status_code == 429 and "robust" in refused.json()["detail"]
+        # a lower bound: a slower machine only adds to it
         assert took >= 0.5 and int(refused.headers["Retry-After"]) >= 1
 
 

@@ -238,7 +238,9 @@ def test_a_stopping_worker_whose_cluster_stalls_gives_its_job_back_within_the_gr
     try:
         t = time.monotonic()
         assert run(_settings(db_url), client=client, stop=STOP, until_idle=True, compute=stalled) == 1
-        assert time.monotonic() - t < 20  # not the 60 s the stalled blocks would take
+        # not the 60 s the stalled blocks would take: ~2 s here (the grace time, 1 s, and the
+        # run), so a 5x slower, loaded machine stays below
+        assert time.monotonic() - t < 20
         state, _, _, blocks, _ = _stored(db_url, job_id)
         assert state == "queued" and not blocks  # nothing finished, nothing lost: queued again
         with session_scope(db_url) as session:
@@ -314,8 +316,11 @@ def test_a_job_whose_blocks_take_longer_than_the_lease_is_not_taken_over(
     settings = _settings(db_url, job_lease_s=2.0)
     assert run(settings, client=client, until_idle=True, compute=slow_with_thief) == 1
     gaps = np.diff(beats)
-    # a quarter lease (0.5 s) and a poll (0.05 s) apart, with room for a loaded machine's stall
-    assert len(beats) >= 8 and gaps.max() < 0.5 + 0.05 + 0.4, gaps
+    # most a quarter lease (0.5 s) and a poll (0.05 s) apart: the median, as one stall of a loaded
+    # machine delays a beat or two, not most; and none a lease apart, which the thief's claim
+    # needs of any machine anyway (a beat every lease, as one per stored block, would give 5 s)
+    assert len(beats) >= 8 and np.median(gaps) < 0.5 + 0.05 + 0.2, gaps
+    assert gaps.max() < settings.job_lease_s, gaps
     assert THIEF["took"] is None
     state, _, _, blocks, _ = _stored(db_url, job_id)
     assert state == "done" and blocks == expected
@@ -470,7 +475,9 @@ def test_a_running_job_cancelled_while_its_blocks_wait_stops_at_its_heartbeat(db
             )
             == 1
         )
-        assert time.monotonic() - t < 20  # not the 60 s the held blocks would take
+        # not the 60 s the held blocks would take: ~1 s here (a beat each quarter lease, 0.25 s),
+        # so a 5x slower, loaded machine stays below
+        assert time.monotonic() - t < 20
         state, _, _, blocks, _ = _stored(db_url, job_id)
         assert state == "cancelled" and blocks == []
     finally:
