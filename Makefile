@@ -49,8 +49,13 @@ browser:
 	    exit 1; \
 	  fi; }
 
+# four test processes on two cores (pytest-xdist): much of a test's time is spent waiting for a
+# server, a worker or a database, and a test that waits leaves its core to another; worksteal
+# moves queued tests to a process that ran out of them, so the slowest module is not one long tail.
+# Each process has its own SQLite files, PostgreSQL databases and port range (tests/support)
+TEST_PROCESSES ?= 4
 test: lint browser
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n $(TEST_PROCESSES) --dist worksteal --durations=20
 
 bench: install
 	$(BIN)/python benchmarks/physics_core.py
