@@ -366,9 +366,10 @@ def test_database_outage_gives_503_at_once_and_recovers_by_itself(tmp_path):
             assert seen.get(("optimal-damping", 200), 0) + seen.get(("optimal-damping", 503), 0) == 12, seen
             proxy.restore()
             deadline = time.monotonic() + 60  # a bound for a slow, loaded machine, not a window
-            while httpx.get(f"{server.base}/v1/bridges", headers=key, timeout=10).status_code != 200:
-                assert time.monotonic() < deadline, "the API did not recover by itself"
-                time.sleep(0.2)
+            with httpx.Client(timeout=10) as client:  # one client for the wait (~30 ms of CPU each)
+                while client.get(f"{server.base}/v1/bridges", headers=key).status_code != 200:
+                    assert time.monotonic() < deadline, "the API did not recover by itself"
+                    time.sleep(0.2)
             assert httpx.post(opt, headers=key, json=ASK, timeout=10).status_code == 200
             assert httpx.get(f"{server.base}/healthz", timeout=10).json()["status"] == "ok"
             assert "Traceback" not in server.log()

@@ -65,15 +65,18 @@ def healthy_within(
     """Whether ``GET {base}/healthz`` answers 200 within ``timeout_s``; False at once if ``process``
     (the server) has exited."""
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if process is not None and process.poll() is not None:
-            return False
-        try:
-            if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
-                return True
-        except httpx.TransportError:
-            pass
-        time.sleep(interval_s)
+    # one client for the whole wait: each httpx.get makes a client and its TLS context (~30 ms of
+    # CPU, even for http), so polling with it took a third of a core while a server started
+    with httpx.Client(timeout=1) as client:
+        while time.monotonic() < deadline:
+            if process is not None and process.poll() is not None:
+                return False
+            try:
+                if client.get(f"{base}/healthz").status_code == 200:
+                    return True
+            except httpx.TransportError:
+                pass
+            time.sleep(interval_s)
     return False
 
 
