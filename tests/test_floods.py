@@ -47,13 +47,13 @@ def _timed(client: httpx.Client, n: int, request) -> list[float]:
 
 
 # The bound on the probes' 90th percentile, /healthz and the queries alike.  Measured on 2 cores
-# with the flood in its own process: p90 6-18 ms, both cores also busy with two other processes
-# (p99 12-25 ms); a 5x slower machine so loaded stays far below.  What it guards against stops the
-# event loop for each body: with the body read and parsed in the event loop before the key check
-# (deliberately broken, for a check of this test) the p90 was 4.9 s for /healthz and 4.1 s for the
-# queries.  Not the p50: there most probes still fell between two parses (/healthz p50 6 ms).  Not
-# the p99 or the max: one stall of the machine (another process, the test process's own garbage
-# collection) is not the server's.
+# with the flood in its own process: p90 6-18 ms with both cores also busy with two other
+# processes, 24-43 ms with the load average at 10-15; a 5x slower machine so loaded stays below.
+# What it guards against stops the event loop for each body: with the body read and parsed in the
+# event loop before the key check (deliberately broken, for a check of this test) the p90 was
+# 4.9 s for /healthz and 4.1 s for the queries.  Not the p50: most probes still fell between two
+# parses (/healthz p50 6 ms).  Not the p99 or the max: one stall of the machine (another process,
+# the test process's own garbage collection) is not the server's.
 P90_BOUND_MS = 1000
 
 
