@@ -34,9 +34,7 @@ def graph():
 def _illegal(graph) -> list[str]:
     """Each pair of layers with an import against the grain, and one chain of it."""
     found = graph.find_illegal_dependencies_for_layers(layers=_layers())
-    return sorted(
-        f"{d.importer} -> {d.imported}: " + " -> ".join(next(iter(d.routes)).heads) for d in found
-    )
+    return sorted(f"{d.importer} -> {d.imported}: " + " -> ".join(next(iter(d.routes)).heads) for d in found)
 
 
 def _forbidden_in_physics(graph) -> list[str]:
