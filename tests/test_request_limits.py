@@ -103,7 +103,7 @@ def test_listing_bridges_selects_no_profile_samples_and_no_query_per_bridge(api)
     r = api.put(f"/v1/bridges/{ids[0]}/profile", headers=csv, content="x,e\n" + rows)
     assert r.status_code == 200, r.text  # a second version
 
-    from app.api.bridges import bridges_page
+    from app.api.reads import bridges_page
 
     # a page is made in the API's read process: the same function here, where the listener sees it
     (page, one), statements = _statements(

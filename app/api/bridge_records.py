@@ -17,6 +17,7 @@ from app.api.deps import AdminKey, ClientKey, SessionDep, SettingsDep
 from app.api.limits import charge
 from app.api.mapping import profile_summary
 from app.api.pool import OffloadPool
+from app.api.reads import drawn_outline
 from app.api.schemas import (
     PathId,
     ProfileData,
@@ -26,10 +27,9 @@ from app.api.schemas import (
     ResponseSets,
     SetJob,
 )
-from app.formats.outline import MIN_STRETCH, outline_indices, stretch_samples
-from app.service.catalog import get_profile, profile_version, profile_versions
+from app.formats.outline import MIN_STRETCH, stretch_samples
+from app.service.catalog import profile_version, profile_versions
 from app.service.precompute import SetListing, bridge_sets
-from app.settings import Settings
 from app.store.cache import LruCache
 from app.store.db import within_session
 
@@ -110,26 +110,6 @@ async def get_profile_outline(
         outlines.put(key, body)
     assert isinstance(body, bytes)
     return Response(body, media_type="application/json")
-
-
-def drawn_outline(settings: Settings, profile_id: str, points: int) -> bytes:
-    """A stored version's outline, as JSON."""
-
-    def draw(session: Session) -> bytes:
-        row = get_profile(session=session, profile_id=profile_id)
-        elevation = np.frombuffer(row.elevation, dtype="<f8")
-        keep = outline_indices(elevation, points)
-        outline = ProfileOutline(
-            version=row.version,
-            x0_m=row.x0_m,
-            end_m=row.end_m,
-            n_samples=row.n_samples,
-            x_m=(row.x0_m + keep * row.dx_m).tolist(),
-            elevation_m=elevation[keep].tolist(),
-        )
-        return outline.model_dump_json().encode()
-
-    return within_session(settings, draw)
 
 
 def _set_public(listing: SetListing) -> ResponseSetPublic:

@@ -14,6 +14,7 @@ from app.api.admission import ReadTurn
 from app.api.deps import AdminKey, ClientKey, LargeBody, SessionDep, SettingsDep, WeighsRows
 from app.api.mapping import bridge_public, job_public, profile_summary
 from app.api.pool import OffloadPool
+from app.api.reads import bridges_page
 from app.api.schemas import (
     BridgeAhead,
     BridgeCreate,
@@ -40,7 +41,6 @@ from app.service.catalog import (
     current_profile,
     current_profiles,
     get_bridge,
-    list_bridges,
 )
 from app.service.imports import import_bridges
 from app.service.places import MAX_AHEAD_M, bridges_ahead, set_location
@@ -112,19 +112,6 @@ async def get_bridges(
     pool: OffloadPool = request.app.state.read_pool
     body = await pool.run(bridges_page, settings, limit, offset, name)
     return Response(body, media_type="application/json")
-
-
-def bridges_page(settings: Settings, limit: int, offset: int, name: str | None) -> bytes:
-    """A page of bridges with their newest profile versions, as JSON."""
-
-    def page(session: Session) -> bytes:
-        items, total = list_bridges(session=session, limit=limit, offset=offset, name=name)
-        profiles = current_profiles(session=session, bridge_ids=[b.id for b in items])
-        public = [bridge_public(b, profiles.get(b.id)) for b in items]
-        page = Page[BridgePublic](items=public, total=total, limit=limit, offset=offset)
-        return page.model_dump_json().encode()
-
-    return within_session(settings, page)
 
 
 IMPORT_EXAMPLE_ROW = "NL-28-0142,A28 over the Vecht,10,10,17125,0.015,6,52.5126,6.0943,52.51269,6.0943,A28\n"

@@ -72,17 +72,18 @@ def create_supervised_app() -> FastAPI:
     return create_app()
 
 
-# what a pool process imports before its first task: the modules the offloaded functions live in,
-# and numpy and scipy for the first verify
-POOL_PRELOAD = ("app.api.bridges", "app.api.bridge_records", "app.physics.verify")
+# what a pool process imports before its first task: the modules its offloaded functions live in
+# (verify's sweep; the read process's pages and outlines), and no more: each is a start's CPU
+VERIFY_PRELOAD = ("app.physics.verify",)
+READ_PRELOAD = ("app.api.reads",)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or get_settings()
     nice = settings.pool_niceness
-    pool = offload_pool(settings.verify_processes, preload=POOL_PRELOAD, niceness=nice)
+    pool = offload_pool(settings.verify_processes, preload=VERIFY_PRELOAD, niceness=nice)
     # pages of bridges, outlines: app.api.admission
-    read_pool = offload_pool(1, kind="read", preload=POOL_PRELOAD, niceness=nice)
+    read_pool = offload_pool(1, kind="read", preload=READ_PRELOAD, niceness=nice)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
