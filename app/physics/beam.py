@@ -76,6 +76,11 @@ class Bridge:
         return float(self.mass_per_length_kg_m * (self.omega1_rad_s * (self.span_m / np.pi) ** 2) ** 2)
 
     @property
+    def deck_length_m(self) -> float:
+        """The span: the deck from its start (x = 0) to its end."""
+        return self.span_m
+
+    @property
     def mode_numbers(self) -> np.ndarray:
         return np.arange(1, self.n_modes + 1)
 

@@ -1,28 +1,9 @@
-"""Crossing simulation of the coupled vehicle-beam system, midspan moment (10)-(12') and DAF (13).
+"""Crossing simulation of the coupled vehicle-beam system: load effects, midspan moment (10)-(12')
+and DAF (13).
 
-Conventions are those of :mod:`app.physics.vehicle` and :mod:`app.physics.beam`: vertical
-displacements and forces positive DOWN, road elevation positive UP, x along the direction of travel
-with the deck on ``0 <= x <= L``.  The coupled DOFs are ``z = (y, q)``: the vehicle DOFs in the
-vehicle's order, then the modal coordinates q_1..q_n of eq. (6).
-
-Equations.  With contact rows ``A`` (contact displacement = ``A y``), contact springs ``kc`` and
-dampers ``cc``, ``Phi_ij = eps_i sin(j pi x_i/L)`` and ``Phi'_ij = eps_i d/dx sin(j pi x_i/L)``, the
-deck under contact i moves by ``(Phi q)_i`` and, seen from the moving contact, at the velocity
-``(Phi q' + v Phi' q)_i`` (the convective term).  A contact's force on the deck is (eq. 4-5)
-
-    F = F_S + kc (A y - Phi q + r) + cc (A y' - Phi q' - v Phi' q + v r')
-
-and the equations of motion are the vehicle's ``M y'' + C_v y' + K_v y + A^T (F - F_S) = 0`` and the
-beam's modal equations (7) multiplied by the modal mass ``m_b = mu L/2``:
-``m_b (q'' + 2 zeta omega q' + omega^2 q) = Phi^T F``.  Collecting terms gives
-``M z'' + C(t) z' + K(t) z = f(t)`` with
-
-    K = [[K_v + A^T kc A,  -A^T (kc Phi + v cc Phi')], [-Phi^T kc A,  K_b + Phi^T (kc Phi + v cc Phi')]]
-    C = [[C_v + A^T cc A,  -A^T cc Phi],               [-Phi^T cc A,  C_b + Phi^T cc Phi]]
-    f = [-A^T g;  Phi^T (w F_S + g)],   g = kc r + v cc r'
-
-where ``w`` is 1 for a column that carries the static loads and 0 for a column that only carries a
-road input (a unit-ramp response): the system is linear, so responses to columns superpose.
+The coupled system, its conventions and equations are in :mod:`app.physics.coupling`; the beam is
+any `ModalDeck`: today's simply supported `Bridge` (closed-form sines) or a bridge as built's
+`app.physics.fe_beam.ModalBeam`.
 
 Integration.  While every contact is still on the rigid approach the beam is unloaded and the
 vehicle is linear time-invariant with a piecewise-linear road input (the profile is linear between
@@ -38,20 +19,62 @@ without forming the map (``run_deck``'s direct form: ~1/6 of the arithmetic).
 Moment.  The midspan moment uses the mode-acceleration form (10)-(12'):
 ``M(L/2) = sum_i F_i G(L/2, x_i) - sum_j mu (L/(j pi))^2 (q_j'' + 2 zeta omega_j q_j') sin(j pi/2)``;
 ``moment_form="paper"`` drops the damping term as the paper's (12) does, for comparison only.
+It is a `Bridge`'s (``midspan_moment_nm``, as stored response sets have it).
+
+Effects.  Every crossing also gives the histories of a tuple of load effects
+(:mod:`app.physics.effects`; default: a `Bridge`'s midspan moment, a structure's moments at each
+span's middle, each interior support and each fixed end) in the same mode-acceleration form, each
+one's static extreme over all vehicle positions, and its dynamic extreme of that sign: its DAF is
+their ratio, and the largest DAF is the governing effect's.  The dynamic extreme is the largest
+value at the time steps, or also between them (:mod:`app.physics.interstep`), as
+``Crossing.effect_peaks`` says: by default between them for a structure, and at the steps for a
+`Bridge`, whose answers (verify, reproduce, response sets) are stored and compared as they are.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Literal
 
 import numpy as np
-from scipy.linalg import expm
 
 from app.physics.beam import Bridge, influence_moment, max_static_midspan_moment_nm
+from app.physics.coupling import (
+    CoupledSystem,
+    ModalDeck,
+    RoadInput,
+    base_transition,
+    contact_forces,
+    deck_coupling,
+    deck_transition,
+    effect_values,
+    modal_inertia,
+)
+from app.physics.effects import LoadEffects, load_effects, static_extremes
+from app.physics.fe_beam import ModalBeam
+from app.physics.influence import Effect
+from app.physics.interstep import PeakTracker, refine_extremes
 from app.physics.road import KNOT_SPACING_M, elevation_and_slope_at
 from app.physics.vehicle import VehicleModel
+
+__all__ = [
+    "CoupledSystem",
+    "Crossing",
+    "CrossingError",
+    "CrossingResult",
+    "ModalDeck",
+    "ProfileRoad",
+    "RoadInput",
+    "TimeGrid",
+    "base_transition",
+    "deck_coupling",
+    "deck_transition",
+    "run_approach",
+    "run_deck",
+    "simulate_crossing",
+    "time_grid",
+]
 
 # Halving it changes the DAF of the paper's truck at 120 km/h on a rough road by 3.3e-5
 # (tests/test_crossing.py); on rougher roads and lower speeds by up to 6e-4 (README, the physics).
@@ -78,6 +101,9 @@ class Crossing:
     dt_max_s: float = DEFAULT_DT_MAX_S
     knot_spacing_m: float = KNOT_SPACING_M
     moment_form: Literal["mode-acceleration", "paper"] = "mode-acceleration"
+    # where an effect's dynamic extreme is looked for: "auto" is "between-steps" for a structure and
+    # "at-steps" for a `Bridge` (module docstring)
+    effect_peaks: Literal["auto", "at-steps", "between-steps"] = "auto"
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed_kmh) and 0 < self.speed_kmh <= 400):
@@ -92,6 +118,15 @@ class Crossing:
             raise CrossingError(
                 f"moment_form must be 'mode-acceleration' or 'paper', got {self.moment_form!r}"
             )
+        if self.effect_peaks not in ("auto", "at-steps", "between-steps"):
+            raise CrossingError(
+                f"effect_peaks must be 'auto', 'at-steps' or 'between-steps', got {self.effect_peaks!r}"
+            )
+
+    def peaks_between_steps(self, bridge: ModalDeck) -> bool:
+        if self.effect_peaks == "auto":
+            return not isinstance(bridge, Bridge)
+        return self.effect_peaks == "between-steps"
 
     @property
     def speed_m_s(self) -> float:
@@ -118,30 +153,17 @@ class TimeGrid:
         return np.arange(self.n_steps + 1) * self.dt_s
 
 
-def time_grid(vehicle: VehicleModel, bridge: Bridge, crossing: Crossing) -> TimeGrid:
+def time_grid(vehicle: VehicleModel, bridge: ModalDeck, crossing: Crossing) -> TimeGrid:
     """The crossing's time grid: from the start until the last contact leaves the deck."""
     v = crossing.speed_m_s
     substeps = max(1, math.ceil(crossing.knot_spacing_m / (v * crossing.dt_max_s) - 1e-9))
     step_m = crossing.knot_spacing_m / substeps
-    travel_m = bridge.span_m + vehicle.length_m - crossing.start_x_m
+    travel_m = bridge.deck_length_m + vehicle.length_m - crossing.start_x_m
     n_steps = math.ceil(travel_m / step_m - 1e-9)
     # exact multiples of the step, so a contact on a knot is at the knot to rounding
     front = crossing.start_x_m + np.arange(n_steps + 1) * step_m
     n_entry = max(0, math.ceil(-crossing.start_x_m / step_m - 1e-9) - 1)
     return TimeGrid(crossing.knot_spacing_m / (substeps * v), substeps, n_steps, n_entry, front)
-
-
-class RoadInput(Protocol):
-    """Road columns of one integration: elevation (up) and slope under given positions."""
-
-    @property
-    def static_weight(self) -> np.ndarray:
-        """(R,) 1 for a column that carries the static axle loads, 0 for a pure road input."""
-        ...
-
-    def at(self, x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Elevation [m] and slope [-] at ``x_m``, each of shape ``x_m.shape + (R,)``."""
-        ...
 
 
 @dataclass(frozen=True, eq=False)
@@ -180,184 +202,61 @@ class ProfileRoad:
 
 
 @dataclass(frozen=True, eq=False)
-class CoupledSystem:
-    """The matrices of the coupled system for one vehicle, bridge, speed and set of dampings."""
-
-    vehicle: VehicleModel
-    bridge: Bridge
-    speed_m_s: float
-    damping_ns_m: np.ndarray  # (D,)
-
-    @property
-    def nv(self) -> int:
-        return self.vehicle.n_dof
-
-    @property
-    def nb(self) -> int:
-        return self.bridge.n_modes
-
-    @property
-    def n(self) -> int:
-        return self.nv + self.nb
-
-    @property
-    def contact_damping(self) -> np.ndarray:
-        return self.vehicle.contact_damping(self.damping_ns_m)  # (D, nc)
-
-    def mass(self) -> np.ndarray:
-        m = np.zeros((self.n, self.n))
-        m[: self.nv, : self.nv] = self.vehicle.mass
-        m[self.nv :, self.nv :] = self.bridge.modal_mass_kg * np.eye(self.nb)
-        return m
-
-    def base_matrices(self) -> tuple[np.ndarray, np.ndarray]:
-        """K0 (n, n) and C0 (D, n, n): the vehicle on a rigid road beside the unloaded beam."""
-        veh, br, nv = self.vehicle, self.bridge, self.nv
-        A, cc = veh.contact_rows, self.contact_damping
-        K0 = np.zeros((self.n, self.n))
-        K0[:nv, :nv] = veh.rigid_road_stiffness()
-        K0[nv:, nv:] = np.diag(br.modal_mass_kg * br.omega_rad_s**2)
-        C0 = np.zeros((cc.shape[0], self.n, self.n))
-        C0[:, :nv, :nv] = veh.suspension_damping(self.damping_ns_m) + np.einsum("ki,dk,kj->dij", A, cc, A)
-        C0[:, nv:, nv:] = np.diag(br.modal_mass_kg * 2.0 * br.damping_ratio * br.omega_rad_s)
-        return K0, C0
-
-    def matrices(self, contact_x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The deck-contact terms ``K - K0``, ``C - C0`` (c, D, n, n), the road-force map B (c, n, nc)
-        and the static-load vector b (c, n).
-
-        ``contact_x_m`` is (c, nc): contact positions at c instants (see module docstring).
-        """
-        veh, v, nv = self.vehicle, self.speed_m_s, self.nv
-        A, kc, cc = veh.contact_rows, veh.contact_stiffness_n_m, self.contact_damping
-        phi = self.bridge.mode_shapes(contact_x_m)  # (c, nc, nb)
-        dphi = self.bridge.mode_slopes(contact_x_m)
-        c_steps = contact_x_m.shape[0]
-        K = np.zeros((c_steps, cc.shape[0], self.n, self.n))
-        C = np.zeros_like(K)
-        kphi = kc[:, None] * phi  # (c, nc, nb)
-        cphi = np.einsum("dk,ckj->cdkj", cc, phi)
-        cdphi = np.einsum("dk,ckj->cdkj", cc, dphi)
-        K[:, :, :nv, nv:] -= np.einsum("ki,ckj->cij", A, kphi)[:, None] + v * np.einsum(
-            "ki,cdkj->cdij", A, cdphi
-        )
-        K[:, :, nv:, :nv] -= np.einsum("cki,kj->cij", kphi, A)[:, None]
-        K[:, :, nv:, nv:] += np.einsum("cki,ckj->cij", phi, kphi)[:, None] + v * np.einsum(
-            "cki,cdkj->cdij", phi, cdphi
-        )
-        C[:, :, :nv, nv:] -= np.einsum("ki,cdkj->cdij", A, cphi)
-        C[:, :, nv:, :nv] -= np.einsum("cdki,kj->cdij", cphi, A)
-        C[:, :, nv:, nv:] += np.einsum("cki,cdkj->cdij", phi, cphi)
-        B = np.concatenate([np.broadcast_to(-A.T, (c_steps, nv, A.shape[0])), np.swapaxes(phi, 1, 2)], axis=1)
-        b = np.concatenate(
-            [np.zeros((c_steps, nv)), np.einsum("ckj,k->cj", phi, veh.static_contact_force_n)],
-            axis=1,
-        )
-        return K, C, B, b
-
-
-def base_transition(system: CoupledSystem, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact one-step map of the uncoupled system (vehicle on a rigid road, beam unloaded).
-
-    In first-order form ``x = (z, z')``, ``x' = A0 x + [0; I] u`` with
-    ``A0 = [[0, I], [-M^-1 K0, -M^-1 C0]]`` (``K0``, ``C0``: vehicle on a rigid road and free beam,
-    block-diagonal) and ``u`` a forcing per unit mass.  For ``u`` linear over a step (first-order
-    hold) the exponential of ``[[A0 dt, B dt, 0], [0, 0, I], [0, 0, 0]]`` holds ``Ad = e^{A0 dt}``,
-    ``Ga = int_0^dt e^{A0 s} ds B`` and ``Gb = int_0^dt e^{A0 s} (dt - s)/dt ds B`` in its first block
-    row, and ``x_{n+1} = Ad x_n + (Ga - Gb) u_n + Gb u_{n+1}`` exactly; a ``u`` constant over the
-    step (zero-order hold) adds ``Ga u``.  Returns ``Ad`` (D, 2n, 2n), ``Ga``, ``Gb`` (D, 2n, n).
-    """
-    n = system.n
-    minv = np.linalg.inv(system.mass())
-    K0, C0 = system.base_matrices()
-    n_d = C0.shape[0]
-    size = 4 * n
-    Z = np.zeros((n_d, size, size))
-    Z[:, :n, n : 2 * n] = np.eye(n) * dt_s
-    Z[:, n : 2 * n, :n] = -(minv @ K0) * dt_s
-    Z[:, n : 2 * n, n : 2 * n] = -(minv @ C0) * dt_s
-    Z[:, n : 2 * n, 2 * n : 3 * n] = np.eye(n) * dt_s
-    Z[:, 2 * n : 3 * n, 3 * n :] = np.eye(n)
-    E = expm(Z)
-    return E[:, : 2 * n, : 2 * n], E[:, : 2 * n, 2 * n : 3 * n], E[:, : 2 * n, 3 * n :]
-
-
-def deck_coupling(
-    system: CoupledSystem,
-    base: tuple[np.ndarray, np.ndarray, np.ndarray],
-    contact_x_m: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The contact coupling of the steps ``k -> k+1`` over the instants 0..c of ``contact_x_m``
-    (c+1, nc): ``J = M^-1 [K - K0, C - C0]`` (c+1, D, n, 2n) and ``Gb Y`` (c, D, 2n, n) with
-    ``Y = (I + J_{k+1} Gb)^-1``, so that ``(I + Gb J_{k+1})^-1 u = u - Gb Y J_{k+1} u`` (Woodbury: an
-    n x n inverse instead of 2n x 2n; see `deck_transition`); and the per-instant road-force map B
-    (c+1, n, nc) and static-load vector b (c+1, n) of ``CoupledSystem.matrices``."""
-    n = system.n
-    Gb = base[2]
-    minv = np.linalg.inv(system.mass())
-    dK, dC, B, b = system.matrices(contact_x_m)
-    J = minv @ np.concatenate([dK, dC], axis=-1)  # (c+1, D, n, 2n)
-    GbY = Gb @ np.linalg.inv(np.eye(n) + J[1:] @ Gb)  # (c, D, 2n, n)
-    return J, GbY, B, b
-
-
-def deck_transition(
-    system: CoupledSystem,
-    base: tuple[np.ndarray, np.ndarray, np.ndarray],
-    contact_x_m: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """One-step maps ``k -> k+1`` over the instants 0..c of ``contact_x_m`` (c+1, nc).
-
-    The coupled system is the uncoupled one plus the contact terms of the contacts on the deck:
-    ``x' = A0 x + [0; I] (M^-1 f - J x)`` with ``J = M^-1 [K - K0, C - C0]``.  Treating the whole
-    bracket as a first-order-hold forcing over each step (exponential time differencing with the
-    trapezoidal rule, implicit in ``x_{k+1}``):
-
-        (I + Gb J_{k+1}) x_{k+1} = (Ad - (Ga - Gb) J_k) x_k + (Ga - Gb) M^-1 f_k + Gb M^-1 f_{k+1}
-
-    The beam's modes and the vehicle's own dynamics are integrated exactly; only the contact
-    coupling is interpolated, so there is no phase drift of the higher beam modes (Newmark's
-    average-acceleration rule needed a step 8 times smaller for the same DAF accuracy).
-    Returns ``T`` (c, D, 2n, 2n), the force maps ``E``, ``F`` (c, D, 2n, n) for ``f_k`` and ``f_{k+1}``,
-    ``H`` (c, D, 2n, n) for a forcing constant over the step, and the per-instant road-force map B
-    (c+1, n, nc) and static-load vector b (c+1, n) of ``CoupledSystem.matrices``.
-    """
-    n = system.n
-    Ad, Ga, Gb = base
-    minv = np.linalg.inv(system.mass())
-    J, GbY, B, b = deck_coupling(system, base, contact_x_m)
-    Gab = Ga - Gb
-    Jn = J[1:]
-    X_T = Ad - Gab @ J[:-1]
-    X_f = np.concatenate([Gab @ minv, Gb @ minv, Ga @ minv], axis=-1)  # (D, 2n, 3n)
-    T = X_T - GbY @ (Jn @ X_T)
-    maps = X_f - GbY @ (Jn @ X_f)
-    E, F, H = maps[..., :n], maps[..., n : 2 * n], maps[..., 2 * n :]
-    return T, E, F, H, B, b
-
-
-@dataclass(frozen=True, eq=False)
 class CrossingResult:
     """Histories over the time grid, per damping value (D) and road column (R).
 
-    ``midspan_moment_nm`` and ``midspan_deflection_m`` are (D, N+1, R); ``contact_force_n`` is the
-    total force of each contact on the road (D, N+1, nc, R) and ``ride_acceleration_m_s2`` the
-    vertical acceleration of the vehicle's ride point (D, N+1, R); both are None unless ``detail``.
+    ``midspan_moment_nm`` (a `Bridge`'s only) and ``midspan_deflection_m`` (at the deck's middle,
+    as a modal sum) are (D, N+1, R); ``contact_force_n`` is the total force of each contact on the
+    road (D, N+1, nc, R) and ``ride_acceleration_m_s2`` the vertical acceleration of the vehicle's
+    ride point (D, N+1, R); both are None unless ``detail``.
+
+    ``effect_history`` (E, D, N+1, R) holds effect k's history in the midspan moment's layout, so
+    whatever reads one history reads any effect's; ``static_extreme`` (E,) and ``dynamic_extreme``
+    (E, D, R) are in each effect's units (N m, N or m; module docstring).  ``m0_nm`` is a `Bridge`'s
+    M0 of eq. (13), and a structure's first moment effect's static extreme (NaN without one).
     """
 
     grid: TimeGrid
     damping_ns_m: np.ndarray
     m0_nm: float
-    midspan_moment_nm: np.ndarray
+    bridge_midspan_moment_nm: np.ndarray | None
     midspan_deflection_m: np.ndarray
     contact_force_n: np.ndarray | None
     ride_acceleration_m_s2: np.ndarray | None
     static_contact_force_n: np.ndarray
+    effects: tuple[Effect, ...]
+    effect_history: np.ndarray
+    static_extreme: np.ndarray
+    dynamic_extreme: np.ndarray
+
+    @property
+    def midspan_moment_nm(self) -> np.ndarray:
+        if self.bridge_midspan_moment_nm is None:
+            raise ValueError("a structure's crossing has effect histories (effect_history), not this")
+        return self.bridge_midspan_moment_nm
 
     @property
     def daf(self) -> np.ndarray:
-        """Eq. (13): ``max_t M(L/2, t) / M0``, (D, R)."""
-        return self.midspan_moment_nm.max(axis=1) / self.m0_nm
+        """A `Bridge`'s eq. (13) at the time steps, ``max_t M(L/2, t) / M0`` (D, R), as its stored
+        answers have it; a structure's `governing_daf`."""
+        if self.bridge_midspan_moment_nm is None:
+            return self.governing_daf
+        return self.bridge_midspan_moment_nm.max(axis=1) / self.m0_nm
+
+    @property
+    def effect_daf(self) -> np.ndarray:
+        """Each effect's DAF (E, D, R): its dynamic extreme of its static extreme's sign over that
+        extreme, so a hogging moment's is a positive ratio like a sagging one's."""
+        return self.dynamic_extreme / self.static_extreme[:, None, None]
+
+    @property
+    def governing_effect(self) -> np.ndarray:
+        """(D, R) the index of the effect of the largest DAF."""
+        return np.argmax(self.effect_daf, axis=0)
+
+    @property
+    def governing_daf(self) -> np.ndarray:
+        return self.effect_daf.max(axis=0)
 
     @property
     def max_deflection_m(self) -> np.ndarray:
@@ -475,6 +374,8 @@ def run_deck(
     *,
     moment_form: str = "mode-acceleration",
     form: Literal["auto", "maps", "direct"] = "auto",
+    effects: LoadEffects | None = None,
+    peaks: PeakTracker | None = None,
 ) -> None:
     """Integrate the coupled system from ``grid.n_entry`` to the end (``deck_transition``), from the
     vehicle state (D, 2nv, R) with the beam at rest.  Two forms of the same step: for many road
@@ -482,8 +383,9 @@ def run_deck(
     column (``"maps"``); for a few (a verify's one) the step is applied to the state directly,
     which needs ~1/6 of the arithmetic per step and damping (``"direct"``); ``"auto"`` picks by
     `DIRECT_MAX_COLUMNS`.  Writes the histories at steps n_entry+1..n_steps
-    into the arrays of ``sink`` (time axis first): ``moment`` and ``deflection`` (N+1, D, R), and when
-    present ``force`` (N+1, D, nc, R) and ``ride`` (N+1, D, R).
+    into the arrays of ``sink`` (time axis first) that are there: ``moment`` (a `Bridge`'s) and
+    ``deflection`` (N+1, D, R), ``force`` (N+1, D, nc, R) and ``ride`` (N+1, D, R), and ``effects``
+    (E, N+1, D, R) of ``effects``; ``peaks`` is given each step's effects and state.
     """
     veh = system.vehicle
     nv, n = system.nv, system.n
@@ -525,7 +427,9 @@ def run_deck(
                 np.matmul(T[k], hist[k], out=hist[k + 1])
                 hist[k + 1] += W[k]
         state = hist[-1]
-        _deck_outputs(system, steps[1:], x[1:], r[1:], slope[1:], hist[1:], road, moment_form, sink)
+        _deck_outputs(system, steps[1:], x[1:], r[1:], slope[1:], hist[1:], road, moment_form, sink, effects)
+        if peaks is not None:
+            peaks.add(steps[1:], sink["effects"][:, steps[1:]], hist[1:])
 
 
 def _deck_outputs(
@@ -538,29 +442,29 @@ def _deck_outputs(
     road: RoadInput,
     moment_form: str,
     out: dict[str, np.ndarray],
+    effects: LoadEffects | None = None,
 ) -> None:
     veh, br = system.vehicle, system.bridge
     nv, n = system.nv, system.n
-    A, kc, cc = veh.contact_rows, veh.contact_stiffness_n_m, system.contact_damping
+    A = veh.contact_rows
     z, zd = hist[:, :, :n], hist[:, :, n:]
-    q, qd = z[:, :, nv:], zd[:, :, nv:]
-    phi, dphi = br.mode_shapes(x), br.mode_slopes(x)
-    deck_disp = phi[:, None] @ q
-    deck_vel = phi[:, None] @ qd + system.speed_m_s * (dphi[:, None] @ q)
-    dynamic = kc[None, None, :, None] * (A @ z[:, :, :nv] - deck_disp + r[:, None]) + cc[None, :, :, None] * (
-        A @ zd[:, :, :nv] - deck_vel + system.speed_m_s * slope[:, None]
-    )
-    force = road.static_weight * veh.static_contact_force_n[None, None, :, None] + dynamic
-    # accelerations from the equations of motion, the contact forces written out in full
-    mb = br.modal_mass_kg
-    omega, zeta = br.omega_rad_s[None, None, :, None], br.damping_ratio
-    qdd = (np.swapaxes(phi, 1, 2)[:, None] @ force) / mb - 2.0 * zeta * omega * qd - omega**2 * q
-    mid = 0.5 * br.span_m
-    inertia = qdd if moment_form == "paper" else qdd + 2.0 * zeta * omega * qd
-    influence = influence_moment(br.span_m, mid, x)[:, None, None, :]  # (c, 1, 1, nc)
-    moment = (influence @ force)[:, :, 0] - br.moment_coefficients(mid) @ inertia
-    out["moment"][steps] = moment
-    out["deflection"][steps] = np.sin(br.mode_numbers * np.pi / 2) @ q
+    q = z[:, :, nv:]
+    static = road.static_weight * veh.static_contact_force_n[None, None, :, None]
+    force, dynamic, phi = contact_forces(system, x, r, slope, z, zd, static, system.contact_damping[None])
+    inertia = modal_inertia(system, phi, force, z, zd, moment_form)
+    if "moment" in out:
+        assert isinstance(br, Bridge), "the midspan moment of eq. (12') is a simply supported span's"
+        mid = 0.5 * br.span_m
+        influence = influence_moment(br.span_m, mid, x)[:, None, None, :]  # (c, 1, 1, nc)
+        out["moment"][steps] = (influence @ force)[:, :, 0] - br.moment_coefficients(mid) @ inertia
+    if "deflection" in out:
+        if isinstance(br, Bridge):
+            out["deflection"][steps] = np.sin(br.mode_numbers * np.pi / 2) @ q
+        else:
+            out["deflection"][steps] = br.mode_shapes(np.array(0.5 * br.deck_length_m)) @ q
+    if "effects" in out:
+        assert effects is not None, "a sink with effects needs the effects"
+        out["effects"][:, steps] = effect_values(effects, x, force, inertia).transpose(2, 0, 1, 3)
     if "force" in out:
         veh_acc = np.linalg.inv(veh.mass) @ (
             -(veh.stiffness @ z[:, :, :nv])
@@ -573,22 +477,26 @@ def _deck_outputs(
 
 def simulate_crossing(
     vehicle: VehicleModel,
-    bridge: Bridge,
+    bridge: Bridge | ModalBeam,
     crossing: Crossing,
     road: RoadInput | None = None,
     damping_ns_m: np.ndarray | list[float] | float | None = None,
     *,
     detail: bool = True,
+    effects: LoadEffects | None = None,
 ) -> CrossingResult:
     """Full time-domain simulation of a crossing for several dampings and road columns at once.
 
     Parameters
     ----------
-    vehicle, bridge : the assembled vehicle and the beam.
-    crossing : speed [km/h], start position of the front contact [m] (<= 0) and time-step bound.
+    vehicle, bridge : the assembled vehicle and the beam (a simply supported `Bridge`, or the
+        `ModalBeam` of a bridge as built).
+    crossing : speed [km/h], start position of the front contact [m] (<= 0), time-step bound, and
+        where effects' extremes are looked for.
     road : road columns (default: one smooth-road column carrying the static loads).
     damping_ns_m : controllable damping values [N s/m] (default: the vehicle's passive value).
     detail : also keep contact forces and ride-point acceleration.
+    effects : the load effects (`app.physics.effects.load_effects`; default: the bridge's default ones).
     """
     if road is None:
         road = ProfileRoad.smooth(crossing.start_x_m)
@@ -597,29 +505,63 @@ def simulate_crossing(
     )
     if dampings.ndim != 1 or not np.all(np.isfinite(dampings)) or np.any(dampings < 0):
         raise CrossingError(f"damping values must be finite and >= 0, got {dampings}")
+    if effects is None:
+        effects = load_effects(bridge)
+    if effects.coefficients.shape[1] != bridge.n_modes or effects.deck_length_m != bridge.deck_length_m:
+        raise CrossingError("effects: built for another bridge (its modes or deck length differ)")
     grid = time_grid(vehicle, bridge, crossing)
     system = CoupledSystem(vehicle, bridge, crossing.speed_m_s, dampings)
     base = base_transition(system, grid.dt_s)
     n_t, n_d, n_cols = grid.n_steps + 1, dampings.shape[0], road.static_weight.shape[0]
-    # the beam is unloaded on the approach: its moment and deflection stay exactly zero there
-    sink = {"moment": np.zeros((n_t, n_d, n_cols)), "deflection": np.zeros((n_t, n_d, n_cols))}
+    loads, offsets = vehicle.static_contact_force_n, vehicle.contact_offset_m
+    static = static_extremes(effects, loads, offsets)
+    sign = np.where(static >= 0.0, 1.0, -1.0)
+    # the beam is unloaded on the approach: its effects and deflection stay exactly zero there
+    sink = {
+        "deflection": np.zeros((n_t, n_d, n_cols)),
+        "effects": np.zeros((effects.n_effects, n_t, n_d, n_cols)),
+    }
+    if isinstance(bridge, Bridge):
+        sink["moment"] = np.zeros((n_t, n_d, n_cols))
     if detail:
         sink["force"] = np.empty((n_t, n_d, vehicle.n_contacts, n_cols))
         sink["ride"] = np.empty((n_t, n_d, n_cols))
     state = run_approach(system, grid, road, base, sink)
-    run_deck(system, grid, road, base, state, sink, moment_form=crossing.moment_form)
-    moment = sink["moment"].transpose(1, 0, 2)
-    deflection = sink["deflection"].transpose(1, 0, 2)
-    force = sink["force"].transpose(1, 0, 2, 3) if detail else None
-    ride = sink["ride"].transpose(1, 0, 2) if detail else None
-    m0 = max_static_midspan_moment_nm(bridge.span_m, vehicle.static_contact_force_n, vehicle.contact_offset_m)
+    peaks = None
+    if crossing.peaks_between_steps(bridge):
+        entry = np.zeros((n_d, 2 * system.n, n_cols))
+        entry[:, : system.nv] = state[:, : system.nv]
+        entry[:, system.n : system.n + system.nv] = state[:, system.nv :]
+        peaks = PeakTracker(sign, grid.n_entry, entry)
+    run_deck(
+        system, grid, road, base, state, sink, moment_form=crossing.moment_form, effects=effects, peaks=peaks
+    )
+    history = sink["effects"].transpose(0, 2, 1, 3)
+    dynamic = (history * sign[:, None, None, None]).max(axis=2)  # (E, D, R), signed
+    if peaks is not None:
+        peaks.finish()
+        between = refine_extremes(
+            system, effects, road, grid.front_x_m, grid.dt_s, grid.n_entry, peaks, crossing.moment_form
+        )
+        dynamic = np.maximum(dynamic, between)
+    if isinstance(bridge, Bridge):
+        moment = sink["moment"].transpose(1, 0, 2)
+        m0 = max_static_midspan_moment_nm(bridge.span_m, loads, offsets)
+    else:
+        moment = None
+        first = effects.first_moment()
+        m0 = float(static[first]) if first is not None else math.nan
     return CrossingResult(
         grid=grid,
         damping_ns_m=dampings,
         m0_nm=m0,
-        midspan_moment_nm=moment,
-        midspan_deflection_m=deflection,
-        contact_force_n=force,
-        ride_acceleration_m_s2=ride,
+        bridge_midspan_moment_nm=moment,
+        midspan_deflection_m=sink["deflection"].transpose(1, 0, 2),
+        contact_force_n=sink["force"].transpose(1, 0, 2, 3) if detail else None,
+        ride_acceleration_m_s2=sink["ride"].transpose(1, 0, 2) if detail else None,
         static_contact_force_n=vehicle.static_contact_force_n,
+        effects=effects.effects,
+        effect_history=history,
+        static_extreme=static,
+        dynamic_extreme=dynamic * sign[:, None, None],
     )

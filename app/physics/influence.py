@@ -40,7 +40,7 @@ from typing import Literal
 import numpy as np
 from scipy.linalg import cho_solve
 
-from app.physics.beam import BridgeError
+from app.physics.beam import Bridge, BridgeError
 from app.physics.fe_beam import FeModel, hermite, modal_beam, static_model
 from app.physics.structure import Structure
 
@@ -119,9 +119,9 @@ def _fixed_fixed_deflection(s: float, t: np.ndarray, h: float) -> np.ndarray:
     return np.where(s <= t, before, after) / (6.0 * h**3)
 
 
-def check_effects(structure: Structure, effects: Sequence[Effect]) -> None:
+def check_effects(deck: Structure | Bridge, effects: Sequence[Effect]) -> None:
     """Refuse an effect of an unknown kind or off the deck, naming ``bridge.effects[i]``."""
-    length = structure.deck_length_m
+    length = deck.deck_length_m
     for i, effect in enumerate(effects):
         if effect.kind not in EFFECT_KINDS:
             raise BridgeError(
