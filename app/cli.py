@@ -43,9 +43,10 @@ def simulate_case(data: Any) -> dict[str, Any]:
     """One crossing from the decoded input object (the single file's or one line's)."""
     import numpy as np
 
-    from app.formats.inputs import SimulateIn, first_error, vehicle_from_json
+    from app.formats.inputs import SimulateIn, SpanIn, first_error, vehicle_from_json
     from app.physics.beam import BridgeError
     from app.physics.crossing import Crossing, CrossingError, ProfileRoad, simulate_crossing
+    from app.physics.effects import load_effects
     from app.physics.profile import ProfileError
     from app.physics.vehicle import VehicleError
 
@@ -55,7 +56,8 @@ def simulate_case(data: Any) -> dict[str, Any]:
         raise InputError(first_error(exc)) from None
     try:
         vehicle = vehicle_from_json(request.vehicle)
-        bridge = request.bridge.to_physics()
+        bridge = request.bridge.to_deck()
+        effects = load_effects(bridge, request.bridge.effect_list())
         if request.damping_kns_m is None:
             dampings_ns_m = np.array([vehicle.passive_damping_ns_m])
         else:
@@ -70,28 +72,47 @@ def simulate_case(data: Any) -> dict[str, Any]:
         if request.dt_max_s is not None:
             crossing_kw["dt_max_s"] = request.dt_max_s
         crossing = Crossing(request.speed_kmh, **crossing_kw)
-        result = simulate_crossing(vehicle, bridge, crossing, road, dampings_ns_m)
+        result = simulate_crossing(vehicle, bridge, crossing, road, dampings_ns_m, effects=effects)
     except (VehicleError, BridgeError, CrossingError, ProfileError) as exc:
         raise InputError(str(exc)) from None
     rms_force = result.rms_dynamic_contact_force_n[:, :, 0]
     rms_ride = result.rms_ride_acceleration_m_s2[:, 0]
+    first_moment = effects.first_moment()
+    single_span = isinstance(request.bridge, SpanIn) or len(request.bridge.spans_m) == 1
+    effect_daf, governing = result.effect_daf[:, :, 0], result.governing_effect[:, 0]
+
+    def one(i: int, c: float) -> dict[str, Any]:
+        answer: dict[str, Any] = {
+            "damping_kns_m": float(c / 1e3),
+            "daf": float(effect_daf[governing[i], i]),
+            "governing_effect": int(governing[i]),
+            "effects": [
+                {
+                    "kind": e.kind,
+                    "x_m": e.x_m,
+                    "static_max": float(result.static_extreme[k]),
+                    "dynamic_max": float(result.dynamic_extreme[k, i, 0]),
+                    "daf": float(effect_daf[k, i]),
+                }
+                for k, e in enumerate(result.effects)
+            ],
+        }
+        if single_span:
+            answer["max_midspan_deflection_m"] = float(result.max_deflection_m[i, 0])
+        answer["rms_dynamic_contact_force_n"] = dict(
+            zip(vehicle.contact_names, map(float, rms_force[i]), strict=True)
+        )
+        answer["rms_ride_acceleration_m_s2"] = float(rms_ride[i])
+        return answer
+
     return {
-        "m0_nm": result.m0_nm,
+        # the first moment effect's static extreme: a simply supported span's M0 of eq. (13)
+        "m0_nm": None if first_moment is None else float(result.static_extreme[first_moment]),
         "speed_kmh": request.speed_kmh,
         "vehicle": vehicle.name,
         "time_step_s": result.grid.dt_s,
-        "results": [
-            {
-                "damping_kns_m": float(c / 1e3),
-                "daf": float(result.daf[i, 0]),
-                "max_midspan_deflection_m": float(result.max_deflection_m[i, 0]),
-                "rms_dynamic_contact_force_n": dict(
-                    zip(vehicle.contact_names, map(float, rms_force[i]), strict=True)
-                ),
-                "rms_ride_acceleration_m_s2": float(rms_ride[i]),
-            }
-            for i, c in enumerate(result.damping_ns_m)
-        ],
+        "frequencies_hz": [float(w / (2 * np.pi)) for w in bridge.omega_rad_s],
+        "results": [one(i, c) for i, c in enumerate(result.damping_ns_m)],
     }
 
 

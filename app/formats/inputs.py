@@ -4,14 +4,16 @@ conversion to the physics package's objects.  Used by the command line and, late
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
     BaseModel,
     BeforeValidator,
     ConfigDict,
+    Discriminator,
     Field,
+    Tag,
     ValidationError,
     field_validator,
     model_validator,
@@ -19,6 +21,8 @@ from pydantic import (
 
 from app.formats.geo import distance_m
 from app.physics.beam import Bridge
+from app.physics.fe_beam import ModalBeam, modal_beam
+from app.physics.influence import Effect
 from app.physics.presets import PRESETS, build_vehicle
 from app.physics.profile import (
     MAX_PROFILE_SAMPLES,
@@ -29,6 +33,7 @@ from app.physics.profile import (
 )
 from app.physics.resample import prepare_profile
 from app.physics.road import KNOT_SPACING_M
+from app.physics.structure import MAX_SPANS, Structure, Support
 from app.physics.vehicle import VehicleModel
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -178,6 +183,167 @@ class BridgeIn(Body):
         return Bridge.from_attributes(self)
 
 
+# the bounds of BridgeIn's span, EI and mass, for each span of a bridge as built
+SpanLength = Annotated[float, Field(ge=1, le=200, allow_inf_nan=False)]
+FlexuralRigidity = Annotated[float, Field(ge=1e5, le=1e14, allow_inf_nan=False)]
+MassPerLength = Annotated[float, Field(ge=100, le=1e6, allow_inf_nan=False)]
+BearingStiffness = Annotated[float, Field(ge=0, le=1e15, allow_inf_nan=False)]
+
+
+def _one_or_per_span(value: Any) -> Any:
+    """One number as a list of it: a per-span field's single value applies to every span (the
+    list's errors then name item 0, not pydantic's union members)."""
+    return [value] if type(value) in (int, float) else value
+
+
+PerSpan = BeforeValidator(_one_or_per_span)
+# effects one crossing reports: each is one more history of the whole crossing
+MAX_EFFECTS = 24
+
+
+class EffectIn(Body):
+    """A load effect at ``x_m`` from the deck's start: moment (sagging positive), shear, or
+    deflection (downward positive)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    kind: Literal["moment", "shear", "deflection"]
+    x_m: float = Field(allow_inf_nan=False)
+
+    def to_physics(self) -> Effect:
+        return Effect(self.kind, self.x_m)
+
+
+Effects = Annotated[list[EffectIn], Field(min_length=1, max_length=MAX_EFFECTS)]
+
+
+class BearingIn(Body):
+    """An elastic bearing: vertical [N/m] and rotational [N m/rad] stiffness, 0 for free."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    vertical_n_m: BearingStiffness
+    rotational_nm_per_rad: BearingStiffness = 0.0
+
+    def to_physics(self) -> Support:
+        return Support(self.vertical_n_m, self.rotational_nm_per_rad)
+
+
+def _support_form(value: Any) -> str:
+    return SUPPORT_NAME_TAG if isinstance(value, str) else SUPPORT_BEARING_TAG
+
+
+SUPPORT_NAME_TAG, SUPPORT_BEARING_TAG = "support-name", "support-bearing"
+SupportItem = Annotated[
+    Annotated[Literal["pin", "fixed"], Tag(SUPPORT_NAME_TAG)]
+    | Annotated[BearingIn, Tag(SUPPORT_BEARING_TAG)],
+    Discriminator(_support_form),
+]
+
+
+class SpanIn(BridgeIn):
+    """`bfd simulate`'s simply supported span: a `BridgeIn` with, optionally, its load effects."""
+
+    effects: Effects | None = None
+
+    @property
+    def deck_length_m(self) -> float:
+        return self.span_m
+
+    def to_deck(self) -> Bridge:
+        return self.to_physics()
+
+    def effect_list(self) -> tuple[Effect, ...] | None:
+        return None if self.effects is None else tuple(e.to_physics() for e in self.effects)
+
+
+class StructureIn(Body):
+    """A bridge as built (contract, "Bridges as built"): continuous spans from the deck's start,
+    one support per span end, EI and mass for every span or one for all, and its load effects
+    (default: the moment at each span's middle, each interior support and each fixed end)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    name: Name = "bridge"
+    spans_m: list[SpanLength] = Field(min_length=1, max_length=MAX_SPANS, examples=[[15.0, 20.0, 15.0]])
+    supports: list[SupportItem] = Field(examples=[["pin", "pin", "pin", "pin"]])
+    flexural_rigidity_n_m2: Annotated[list[FlexuralRigidity], PerSpan] = Field(
+        min_length=1, max_length=MAX_SPANS, description="one value for every span, or one per span"
+    )
+    mass_per_length_kg_m: Annotated[list[MassPerLength], PerSpan] = Field(
+        min_length=1, max_length=MAX_SPANS, description="one value for every span, or one per span"
+    )
+    damping_ratio: float = Field(0.015, ge=0, lt=1, allow_inf_nan=False)
+    n_modes: int = Field(6, ge=1, le=100)
+    effects: Effects | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_first_frequency(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "first_frequency_hz" in data:
+            raise ValueError(
+                "first_frequency_hz: a bridge as built takes flexural_rigidity_n_m2 (its frequencies "
+                "follow from the model); first_frequency_hz is for one simply supported span_m"
+            )
+        if isinstance(data, dict) and "span_m" in data:
+            raise ValueError("give span_m (one simply supported span) or spans_m, not both")
+        return data
+
+    @model_validator(mode="after")
+    def _one_per_span(self) -> StructureIn:
+        n_spans = len(self.spans_m)
+        if len(self.supports) != n_spans + 1:
+            raise ValueError(
+                f"supports must have one support per span end, len(spans_m) + 1 = {n_spans + 1}, "
+                f"got {len(self.supports)}"
+            )
+        for name in ("flexural_rigidity_n_m2", "mass_per_length_kg_m"):
+            value = getattr(self, name)
+            if len(value) not in (1, n_spans):
+                raise ValueError(f"{name} must be one number or one per span ({n_spans}), got {len(value)}")
+        return self
+
+    @property
+    def deck_length_m(self) -> float:
+        return float(sum(self.spans_m))
+
+    def to_structure(self) -> Structure:
+        """The physics' structure; refuses a mechanism (`app.physics.structure`), naming the field."""
+        return Structure.build(
+            spans_m=self.spans_m,
+            supports=[s if isinstance(s, str) else s.to_physics() for s in self.supports],
+            flexural_rigidity_n_m2=self._per_span(self.flexural_rigidity_n_m2),
+            mass_per_length_kg_m=self._per_span(self.mass_per_length_kg_m),
+            damping_ratio=self.damping_ratio,
+            n_modes=self.n_modes,
+        )
+
+    def _per_span(self, values: list[float]) -> list[float]:
+        return values * len(self.spans_m) if len(values) == 1 else values
+
+    def to_deck(self) -> ModalBeam:
+        return modal_beam(self.to_structure())
+
+    def effect_list(self) -> tuple[Effect, ...] | None:
+        return None if self.effects is None else tuple(e.to_physics() for e in self.effects)
+
+
+def _bridge_form(value: Any) -> str:
+    if isinstance(value, dict):
+        return STRUCTURE_TAG if "spans_m" in value else SPAN_TAG
+    return STRUCTURE_TAG if isinstance(value, StructureIn) else SPAN_TAG
+
+
+# the two forms of `bfd simulate`'s bridge
+SPAN_TAG, STRUCTURE_TAG = "span-bridge", "structure-bridge"
+# a tagged union's tags are left out of an error's field name (no field's name has a hyphen)
+UNION_TAGS = frozenset({SPAN_TAG, STRUCTURE_TAG, SUPPORT_NAME_TAG, SUPPORT_BEARING_TAG})
+SimulateBridge = Annotated[
+    Annotated[SpanIn, Tag(SPAN_TAG)] | Annotated[StructureIn, Tag(STRUCTURE_TAG)],
+    Discriminator(_bridge_form),
+]
+
+
 class VehicleIn(Body):
     """A preset with any of its parameters overridden (SI units, names as the preset defines)."""
 
@@ -237,7 +403,7 @@ class SimulateIn(Body):
 
     model_config = ConfigDict(extra="forbid", strict=True)
 
-    bridge: BridgeIn
+    bridge: SimulateBridge
     vehicle: str | VehicleIn
     speed_kmh: float = Field(gt=0, le=300, allow_inf_nan=False)
     damping_kns_m: list[Annotated[float, Field(ge=0, le=1000, allow_inf_nan=False)]] | None = Field(
@@ -269,17 +435,20 @@ class SimulateIn(Body):
                     f"profile.x0_m must be <= 0 (the vehicle starts on the approach), got {p.x0_m}"
                 )
             end = p.x0_m + p.dx_m * (len(p.elevation_m) - 1)
-            if end < self.bridge.span_m - 1e-9:
-                raise ValueError(
-                    f"profile ends at x = {end:.3f} m; it must cover the deck to x = {self.bridge.span_m} m"
-                )
+            deck_m = self.bridge.deck_length_m
+            if end < deck_m - 1e-9:
+                raise ValueError(f"profile ends at x = {end:.3f} m; it must cover the deck to x = {deck_m} m")
         return self
 
 
 def error_field(exc: ValidationError) -> tuple[str, str]:
     """The field of the first validation error ("" for the whole input) and the reason."""
     err = exc.errors()[0]
-    loc = ".".join(str(part) for part in err["loc"] if not str(part).startswith("function-after"))
+    loc = ".".join(
+        str(part)
+        for part in err["loc"]
+        if not str(part).startswith("function-after") and part not in UNION_TAGS
+    )
     message = err["msg"].removeprefix("Value error, ")
     value = err.get("input")
     shown = "" if isinstance(value, dict | list) or err["type"] == "missing" else f" (got {_short(value)})"
