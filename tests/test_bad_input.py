@@ -177,6 +177,21 @@ def _cases(bridge_id):
             "body.span_m",
         ),
         (
+            "bridge as built, which the service cannot store yet",
+            "post",
+            "/v1/bridges",
+            ADMIN,
+            {
+                "spans_m": [15.0, 20.0, 15.0],
+                "supports": ["pin", "pin", "pin", "pin"],
+                "span_m": 50.0,
+                "flexural_rigidity_n_m2": 4.8654e10,
+                "mass_per_length_kg_m": 18358.0,
+            },
+            422,
+            "spans_m, supports: a bridge as built",
+        ),
+        (
             "speed range upside down",
             "post",
             f"/v1/bridges/{bridge_id}/precompute",

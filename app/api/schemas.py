@@ -21,6 +21,7 @@ from app.formats.inputs import (
     Range,
     Speed,
     SpeedRange,
+    StructureIn,
 )
 
 T = TypeVar("T")
@@ -46,10 +47,24 @@ class Page(BaseModel, Generic[T]):
     offset: int
 
 
+# fields of a bridge as built (`bfd simulate` takes them) that the service cannot store yet
+NOT_YET_STORED = tuple(sorted(set(StructureIn.model_fields) - set(BridgeIn.model_fields)))
+
+
 class BridgeCreate(BridgeIn):
     """A bridge, optionally with its first road profile."""
 
     profile: ProfileIn | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _not_a_structure_yet(cls, data: Any) -> Any:
+        if isinstance(data, dict) and (given := [k for k in NOT_YET_STORED if k in data]):
+            raise ValueError(
+                f"{', '.join(given)}: a bridge as built (spans_m, supports, effects) is not stored by the "
+                "service yet (bfd simulate takes it); give one simply supported span_m"
+            )
+        return data
 
     model_config = ConfigDict(
         extra="forbid",
