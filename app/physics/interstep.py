@@ -176,14 +176,24 @@ def refine_extremes(
         interval = np.concatenate([np.repeat(np.arange(n_i), n_even), which])
         theta = np.concatenate([np.tile(theta_even, n_i), theta_x])
         # on a uniform grid the crossings fall at few distinct fractions of a step: one map each
-        fractions, map_of = np.unique(np.round(theta, 12), return_inverse=True)
-        Ad, Ga, Gb = (m[map_of] for m in dense_maps(sub, fractions * dt_s))
-        ga, gb, uc = g_a[interval], g_b[interval], u_c[interval]
-        state = (
-            (Ad @ xa_all[mine][interval][..., None])[..., 0]
-            + (Ga @ (ga + uc)[..., None])[..., 0]
-            + theta[:, None] * (Gb @ (gb - ga)[..., None])[..., 0]
+        fractions, map_of = np.unique(
+            np.round(np.concatenate([theta_even, theta_x]), 12), return_inverse=True
         )
+        Ad, Ga, Gb = dense_maps(sub, fractions * dt_s)
+        xa, gab = xa_all[mine], g_a + u_c
+        even = map_of[:n_even]  # every interval at every even instant: broadcast, not gathered
+        at_even = (
+            Ad[even][None] @ xa[:, None, :, None]
+            + Ga[even][None] @ gab[:, None, :, None]
+            + theta_even[None, :, None, None] * (Gb[even][None] @ (g_b - g_a)[:, None, :, None])
+        )
+        cross = map_of[n_even:]
+        at_cross = (
+            Ad[cross] @ xa[which][..., None]
+            + Ga[cross] @ gab[which][..., None]
+            + theta_x[:, None, None] * (Gb[cross] @ (g_b - g_a)[which][..., None])
+        )
+        state = np.concatenate([at_even.reshape(n_i * n_even, -1), at_cross[..., 0]])
         # a crossing's state, seen with the contacts just before and just after it
         crossing = np.arange(len(theta)) >= n_i * len(theta_even)
         seen = np.concatenate([theta, theta[crossing] - _SIDE, theta[crossing] + _SIDE])
