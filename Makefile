@@ -53,8 +53,13 @@ browser:
 # server, a worker or a database, and a test that waits leaves its core to another; worksteal
 # moves queued tests to a process that ran out of them, so the slowest module is not one long tail.
 # Each process has its own SQLite files, PostgreSQL databases and port range (tests/support)
+# The query's compiled loops (numba, cached beside the code) are compiled once, beside the lint,
+# before the test processes start: in a fresh clone every test process and server compiled them
+# at once (47 s of CPU each) until one had written the cache
 TEST_PROCESSES ?= 4
-test: lint browser
+WARM := $(BIN)/python -c "from app.physics.dae import warm_up; warm_up()"
+test: install browser
+	@$(WARM) & warm=$$!; $(MAKE) --no-print-directory lint; lint=$$?; wait $$warm && [ $$lint = 0 ]
 	$(BIN)/pytest -q -n $(TEST_PROCESSES) --dist worksteal --durations=20
 
 bench: install

@@ -108,3 +108,13 @@ def api(db_url):
         create_app(Settings(database_url=db_url, admin_api_key=LIVE_ADMIN, rate_limit_per_s=0))
     ) as client:
         yield client
+
+
+def pytest_configure(config):
+    """With several test processes, the query's compiled loops are compiled here, once, before
+    they start (make test does it beside the lint): in a fresh clone every test process and server
+    compiled them at once until one had written numba's cache (47 s of CPU each)."""
+    if getattr(config.option, "numprocesses", None) and not hasattr(config, "workerinput"):
+        from app.physics.dae import warm_up
+
+        warm_up()
