@@ -45,10 +45,15 @@ def free_port() -> int:
 
 
 def wait_until(
-    condition: Callable[[], T], timeout_s: float = 60.0, what: str = "the condition", interval_s: float = 0.02
+    condition: Callable[[], T],
+    timeout_s: float = 300.0,
+    what: str = "the condition",
+    interval_s: float = 0.02,
 ) -> T:
     """Poll ``condition()`` until it is true; fail after ``timeout_s`` (a bound for a machine many
-    times slower than ours, not a window the test depends on).  Returns the true value."""
+    times slower than ours, not a window the test depends on: 60 s was passed once, by the
+    concurrency test's fresh answers, with the suite's four processes and two busy loops on two
+    cores).  Returns the true value."""
     deadline = time.monotonic() + timeout_s
     while True:
         value = condition()
