@@ -154,7 +154,9 @@ class CoupledSystem:
         return K, C, B, b
 
 
-def base_transition(system: CoupledSystem, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def base_transition(
+    system: CoupledSystem, dt_s: float | np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact one-step map of the uncoupled system (vehicle on a rigid road, beam unloaded).
 
     In first-order form ``x = (z, z')``, ``x' = A0 x + [0; I] u`` with
@@ -163,18 +165,20 @@ def base_transition(system: CoupledSystem, dt_s: float) -> tuple[np.ndarray, np.
     hold) the exponential of ``[[A0 dt, B dt, 0], [0, 0, I], [0, 0, 0]]`` holds ``Ad = e^{A0 dt}``,
     ``Ga = int_0^dt e^{A0 s} ds B`` and ``Gb = int_0^dt e^{A0 s} (dt - s)/dt ds B`` in its first block
     row, and ``x_{n+1} = Ad x_n + (Ga - Gb) u_n + Gb u_{n+1}`` exactly; a ``u`` constant over the
-    step (zero-order hold) adds ``Ga u``.  Returns ``Ad`` (D, 2n, 2n), ``Ga``, ``Gb`` (D, 2n, n).
+    step (zero-order hold) adds ``Ga u``.  Returns ``Ad`` (D, 2n, 2n), ``Ga``, ``Gb`` (D, 2n, n); for
+    ``dt_s`` an array of step lengths (T,) and a system of one damping value, (T, 2n, 2n) and
+    (T, 2n, n): the maps over parts of a step (app.physics.interstep).
     """
     n = system.n
     minv = np.linalg.inv(system.mass())
     K0, C0 = system.base_matrices()
-    n_d = C0.shape[0]
+    dt = np.asarray(dt_s, dtype=float)[..., None, None]
     size = 4 * n
-    Z = np.zeros((n_d, size, size))
-    Z[:, :n, n : 2 * n] = np.eye(n) * dt_s
-    Z[:, n : 2 * n, :n] = -(minv @ K0) * dt_s
-    Z[:, n : 2 * n, n : 2 * n] = -(minv @ C0) * dt_s
-    Z[:, n : 2 * n, 2 * n : 3 * n] = np.eye(n) * dt_s
+    Z = np.zeros((*np.broadcast_shapes(C0.shape[:-2], dt.shape[:-2]), size, size))
+    Z[:, :n, n : 2 * n] = np.eye(n) * dt
+    Z[:, n : 2 * n, :n] = -(minv @ K0) * dt
+    Z[:, n : 2 * n, n : 2 * n] = -(minv @ C0) * dt
+    Z[:, n : 2 * n, 2 * n : 3 * n] = np.eye(n) * dt
     Z[:, 2 * n : 3 * n, 3 * n :] = np.eye(n)
     E = expm(Z)
     return E[:, : 2 * n, : 2 * n], E[:, : 2 * n, 2 * n : 3 * n], E[:, : 2 * n, 3 * n :]

@@ -28,11 +28,11 @@ one per crossing, and a few hundred effect evaluations per damping and road colu
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm
 
 from app.physics.coupling import (
     CoupledSystem,
     RoadInput,
+    base_transition,
     contact_forces,
     effect_values,
     modal_inertia,
@@ -107,23 +107,6 @@ class PeakTracker:
         self.around = np.take_along_axis(arounds, best[..., None, None], 1)
 
 
-def dense_maps(system: CoupledSystem, tau_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``Ad``, ``Ga``, ``Gb`` of `base_transition` over each of ``tau_s`` (T,) for a system of one
-    damping value: (T, 2n, 2n), (T, 2n, n), (T, 2n, n)."""
-    n = system.n
-    minv = np.linalg.inv(system.mass())
-    K0, C0 = system.base_matrices()
-    tau = np.asarray(tau_s, dtype=float)[:, None, None]
-    Z = np.zeros((tau.shape[0], 4 * n, 4 * n))
-    Z[:, :n, n : 2 * n] = np.eye(n) * tau
-    Z[:, n : 2 * n, :n] = -(minv @ K0) * tau
-    Z[:, n : 2 * n, n : 2 * n] = -(minv @ C0[0]) * tau
-    Z[:, n : 2 * n, 2 * n : 3 * n] = np.eye(n) * tau
-    Z[:, 2 * n : 3 * n, 3 * n :] = np.eye(n)
-    E = expm(Z)
-    return E[:, : 2 * n, : 2 * n], E[:, : 2 * n, 2 * n : 3 * n], E[:, : 2 * n, 3 * n :]
-
-
 def refine_extremes(
     system: CoupledSystem,
     effects: LoadEffects,
@@ -179,7 +162,7 @@ def refine_extremes(
         fractions, map_of = np.unique(
             np.round(np.concatenate([theta_even, theta_x]), 12), return_inverse=True
         )
-        Ad, Ga, Gb = dense_maps(sub, fractions * dt_s)
+        Ad, Ga, Gb = base_transition(sub, fractions * dt_s)
         xa, gab = xa_all[mine], g_a + u_c
         even = map_of[:n_even]  # every interval at every even instant: broadcast, not gathered
         at_even = (
