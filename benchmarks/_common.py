@@ -7,8 +7,10 @@ project puts its root on ``sys.path``.
 """
 
 import shutil
+import statistics
 import sys
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from app.blas import one_blas_thread
@@ -36,3 +38,14 @@ def percentile(values: Sequence[float], q: float) -> float:
     import numpy as np  # here, not at the top: this module must load before numpy
 
     return float(np.percentile(np.asarray(values), q)) if len(values) else float("nan")
+
+
+def median_time(fn: Callable[[], object], repeats: int) -> float:
+    """Median seconds of ``repeats`` calls of ``fn`` after one warm-up call (imports, caches)."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)

@@ -12,7 +12,7 @@ same truck and road, with the effects' extremes between steps (its default) and 
 """
 
 # first: one BLAS thread, for this process and those it starts, before numpy loads
-import _common  # noqa: F401
+from _common import median_time
 
 # isort: split
 
@@ -60,16 +60,6 @@ def side(checkout: Path | None, repeats: int) -> dict:
         cwd="/",  # not this checkout: its app/ must not shadow the other's
     )
     return json.loads(done.stdout)
-
-
-def median_time(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def three_spans(repeats: int) -> None:

@@ -17,7 +17,7 @@ result is checked against the batch's line for the same case.
 """
 
 # first: one BLAS thread, for this process and those it starts, before numpy loads
-import _common  # noqa: F401
+from _common import median_time
 
 # isort: split
 
@@ -64,16 +64,6 @@ def study(n: int) -> list[dict]:
         base | {"speed_kmh": round(float(v), 3), "damping_kns_m": [dampings[i % len(dampings)]]}
         for i, v in enumerate(np.linspace(60.0, 120.0, n))
     ]
-
-
-def median_time(fn, repeats: int) -> float:
-    fn()  # warm-up: imports, caches
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def run_bfd(path: Path) -> tuple[float, str]:
